@@ -1,0 +1,13 @@
+"""fe_fusion_vpr_ros: frame + event fusion visual place recognition (FE-Fusion-VPR).
+
+The ROS-free core: event frames, the FE-Fusion network, the place database, training,
+evaluation and bag tools. Nothing here imports rclpy except :mod:`fe_fusion_vpr_ros.node`.
+"""
+
+from __future__ import annotations
+
+from fe_fusion_vpr_ros.errors import BagError, ConfigError, FeFusionVprError
+
+__all__ = ['BagError', 'ConfigError', 'FeFusionVprError', '__version__']
+
+__version__ = '0.1.0'

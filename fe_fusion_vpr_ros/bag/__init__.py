@@ -1,0 +1,7 @@
+"""Bag I/O built on rosbags: message types for event cameras, readers and writers."""
+
+from __future__ import annotations
+
+from fe_fusion_vpr_ros.bag.msg_types import EVENT_MSG_DEFINITIONS, make_typestore
+
+__all__ = ['EVENT_MSG_DEFINITIONS', 'make_typestore']

@@ -1,0 +1,52 @@
+"""``fe-fusion-vpr``: one entry point for the offline tools.
+
+Sub-commands live in their own modules and are imported only when used, so ``--help``
+stays fast and a tool's heavy imports (torch, faiss) are paid only by that tool. Each
+entry maps a name to ``module:function``; the function takes the remaining argv and
+returns an exit code.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+from fe_fusion_vpr_ros.errors import RECOVERABLE_ERRORS
+
+__all__ = ['COMMANDS', 'main']
+
+#: name -> (``module:function``, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    'demo': ('fe_fusion_vpr_ros.demo:main', 'run the end-to-end demo on built-in data'),
+}
+
+
+def _usage() -> str:
+    width = max(len(name) for name in COMMANDS)
+    lines = [f'  {name:<{width}}  {help_text}' for name, (_, help_text) in sorted(COMMANDS.items())]
+    return 'usage: fe-fusion-vpr COMMAND [ARGS...]\n\ncommands:\n' + '\n'.join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Dispatch to a sub-command; errors on bad input print one line and exit 2."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in {'-h', '--help'}:
+        print(_usage())
+        return 0 if args else 2
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f'fe-fusion-vpr: unknown command {name!r}; expected one of {", ".join(sorted(COMMANDS))}',
+              file=sys.stderr)
+        return 2
+    module_name, function_name = COMMANDS[name][0].split(':')
+    command = getattr(importlib.import_module(module_name), function_name)
+    try:
+        return int(command(rest) or 0)
+    except RECOVERABLE_ERRORS as err:
+        print(f'fe-fusion-vpr {name}: error: {err}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
