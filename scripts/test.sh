@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Set up the environment if needed, then lint and run the whole test suite.
+# Set up the environment if needed, then run the whole test suite (lint included:
+# test/test_package_layers.py runs ruff).
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$ROOT"
-ruff check fe_fusion_vpr_ros msg_adapters test bench setup.py
 exec python -m pytest -q "$@"

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -55,14 +56,18 @@ class VprNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``."""
-    with rclpy.init(args=args):
+    # Jazzy's rclpy.init() is not a context manager yet (it is from Kilted on).
+    rclpy.init(args=args)
+    try:
         node = VprNode()
         try:
             rclpy.spin(node)
-        except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-            pass  # Ctrl-C / SIGTERM is the normal way to stop a node
         finally:
             node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C / SIGTERM is the normal way to stop a node
+    finally:
+        rclpy.try_shutdown()
 
 
 if __name__ == '__main__':

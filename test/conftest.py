@@ -1,0 +1,34 @@
+"""Shared fixtures: paths to the repository and to the real event recordings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+EVENT_PACKETS = REPO_ROOT.parent / 'shared' / 'data' / 'event_packets'
+
+
+@pytest.fixture(scope='session')
+def repo_root() -> Path:
+    return REPO_ROOT
+
+
+@pytest.fixture(scope='session')
+def event_packets_dir() -> Path:
+    if not EVENT_PACKETS.is_dir():
+        pytest.skip(f'real event recordings not found at {EVENT_PACKETS}')
+    return EVENT_PACKETS
+
+
+@pytest.fixture
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+    """Isolate a DDS test: its own domain id, discovery on this machine only."""
+    import os
+    import random
+
+    domain = random.Random(os.getpid()).randint(1, 100)
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    return domain
