@@ -1,0 +1,224 @@
+"""Model configuration: one frozen dataclass, read from a YAML file, a variant name or a dict.
+
+The network, its ablation variants and the checkpoint all take their shape from a
+:class:`ModelConfig`, so a variant is a YAML file in ``models/`` and nothing else. Reading
+is strict: an unknown key (a typo) is an error listing the valid keys, never a silently
+ignored value, and every field is type- and range-checked once, here.
+
+The ``input`` and ``normalization`` sections are the network's input contract, recorded in
+every checkpoint so that preprocessing (``fe_fusion_vpr_ros.preprocess``) applies exactly
+what the weights were trained with: the intensity frame is grayscale in [0, 1], normalized
+as ``(gray - frame_mean) / frame_std``; the event frame holds ON/OFF counts per pixel,
+normalized as ``min(count, event_count_clip) / event_count_clip`` (clipping keeps a burst of
+events from dominating; the result is in [0, 1] like the frame before standardization).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from fe_fusion_vpr_ros.network.drw import AGGREGATIONS
+from fe_fusion_vpr_ros.network.errors import ModelConfigError
+from fe_fusion_vpr_ros.resources import models_dir
+
+__all__ = [
+    'DEFAULT_MODEL',
+    'MODALITY_CHANNELS',
+    'SCALES',
+    'InputSize',
+    'ModelConfig',
+    'Normalization',
+    'model_variants',
+    'load_model_config',
+]
+
+#: Name (file stem in ``models/``) of the default configuration: the full network.
+DEFAULT_MODEL = 'fe_fusion'
+#: Input channels per modality: grayscale frame; ON and OFF event counts.
+MODALITY_CHANNELS: dict[str, int] = {'frame': 1, 'event': 2}
+#: Output scales of MSF-Net, named by map side at a 256x256 input (strides 32, 16, 8).
+SCALES: tuple[int, ...] = (8, 16, 32)
+_INPUT_MULTIPLE = 32  # the coarsest map has stride 32
+
+
+@dataclass(frozen=True)
+class InputSize:
+    """Network input size in pixels; both sides must be positive multiples of 32."""
+
+    height: int = 256
+    width: int = 256
+
+    def __post_init__(self) -> None:
+        for name in ('height', 'width'):
+            value = getattr(self, name)
+            if not _is_int(value) or value <= 0 or value % _INPUT_MULTIPLE:
+                msg = f'input.{name}: expected a positive multiple of {_INPUT_MULTIPLE}, got {value!r}'
+                raise ModelConfigError(msg)
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """How raw inputs become network inputs (see the module docstring)."""
+
+    frame_mean: float = 0.449
+    frame_std: float = 0.226
+    event_count_clip: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ('frame_mean', 'frame_std', 'event_count_clip'):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
+                msg = f'normalization.{name}: expected a finite number, got {value!r}'
+                raise ModelConfigError(msg)
+            object.__setattr__(self, name, float(value))
+        if self.frame_std <= 0 or self.event_count_clip <= 0:
+            msg = (f'normalization: frame_std and event_count_clip must be > 0, got '
+                   f'{self.frame_std} and {self.event_count_clip}')
+            raise ModelConfigError(msg)
+
+    def apply_frame(self, gray: np.ndarray) -> np.ndarray:
+        """Standardize a grayscale frame in [0, 1] (any leading shape), as float32."""
+        return ((np.asarray(gray, dtype=np.float32) - self.frame_mean) / self.frame_std).astype(np.float32)
+
+    def apply_events(self, counts: np.ndarray) -> np.ndarray:
+        """Clip and scale ON/OFF event counts to [0, 1], as float32."""
+        clipped = np.minimum(np.asarray(counts, dtype=np.float32), self.event_count_clip)
+        return clipped / np.float32(self.event_count_clip)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that fixes the network's architecture and input contract."""
+
+    name: str = DEFAULT_MODEL
+    description: str = ''
+    modalities: tuple[str, ...] = ('frame', 'event')
+    attention: bool = True
+    scales: tuple[int, ...] = SCALES
+    aggregation: str = 'drw'
+    netvlad_clusters: int = 128
+    fusion_channels: int = 256
+    input: InputSize = field(default_factory=InputSize)
+    normalization: Normalization = field(default_factory=Normalization)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'modalities', tuple(self.modalities))
+        object.__setattr__(self, 'scales', tuple(self.scales))
+        if not isinstance(self.name, str) or not self.name:
+            msg = f'name: expected a non-empty string, got {self.name!r}'
+            raise ModelConfigError(msg)
+        _check_choices('modalities', self.modalities, tuple(MODALITY_CHANNELS))
+        _check_choices('scales', self.scales, SCALES)
+        # Canonical order, so that [32, 8] and [8, 32] are one architecture and one fingerprint.
+        object.__setattr__(self, 'modalities', tuple(m for m in MODALITY_CHANNELS if m in self.modalities))
+        object.__setattr__(self, 'scales', tuple(s for s in SCALES if s in self.scales))
+        if not isinstance(self.attention, bool):
+            msg = f'attention: expected true or false, got {self.attention!r}'
+            raise ModelConfigError(msg)
+        if self.aggregation not in AGGREGATIONS:
+            msg = f'aggregation: unknown {self.aggregation!r}; expected one of {sorted(AGGREGATIONS)}'
+            raise ModelConfigError(msg)
+        for name in ('netvlad_clusters', 'fusion_channels'):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 2:
+                msg = f'{name}: expected an integer >= 2, got {value!r}'
+                raise ModelConfigError(msg)
+        if self.fusion_channels % 2:
+            msg = f'fusion_channels: expected an even number (two lateral halves), got {self.fusion_channels}'
+            raise ModelConfigError(msg)
+
+    @property
+    def descriptor_dim(self) -> int:
+        """Length of the final descriptor (before any PCA)."""
+        per_scale = self.netvlad_clusters * self.fusion_channels
+        return per_scale * len(self.scales) if self.aggregation == 'concat' else per_scale
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (str, int, float, bool, list): YAML- and ``weights_only``-safe."""
+        plain = dataclasses.asdict(self)
+        plain['modalities'] = list(self.modalities)
+        plain['scales'] = list(self.scales)
+        return plain
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = '<dict>') -> ModelConfig:
+        """Build from a mapping shaped like the YAML files; unknown keys are errors."""
+        if not isinstance(data, Mapping):
+            msg = f'{source}: expected a mapping of model settings, got {type(data).__name__}'
+            raise ModelConfigError(msg)
+        values = dict(_known(data, cls, source, ''))
+        nested = {'input': InputSize, 'normalization': Normalization}
+        try:
+            for key, section_cls in nested.items():
+                if key in values:
+                    values[key] = section_cls(**_known(values[key], section_cls, source, f'{key}.'))
+            return cls(**values)
+        except ModelConfigError as err:
+            msg = f'{source}: {err}'
+            raise ModelConfigError(msg) from err
+
+
+def model_variants() -> dict[str, Path]:
+    """The variant registry: name (file stem) -> YAML file, for every config in ``models/``."""
+    return {path.stem: path for path in sorted(models_dir().glob('*.yaml'))}
+
+
+def load_model_config(source: ModelConfig | Mapping[str, Any] | str | os.PathLike[str] | None = None,
+                      ) -> ModelConfig:
+    """A config from a :class:`ModelConfig`, a dict, a YAML path or a name in ``models/``.
+
+    ``None`` gives the default, ``models/fe_fusion.yaml``. A string without a directory
+    part or suffix is a variant name such as ``'frame_only'``.
+    """
+    if source is None:
+        source = DEFAULT_MODEL
+    if isinstance(source, ModelConfig):
+        return source
+    if isinstance(source, Mapping):
+        return ModelConfig.from_dict(source)
+    path = Path(source)
+    if not path.suffix and path.name == str(source):
+        variants = model_variants()
+        if str(source) not in variants:
+            msg = f'unknown model {str(source)!r} in {models_dir()}; expected one of {sorted(variants)}'
+            raise ModelConfigError(msg)
+        path = variants[str(source)]
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except OSError as err:
+        msg = f'cannot read model config {path}: {err}'
+        raise ModelConfigError(msg) from err
+    except yaml.YAMLError as err:
+        msg = f'model config {path} is not valid YAML: {err}'
+        raise ModelConfigError(msg) from err
+    return ModelConfig.from_dict(data, source=str(path))
+
+
+def _known(data: Any, cls: type, source: str, prefix: str) -> dict[str, Any]:
+    valid = [f.name for f in dataclasses.fields(cls)]
+    if not isinstance(data, Mapping):
+        msg = f'{source}: {prefix.rstrip(".") or "top level"}: expected a mapping, got {data!r}'
+        raise ModelConfigError(msg)
+    unknown = sorted(str(key) for key in data if key not in valid)
+    if unknown:
+        msg = f'{source}: unknown key(s) {[prefix + key for key in unknown]}; valid keys: {valid}'
+        raise ModelConfigError(msg)
+    return dict(data)
+
+
+def _check_choices(name: str, values: tuple[Any, ...], valid: tuple[Any, ...]) -> None:
+    if not values or len(set(values)) != len(values) or any(v not in valid for v in values):
+        msg = f'{name}: expected a non-empty list of distinct values from {list(valid)}, got {list(values)}'
+        raise ModelConfigError(msg)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)

@@ -1,0 +1,17 @@
+# FE-Fusion-VPR model configuration (see models/README.md). Every key is listed; an
+# unknown key is an error. Build: fe_fusion_vpr_ros.network.build_model('concat_aggregation').
+name: concat_aggregation
+description: 'Ablation - concatenation in length of the three sub-descriptors instead of DRW-Net'
+modalities: [frame, event]  # frame (1 ch grayscale), event (2 ch ON/OFF counts)
+attention: true           # CBAM in TSFE-Net and on S1, S2
+scales: [8, 16, 32]       # MSF maps by side at 256x256: 8 (M1), 16 (M2), 32 (M3)
+aggregation: concat       # drw (DRW-Net) or concat (concatenation in length)
+netvlad_clusters: 128     # K per scale
+fusion_channels: 256      # channels of M1, M2, M3
+input:                    # network input size, multiples of 32
+  height: 256
+  width: 256
+normalization:            # applied by preprocessing, stored in checkpoints
+  frame_mean: 0.449       # gray in [0, 1] -> (gray - mean) / std
+  frame_std: 0.226
+  event_count_clip: 10.0  # counts -> min(count, clip) / clip
