@@ -7,6 +7,21 @@ live node and the offline bag tools.
 from __future__ import annotations
 
 from msg_adapters.errors import MessageAdapterError
+from msg_adapters.events import (
+    EVENT_DTYPE,
+    TRIGGER_DTYPE,
+    decode_dvs_event_array_cdr,
+    decode_dvs_event_array_ros1,
+    decode_event_packet,
+    decode_event_pointcloud_cdr,
+    encode_dvs_event_array_cdr,
+    encode_dvs_event_array_ros1,
+    encode_event_packet_cdr,
+    encode_event_pointcloud_cdr,
+    encode_evt3,
+    event_pointcloud_fields,
+    make_events,
+)
 from msg_adapters.image import (
     SUPPORTED_COMPRESSED_FORMATS,
     SUPPORTED_ENCODINGS,
@@ -19,13 +34,26 @@ from msg_adapters.image import (
 )
 
 __all__ = [
+    'EVENT_DTYPE',
     'SUPPORTED_COMPRESSED_FORMATS',
     'SUPPORTED_ENCODINGS',
+    'TRIGGER_DTYPE',
     'MessageAdapterError',
     'compressed_image_to_array',
+    'decode_dvs_event_array_cdr',
+    'decode_dvs_event_array_ros1',
+    'decode_event_packet',
+    'decode_event_pointcloud_cdr',
+    'encode_dvs_event_array_cdr',
+    'encode_dvs_event_array_ros1',
+    'encode_event_packet_cdr',
+    'encode_event_pointcloud_cdr',
+    'encode_evt3',
+    'event_pointcloud_fields',
     'fill_image',
     'image_fields',
     'image_to_array',
+    'make_events',
     'message_to_gray',
     'to_gray_float',
 ]
