@@ -1,0 +1,206 @@
+"""Index types of the place database: a registry from a name to a FAISS recipe.
+
+Every type searches L2-normalized descriptors by inner product (cosine similarity) and
+supports exclusion through FAISS ``IDSelector`` objects, so excluded places are skipped
+inside the search rather than filtered from a truncated result.
+
+- ``exact`` (default): ``IndexFlatIP``, brute force. Exact, no training, 4 bytes per
+  dimension per place; right for a lab loop or a campus (say < 100k places at 4096-d).
+- ``hnsw``: ``IndexHNSWFlat`` graph. Sub-millisecond queries at high recall, no training,
+  keeps full vectors plus ``2*m`` links per place; right for large maps that fit in RAM.
+- ``ivfpq``: inverted lists of product-quantized codes. ``pq_m`` bytes per place (with
+  ``nbits=8``), so multi-million maps fit in little memory, at lower recall; needs
+  training descriptors.
+
+``pca_dim`` (approximate types) prepends a FAISS PCA trained on the training
+descriptors, then re-normalizes, so similarities stay cosines in the reduced space. A
+model that ships its own PCA (issue 5) outputs reduced descriptors instead, and the
+database simply has that smaller ``dimension``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import faiss
+
+from fe_fusion_vpr_ros.database.errors import DatabaseError, IncompatibleDatabaseError
+
+__all__ = ['INDEX_TYPES', 'IndexSpec', 'IndexType', 'build_index', 'index_type', 'merge_index',
+           'search_parameters']
+
+_RECONSTRUCT_ROWS = 65536
+
+
+@dataclass(frozen=True)
+class IndexType:
+    """How to build, search and merge one kind of FAISS index."""
+
+    description: str
+    #: every accepted parameter and its default (all integers; 0 disables ``pca_dim``)
+    defaults: Mapping[str, int]
+    #: parameters that only affect searching, so they may change on a loaded database
+    search_time: frozenset[str]
+    #: FAISS ``index_factory`` string for the (possibly PCA-reduced) dimension
+    factory: Callable[[Mapping[str, int]], str]
+    #: FAISS search parameters of the innermost index, given an optional selector
+    parameters: Callable[[Mapping[str, int], Any], faiss.SearchParameters | None]
+    #: training descriptors needed (0 = none)
+    min_training: Callable[[Mapping[str, int]], int]
+
+
+def _exact_parameters(_: Mapping[str, int], selector: Any) -> faiss.SearchParameters | None:
+    return None if selector is None else faiss.SearchParameters(sel=selector)
+
+
+def _hnsw_parameters(params: Mapping[str, int], selector: Any) -> faiss.SearchParameters:
+    if selector is None:
+        return faiss.SearchParametersHNSW(efSearch=params['ef_search'])
+    return faiss.SearchParametersHNSW(efSearch=params['ef_search'], sel=selector)
+
+
+def _ivf_parameters(params: Mapping[str, int], selector: Any) -> faiss.SearchParameters:
+    if selector is None:
+        return faiss.SearchParametersIVF(nprobe=params['nprobe'])
+    return faiss.SearchParametersIVF(nprobe=params['nprobe'], sel=selector)
+
+
+INDEX_TYPES: dict[str, IndexType] = {
+    'exact': IndexType(
+        description='brute-force inner product (IndexFlatIP); exact',
+        defaults={}, search_time=frozenset(),
+        factory=lambda params: 'Flat',
+        parameters=_exact_parameters,
+        min_training=lambda params: 0),
+    'hnsw': IndexType(
+        description='HNSW graph over full vectors (IndexHNSWFlat); fast, high recall',
+        defaults={'m': 32, 'ef_construction': 128, 'ef_search': 128, 'pca_dim': 0},
+        search_time=frozenset({'ef_search'}),
+        factory=lambda params: f'HNSW{params["m"]},Flat',
+        parameters=_hnsw_parameters,
+        min_training=lambda params: 0),
+    'ivfpq': IndexType(
+        description='inverted lists of product-quantized codes (IndexIVFPQ); compact',
+        defaults={'nlist': 1024, 'pq_m': 64, 'nbits': 8, 'nprobe': 32, 'pca_dim': 0},
+        search_time=frozenset({'nprobe'}),
+        factory=lambda params: f'IVF{params["nlist"]},PQ{params["pq_m"]}x{params["nbits"]}',
+        parameters=_ivf_parameters,
+        min_training=lambda params: max(params['nlist'], 1 << params['nbits'])),
+}
+
+
+def index_type(kind: str) -> IndexType:
+    """Look up an index type; an unknown name raises DatabaseError listing the valid ones."""
+    try:
+        return INDEX_TYPES[kind]
+    except KeyError:
+        msg = f'unknown index type {kind!r}; valid index types: {", ".join(sorted(INDEX_TYPES))}'
+        raise DatabaseError(msg) from None
+
+
+@dataclass(frozen=True)
+class IndexSpec:
+    """An index type and its complete parameters (defaults filled in), as in the manifest."""
+
+    kind: str = 'exact'
+    params: Mapping[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        recipe = index_type(self.kind)
+        unknown = sorted(set(self.params) - set(recipe.defaults))
+        if unknown:
+            valid = ', '.join(sorted(recipe.defaults)) or 'none'
+            msg = f'index type {self.kind!r}: unknown parameter(s) {unknown}; valid parameters: {valid}'
+            raise DatabaseError(msg)
+        merged = {**recipe.defaults, **self.params}
+        for name, value in merged.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                msg = f'index type {self.kind!r}: parameter {name} must be an integer >= 0, got {value!r}'
+                raise DatabaseError(msg)
+        object.__setattr__(self, 'params', merged)
+
+    @property
+    def factory_string(self) -> str:
+        """The FAISS ``index_factory`` description of this index."""
+        pca_dim = self.params.get('pca_dim', 0)
+        prefix = f'PCA{pca_dim},L2norm,' if pca_dim else ''
+        return prefix + index_type(self.kind).factory(self.params)
+
+    @property
+    def min_training(self) -> int:
+        """How many training descriptors creating this index needs (0: none)."""
+        needed = index_type(self.kind).min_training(self.params)
+        return max(needed, self.params.get('pca_dim', 0))
+
+    def with_search_params(self, **changes: int) -> IndexSpec:
+        """A copy with search-time parameters changed (e.g. ``ef_search``, ``nprobe``)."""
+        allowed = index_type(self.kind).search_time
+        refused = sorted(set(changes) - allowed)
+        if refused:
+            msg = (f'index type {self.kind!r}: {refused} cannot change after building; '
+                   f'search-time parameters: {", ".join(sorted(allowed)) or "none"}')
+            raise DatabaseError(msg)
+        return IndexSpec(kind=self.kind, params={**self.params, **changes})
+
+
+def build_index(spec: IndexSpec, dimension: int) -> faiss.Index:
+    """Create the empty (untrained where training is needed) FAISS index of ``spec``."""
+    inner_dimension = spec.params.get('pca_dim', 0) or dimension
+    if inner_dimension > dimension:
+        msg = f'index type {spec.kind!r}: pca_dim {inner_dimension} exceeds the dimension {dimension}'
+        raise DatabaseError(msg)
+    pq_m = spec.params.get('pq_m')
+    if pq_m is not None and (pq_m == 0 or inner_dimension % pq_m):
+        msg = (f'index type {spec.kind!r}: pq_m {pq_m} must divide the indexed dimension '
+               f'{inner_dimension}')
+        raise DatabaseError(msg)
+    try:
+        index = faiss.index_factory(dimension, spec.factory_string, faiss.METRIC_INNER_PRODUCT)
+    except RuntimeError as err:
+        msg = f'index type {spec.kind!r}: FAISS cannot build {spec.factory_string!r}: {err}'
+        raise DatabaseError(msg) from err
+    inner = _innermost(index)
+    if isinstance(inner, faiss.IndexHNSW):
+        inner.hnsw.efConstruction = spec.params['ef_construction']
+        inner.hnsw.efSearch = spec.params['ef_search']
+    return index
+
+
+def _innermost(index: faiss.Index) -> faiss.Index:
+    index = faiss.downcast_index(index)
+    return faiss.downcast_index(index.index) if isinstance(index, faiss.IndexPreTransform) else index
+
+
+def search_parameters(spec: IndexSpec, index: faiss.Index, selector: Any) -> faiss.SearchParameters | None:
+    """Search parameters for ``index`` (wrapped for a PCA pre-transform) with ``selector``."""
+    inner = index_type(spec.kind).parameters(spec.params, selector)
+    if inner is not None and spec.params.get('pca_dim', 0):
+        return faiss.SearchParametersPreTransform(index_params=inner)
+    return inner
+
+
+def merge_index(target: faiss.Index, source: faiss.Index) -> None:
+    """Append all vectors of ``source`` to ``target`` (same recipe and training), in order.
+
+    Inverted-file indexes move their codes with ``merge_from`` (a clone of ``source`` is
+    consumed, so ``source`` is left intact); flat and HNSW storage is reconstructed exactly
+    and added, which for HNSW links the new places into the graph. A PCA pre-transform
+    is bypassed: the stored vectors are already reduced.
+    """
+    outer = faiss.downcast_index(target)
+    inner_target, inner_source = _innermost(target), _innermost(source)
+    if isinstance(inner_target, faiss.IndexIVF):
+        inner_target.merge_from(faiss.clone_index(inner_source), inner_target.ntotal)
+    else:
+        storage = (inner_source.storage if isinstance(inner_source, faiss.IndexHNSW)
+                   else inner_source)
+        for start in range(0, storage.ntotal, _RECONSTRUCT_ROWS):
+            count = min(_RECONSTRUCT_ROWS, storage.ntotal - start)
+            inner_target.add(storage.reconstruct_n(start, count))
+    if isinstance(outer, faiss.IndexPreTransform):
+        outer.ntotal = inner_target.ntotal
+    if target.ntotal != inner_target.ntotal:
+        msg = f'merge left {target.ntotal} outer and {inner_target.ntotal} inner vectors'
+        raise IncompatibleDatabaseError(msg)

@@ -1,0 +1,314 @@
+"""The place database: L2-normalized descriptors in FAISS, one SQLite row per place.
+
+The map the node queries and the offline tools build. Place ids are FAISS row numbers,
+0..n-1 in insertion order, and index the SQLite table. Similarity is the inner product of
+L2-normalized descriptors (cosine). Every array is checked (type, shape, dimension,
+finite, non-zero) before FAISS sees it, so a descriptor from another model is refused
+with a message instead of tripping an assertion deep inside FAISS.
+
+Threads: one writer (``add``, ``append``, ``set_search_params``) and any number of
+concurrent readers (``search``, ``places``, ``save``) share a writer-preferring
+readers-writer lock (:mod:`.locking`); FAISS searches run in parallel with the GIL
+released, an add waits for running searches and blocks new ones while it runs. ``save``
+is a reader, so queries go on while a map is written.
+
+Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.versioned_directory`)::
+
+    MAP/CURRENT                      name of the complete version, replaced atomically
+    MAP/v000003-1a2b3c4d/manifest.json   format, dimension, fingerprint, index, digests
+    MAP/v000003-1a2b3c4d/index.faiss     faiss.write_index of the populated index
+    MAP/v000003-1a2b3c4d/trained.faiss   the trained, empty index (for append/create_like)
+    MAP/v000003-1a2b3c4d/places.sqlite   the place table
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import faiss
+import numpy as np
+
+from fe_fusion_vpr_ros import __version__
+from fe_fusion_vpr_ros.atomic import AtomicWriteError, versioned_directory
+from fe_fusion_vpr_ros.database.errors import (
+    CorruptDatabaseError,
+    DatabaseError,
+    IncompatibleDatabaseError,
+)
+from fe_fusion_vpr_ros.database.exclusion import TemporalExclusion, eligible_selector
+from fe_fusion_vpr_ros.database.index_types import (
+    IndexSpec,
+    build_index,
+    merge_index,
+    search_parameters,
+)
+from fe_fusion_vpr_ros.database.locking import ReadWriteLock
+from fe_fusion_vpr_ros.database.manifest import Manifest, validate_fingerprint
+from fe_fusion_vpr_ros.database.metadata import Place, PlaceTable
+from fe_fusion_vpr_ros.database.stamps import StampLog
+from fe_fusion_vpr_ros.database.storage import read_version, resolve_version, write_version
+from fe_fusion_vpr_ros.database.validation import as_descriptors
+
+__all__ = ['PlaceDatabase', 'SearchResult']
+
+_LOAD_ATTEMPTS = 3
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Matches of one query, best first; fewer than k when fewer places qualify."""
+
+    ids: np.ndarray  # int64 place ids
+    similarities: np.ndarray  # float32 cosine similarities
+    stamps_ns: np.ndarray  # int64 stamps of the matched places
+
+
+class PlaceDatabase:
+    """A map of places; build with :meth:`create` or :meth:`load`, never directly."""
+
+    def __init__(self, *, dimension: int, model_fingerprint: str, spec: IndexSpec,
+                 index: faiss.Index, trained: bytes, table: PlaceTable, stamps: StampLog) -> None:
+        self._dimension = dimension
+        self._fingerprint = model_fingerprint
+        self._spec = spec
+        self._index = index
+        self._trained = trained
+        self._table = table
+        self._stamps = stamps
+        self._lock = ReadWriteLock()
+        self._save_mutex = threading.Lock()
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def create(cls, dimension: int, model_fingerprint: str, index: IndexSpec | str = 'exact', *,
+               training_descriptors: np.ndarray | None = None) -> PlaceDatabase:
+        """An empty database for ``dimension``-d descriptors of the model ``model_fingerprint``.
+
+        ``index`` is an index type name or an :class:`IndexSpec` with parameters. Types
+        that need training (``ivfpq``, any ``pca_dim``) train on ``training_descriptors``
+        (ignored by the others); the trained empty index is kept, so
+        :meth:`create_like` makes compatible maps for :meth:`append`.
+        """
+        if isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1:
+            msg = f'dimension: expected a positive integer, got {dimension!r}'
+            raise DatabaseError(msg)
+        validate_fingerprint(model_fingerprint)
+        spec = index if isinstance(index, IndexSpec) else IndexSpec(kind=index)
+        faiss_index = build_index(spec, dimension)
+        if spec.min_training:
+            if training_descriptors is None:
+                msg = (f'index type {spec.kind!r} ({spec.factory_string}) needs training: pass '
+                       f'training_descriptors, at least {spec.min_training} of dimension {dimension}')
+                raise DatabaseError(msg)
+            training = as_descriptors(training_descriptors, dimension, 'training_descriptors')
+            if len(training) < spec.min_training:
+                msg = (f'training_descriptors: index type {spec.kind!r} ({spec.factory_string}) '
+                       f'needs at least {spec.min_training}, got {len(training)}')
+                raise DatabaseError(msg)
+            faiss_index.train(training)
+        trained = faiss.serialize_index(faiss_index).tobytes()
+        return cls(dimension=dimension, model_fingerprint=model_fingerprint, spec=spec,
+                   index=faiss_index, trained=trained, table=PlaceTable(), stamps=StampLog())
+
+    def create_like(self) -> PlaceDatabase:
+        """An empty database with this one's model, index type and training."""
+        index = faiss.deserialize_index(np.frombuffer(self._trained, dtype=np.uint8))
+        return PlaceDatabase(dimension=self._dimension, model_fingerprint=self._fingerprint,
+                             spec=self._spec, index=index, trained=self._trained,
+                             table=PlaceTable(), stamps=StampLog())
+
+    # ---------------------------------------------------------------- properties
+    def __len__(self) -> int:
+        return self._index.ntotal
+
+    @property
+    def dimension(self) -> int:
+        """Descriptor dimension (before any PCA of the index)."""
+        return self._dimension
+
+    @property
+    def model_fingerprint(self) -> str:
+        """Fingerprint of the model whose descriptors this map holds."""
+        return self._fingerprint
+
+    @property
+    def index_spec(self) -> IndexSpec:
+        """Index type and parameters."""
+        return self._spec
+
+    @property
+    def stamps_ns(self) -> np.ndarray:
+        """Stamps of all places in id order (a copy)."""
+        with self._lock.read():
+            return self._stamps.view().copy()
+
+    def manifest(self) -> Manifest:
+        """The manifest this database would be saved with (without file digests)."""
+        return Manifest(dimension=self._dimension, model_fingerprint=self._fingerprint,
+                        index=self._spec, place_count=len(self),
+                        training_sha256=hashlib.sha256(self._trained).hexdigest(),
+                        created_by=f'fe_fusion_vpr_ros {__version__}')
+
+    # ---------------------------------------------------------------- writing
+    def add(self, descriptors: np.ndarray, places: Sequence[Place]) -> np.ndarray:
+        """Add descriptors (n, d) or (d,) with one :class:`Place` each; returns their ids."""
+        vectors = as_descriptors(descriptors, self._dimension, 'descriptors')
+        places = list(places)
+        if len(places) != len(vectors):
+            msg = f'add: got {len(vectors)} descriptors but {len(places)} places'
+            raise DatabaseError(msg)
+        if not all(isinstance(place, Place) for place in places):
+            msg = 'add: places must be fe_fusion_vpr_ros.database.Place objects'
+            raise DatabaseError(msg)
+        stamps = np.fromiter((place.stamp_ns for place in places), dtype=np.int64, count=len(places))
+        with self._lock.write():
+            first = self._index.ntotal
+            self._table.insert(first, places)
+            try:
+                self._index.add(vectors)
+            except BaseException:
+                self._table.delete_from(first)
+                raise
+            self._stamps.extend(stamps)
+        return np.arange(first, first + len(vectors), dtype=np.int64)
+
+    def append(self, other: PlaceDatabase) -> np.ndarray:
+        """Append every place of ``other`` (same model and training); returns their new ids."""
+        if other is self:
+            msg = 'append: cannot append a database to itself'
+            raise DatabaseError(msg)
+        self._check_compatible(other)
+        with other._lock.read(), self._lock.write():
+            first = self._index.ntotal
+            self._table.copy_rows_from(other._table, first)
+            try:
+                merge_index(self._index, other._index)
+            except BaseException:
+                self._table.delete_from(first)
+                raise
+            self._stamps.extend(other._stamps.view())
+            return np.arange(first, self._index.ntotal, dtype=np.int64)
+
+    def _check_compatible(self, other: PlaceDatabase) -> None:
+        pairs = (('dimension', self._dimension, other._dimension),
+                 ('model fingerprint', self._fingerprint, other._fingerprint),
+                 ('index type', self._spec.factory_string, other._spec.factory_string),
+                 ('training digest', hashlib.sha256(self._trained).hexdigest(),
+                  hashlib.sha256(other._trained).hexdigest()))
+        for what, mine, theirs in pairs:
+            if mine != theirs:
+                msg = (f'append: {what} differs (this database {mine}, other {theirs}); build the '
+                       'other map with PlaceDatabase.create_like() of this one')
+                raise IncompatibleDatabaseError(msg)
+
+    def set_search_params(self, **changes: int) -> None:
+        """Change search-time parameters (``ef_search`` for hnsw, ``nprobe`` for ivfpq)."""
+        spec = self._spec.with_search_params(**changes)
+        with self._lock.write():
+            self._spec = spec
+
+    # ---------------------------------------------------------------- reading
+    def places(self, ids: Sequence[int] | np.ndarray) -> list[Place]:
+        """Metadata of the places ``ids``, in that order."""
+        return self._table.get(np.asarray(ids, dtype=np.int64).ravel().tolist())
+
+    def search(self, queries: np.ndarray, k: int = 10, *, min_similarity: float | None = None,
+               exclusion: TemporalExclusion | None = None,
+               query_stamps_ns: Sequence[int] | np.ndarray | None = None) -> list[SearchResult]:
+        """Top-``k`` places for each query (n, d) or (d,), best first.
+
+        Places excluded by ``exclusion`` are removed inside the FAISS search, before the top
+        ``k`` is taken; results below ``min_similarity`` are dropped after it. A window
+        exclusion needs ``query_stamps_ns``, one per query.
+        """
+        vectors = as_descriptors(queries, self._dimension, 'queries')
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            msg = f'search: k must be a positive integer, got {k!r}'
+            raise DatabaseError(msg)
+        stamps = None
+        if exclusion is not None and exclusion.needs_query_stamp:
+            if query_stamps_ns is None or len(query_stamps_ns) != len(vectors):
+                given = None if query_stamps_ns is None else len(query_stamps_ns)
+                msg = (f'search: a window exclusion needs query_stamps_ns, one per query: '
+                       f'{len(vectors)} queries, {given} stamps')
+                raise DatabaseError(msg)
+            stamps = np.asarray(query_stamps_ns, dtype=np.int64)
+        with self._lock.read():
+            if exclusion is None or stamps is None:
+                return self._search_rows(vectors, int(k), min_similarity, exclusion, None)
+            return [self._search_rows(vector[None], int(k), min_similarity, exclusion, int(stamp))[0]
+                    for vector, stamp in zip(vectors, stamps, strict=True)]
+
+    def _search_rows(self, vectors: np.ndarray, k: int, min_similarity: float | None,
+                     exclusion: TemporalExclusion | None, query_stamp: int | None) -> list[SearchResult]:
+        empty = SearchResult(np.empty(0, np.int64), np.empty(0, np.float32), np.empty(0, np.int64))
+        if self._index.ntotal == 0:
+            return [empty] * len(vectors)
+        selector = None
+        if exclusion is not None:
+            selector = eligible_selector(self._stamps.view(), self._stamps.is_sorted, exclusion,
+                                         query_stamp)
+            if selector is None:
+                return [empty] * len(vectors)
+        params = search_parameters(self._spec, self._index, selector)
+        similarities, ids = self._index.search(vectors, k, params=params)
+        all_stamps = self._stamps.view()
+        results = []
+        for row_ids, row_similarities in zip(ids, similarities, strict=True):
+            keep = row_ids >= 0
+            if min_similarity is not None:
+                keep &= row_similarities >= min_similarity
+            kept = row_ids[keep].astype(np.int64)
+            results.append(SearchResult(kept, row_similarities[keep], all_stamps[kept]))
+        return results
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the database atomically to the directory ``path``; returns the version folder.
+
+        Readers of ``path`` (this or another process) see the old or the new complete
+        version at every instant, also if this process is killed mid-save.
+        """
+        root = Path(path)
+        try:
+            with self._save_mutex, self._lock.read(), versioned_directory(root) as build:
+                write_version(build, self.manifest(), self._index, self._trained, self._table)
+            return resolve_version(root)
+        except (AtomicWriteError, OSError, RuntimeError) as err:
+            msg = f'{root}: cannot save the place database: {err}'
+            raise DatabaseError(msg) from err
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], *, model_fingerprint: str | None,
+             dimension: int | None) -> PlaceDatabase:
+        """Load and verify a saved database.
+
+        Checks the manifest, every file's size and SHA-256, that the index, the manifest and
+        the place table agree on the count, and that the map was built for
+        ``model_fingerprint`` with ``dimension`` (pass None to skip either check, e.g. in
+        inspection tools). Raises :class:`CorruptDatabaseError` or
+        :class:`IncompatibleDatabaseError` naming the file and both values.
+        """
+        root = Path(path)
+        if model_fingerprint is not None:
+            validate_fingerprint(model_fingerprint, what='load: model_fingerprint')
+        for attempt in range(_LOAD_ATTEMPTS):
+            version = resolve_version(root)
+            try:
+                stored = read_version(version, model_fingerprint, dimension)
+            except (CorruptDatabaseError, FileNotFoundError):
+                # A concurrent save may have retired this version while it was read.
+                if attempt + 1 < _LOAD_ATTEMPTS and resolve_version(root) != version:
+                    continue
+                raise
+            manifest = stored.manifest
+            return cls(dimension=manifest.dimension, model_fingerprint=manifest.model_fingerprint,
+                       spec=manifest.index, index=stored.index, trained=stored.trained,
+                       table=stored.table, stamps=StampLog(stored.table.stamps_ns()))
+        msg = f'{root}: changed during {_LOAD_ATTEMPTS} load attempts'
+        raise CorruptDatabaseError(msg)

@@ -1,0 +1,138 @@
+"""On-disk form of a place database: writing one version folder, finding and verifying it.
+
+Kept apart from the in-memory API so that the checks a loader makes are in one place:
+the pointer names a version, the manifest parses and is unedited, the caller's model
+and dimension match, every file has its recorded size and SHA-256 (checked before FAISS
+or SQLite parse it, so a truncated file is reported as such, not as a parser crash), and
+the index, the manifest and the place table agree on the place count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import faiss
+import numpy as np
+
+from fe_fusion_vpr_ros.atomic import AtomicWriteError, current_version
+from fe_fusion_vpr_ros.database.errors import (
+    CorruptDatabaseError,
+    DatabaseError,
+    IncompatibleDatabaseError,
+)
+from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
+from fe_fusion_vpr_ros.database.metadata import PlaceTable
+
+__all__ = ['INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'TRAINED_NAME', 'read_manifest',
+           'read_version', 'resolve_version', 'write_version']
+
+INDEX_NAME = 'index.faiss'
+TRAINED_NAME = 'trained.faiss'
+TABLE_NAME = 'places.sqlite'
+_DATA_FILES = (INDEX_NAME, TRAINED_NAME, TABLE_NAME)
+
+
+@dataclass(frozen=True)
+class StoredDatabase:
+    """The verified parts of one saved version."""
+
+    manifest: Manifest
+    index: faiss.Index
+    trained: bytes
+    table: PlaceTable
+
+
+def write_version(build: Path, manifest: Manifest, index: faiss.Index, trained: bytes,
+                  table: PlaceTable) -> None:
+    """Write all files into ``build``; the manifest, with the files' digests, comes last."""
+    faiss.write_index(index, str(build / INDEX_NAME))
+    (build / TRAINED_NAME).write_bytes(trained)
+    table.write(build / TABLE_NAME)
+    digests = tuple(file_digest(build / name) for name in _DATA_FILES)
+    (build / MANIFEST_NAME).write_text(manifest.with_files(digests).to_json(), encoding='utf-8')
+
+
+def resolve_version(root: Path) -> Path:
+    """The current version folder of the database directory ``root``."""
+    if not root.is_dir():
+        msg = f'{root}: no place database here (not a directory)'
+        raise DatabaseError(msg)
+    try:
+        version = current_version(root)
+    except AtomicWriteError as err:
+        raise CorruptDatabaseError(str(err)) from err
+    if version is None:
+        msg = f'{root}: not a place database (no CURRENT pointer; was it ever saved completely?)'
+        raise DatabaseError(msg)
+    return version
+
+
+def read_manifest(version: Path) -> Manifest:
+    """Parse and self-check ``version/manifest.json``."""
+    path = version / MANIFEST_NAME
+    try:
+        text = path.read_text(encoding='utf-8')
+    except FileNotFoundError as err:
+        msg = f'{path}: missing'
+        raise CorruptDatabaseError(msg) from err
+    except (OSError, UnicodeDecodeError) as err:
+        msg = f'{path}: unreadable ({err})'
+        raise CorruptDatabaseError(msg) from err
+    return Manifest.from_json(text, source=path)
+
+
+def _check_expected(manifest: Manifest, path: Path, model_fingerprint: str | None,
+                    dimension: int | None) -> None:
+    if model_fingerprint is not None and manifest.model_fingerprint != model_fingerprint:
+        msg = (f'{path}: built for model fingerprint {manifest.model_fingerprint}, but the caller '
+               f'expects {model_fingerprint}; rebuild the map with this model or load its checkpoint')
+        raise IncompatibleDatabaseError(msg)
+    if dimension is not None and manifest.dimension != dimension:
+        msg = (f'{path}: holds {manifest.dimension}-d descriptors, but the caller expects '
+               f'dimension {dimension}')
+        raise IncompatibleDatabaseError(msg)
+
+
+def _verify_file(manifest: Manifest, path: Path, manifest_path: Path) -> None:
+    recorded = manifest.digest_of(path.name, source=manifest_path)
+    try:
+        actual = file_digest(path)
+    except FileNotFoundError as err:
+        msg = f'{path}: missing (listed in {manifest_path})'
+        raise CorruptDatabaseError(msg) from err
+    if actual.size_bytes != recorded.size_bytes:
+        msg = (f'{path}: {actual.size_bytes} bytes, but the manifest records {recorded.size_bytes}; '
+               'the file is truncated or was replaced')
+        raise CorruptDatabaseError(msg)
+    if actual.sha256 != recorded.sha256:
+        msg = (f'{path}: SHA-256 {actual.sha256}, but the manifest records {recorded.sha256}; '
+               'the file was edited or damaged')
+        raise CorruptDatabaseError(msg)
+
+
+def read_version(version: Path, model_fingerprint: str | None, dimension: int | None) -> StoredDatabase:
+    """Verify and load one version folder."""
+    manifest_path = version / MANIFEST_NAME
+    manifest = read_manifest(version)
+    _check_expected(manifest, manifest_path, model_fingerprint, dimension)
+    for name in _DATA_FILES:
+        _verify_file(manifest, version / name, manifest_path)
+    index_path = version / INDEX_NAME
+    try:
+        index = faiss.read_index(str(index_path))
+        trained = (version / TRAINED_NAME).read_bytes()
+        faiss.deserialize_index(np.frombuffer(trained, dtype=np.uint8))
+    except RuntimeError as err:
+        msg = f'{version}: FAISS cannot read the index files ({err})'
+        raise CorruptDatabaseError(msg) from err
+    table = PlaceTable.read(version / TABLE_NAME)
+    counts = {f'{index_path} ntotal': index.ntotal, f'{manifest_path} place_count': manifest.place_count,
+              f'{version / TABLE_NAME} rows': len(table)}
+    if len(set(counts.values())) != 1:
+        msg = 'place counts disagree: ' + ', '.join(f'{what} = {n}' for what, n in counts.items())
+        raise CorruptDatabaseError(msg)
+    if index.d != manifest.dimension:
+        msg = f'{index_path}: index dimension {index.d}, but {manifest_path} records {manifest.dimension}'
+        raise CorruptDatabaseError(msg)
+    return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table)
