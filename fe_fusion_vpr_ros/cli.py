@@ -18,6 +18,7 @@ __all__ = ['COMMANDS', 'main']
 
 #: name -> (``module:function``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    'db-info': ('fe_fusion_vpr_ros.database.cli:main', 'print a place database manifest and counts'),
     'demo': ('fe_fusion_vpr_ros.demo:main', 'run the end-to-end demo on built-in data'),
 }
 
