@@ -8,6 +8,13 @@ generic per-object deserializer) and accept rclpy / rosbags message objects too.
 
 from __future__ import annotations
 
+from msg_adapters.events.decoder import (
+    PACKET_CODECS,
+    SUPPORTED_MESSAGE_TYPES,
+    DecoderStats,
+    EventStreamDecoder,
+    MessageHeader,
+)
 from msg_adapters.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, make_events
 from msg_adapters.events.dvs import (
     EventArrayContent,
@@ -17,19 +24,32 @@ from msg_adapters.events.dvs import (
     encode_dvs_event_array_ros1,
 )
 from msg_adapters.events.evt3 import Evt3Decoder, encode_evt3
+from msg_adapters.events.libcaer import LibcaerCmpDecoder, LibcaerDecoder, encode_libcaer
+from msg_adapters.events.mono import MonoDecoder, TriggerDecoder, encode_mono
 from msg_adapters.events.packet import EventPacketContent, decode_event_packet, encode_event_packet_cdr
 from msg_adapters.events.pointcloud import (
     decode_event_pointcloud_cdr,
     encode_event_pointcloud_cdr,
     event_pointcloud_fields,
 )
+from msg_adapters.events.time_policy import SensorToRosTime
 
 __all__ = [
     'EVENT_DTYPE',
+    'PACKET_CODECS',
+    'SUPPORTED_MESSAGE_TYPES',
     'TRIGGER_DTYPE',
+    'DecoderStats',
     'EventArrayContent',
     'EventPacketContent',
+    'EventStreamDecoder',
     'Evt3Decoder',
+    'LibcaerCmpDecoder',
+    'LibcaerDecoder',
+    'MessageHeader',
+    'MonoDecoder',
+    'SensorToRosTime',
+    'TriggerDecoder',
     'decode_dvs_event_array_cdr',
     'decode_dvs_event_array_ros1',
     'decode_event_packet',
@@ -40,6 +60,8 @@ __all__ = [
     'encode_event_packet_cdr',
     'encode_event_pointcloud_cdr',
     'encode_evt3',
+    'encode_libcaer',
+    'encode_mono',
     'event_pointcloud_fields',
     'make_events',
 ]

@@ -4,8 +4,8 @@ EVT 3.0 is a stream of 16-bit little-endian words whose top 4 bits name the word
 most words only update decoder state (time high / low, row, vector base column), and
 event words emit events at the current state. Instead of a per-word loop, the decoder
 classifies all words of a packet at once and forward-fills each state variable with a
-cumulative maximum over word positions (position 0 stands for the state carried over
-from the previous packet); vector words expand through ``np.unpackbits``.
+cumulative maximum over word positions (position 0 stands for the state that the
+previous packet left); vector words expand through ``np.unpackbits``.
 
 Time is microseconds: 12 high bits (TIME_HIGH) and 12 low bits (TIME_LOW) form a 24-bit
 counter that wraps every 2^24 us (16.8 s). A TIME_HIGH smaller than the previous one by
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
+from msg_adapters.events._words import as_words, expand_valid_bits, fill_positions
 from msg_adapters.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, as_events
 
 __all__ = ['EVT3_MAX_COORDINATE', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encode_evt3']
@@ -53,14 +54,6 @@ class _Evt3State:
     polarity: int = 0
 
 
-def _fill_positions(mask: np.ndarray) -> np.ndarray:
-    """For each word, 1 + the index among ``mask`` words of the last one at or before it
-    (0 where none precedes: the carried-over state)."""
-    positions = np.zeros(mask.size, dtype=np.intp)
-    positions[mask] = np.arange(1, np.count_nonzero(mask) + 1)
-    return np.maximum.accumulate(positions)
-
-
 class Evt3Decoder:
     """Stateful EVT 3.0 decoder for one stream: feed its packets in order.
 
@@ -79,11 +72,7 @@ class Evt3Decoder:
     def decode(self, payload: np.ndarray, *, time_base: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Decode one packet's bytes; ``time_base`` is unused by EVT 3.0."""
         del time_base  # the stream carries its own time
-        if payload.size % 2:
-            msg = f'evt3 EventPacket.events has {payload.size} bytes; EVT 3.0 needs whole 16-bit words'
-            raise MessageAdapterError(msg)
-        words = np.frombuffer(payload.tobytes(), dtype='<u2') if not payload.flags.c_contiguous \
-            else payload.view('<u2')
+        words = as_words(payload, encoding='evt3')
         codes = words >> 12
         data = words & 0x0FFF
         state = self._state
@@ -96,12 +85,12 @@ class Evt3Decoder:
         low_values = data[is_low].astype(np.int64)
         high_at = np.concatenate(([state.high], high_values))
         low_at = np.concatenate(([state.low], low_values))
-        high_pos = _fill_positions(is_high)
-        low_pos = _fill_positions(is_low)
+        high_pos = fill_positions(is_high)
+        low_pos = fill_positions(is_low)
 
         is_y = (codes == _ADDR_Y) & active
         y_at = np.concatenate(([state.y], data[is_y] & 0x7FF))
-        y_pos = _fill_positions(is_y)
+        y_pos = fill_positions(is_y)
 
         # Vector base column: VECT_BASE_X sets it, each VECT_12 / VECT_8 advances it.
         is_base = (codes == _VECT_BASE_X) & active
@@ -111,7 +100,7 @@ class Evt3Decoder:
         advanced_before = np.cumsum(advance) - advance
         base_at = np.concatenate(([state.base_x], (data[is_base] & 0x7FF) - advanced_before[is_base]))
         base_polarity_at = np.concatenate(([state.polarity], (data[is_base] >> 11) & 1))
-        base_pos = _fill_positions(is_base)
+        base_pos = fill_positions(is_base)
 
         is_single = (codes == _ADDR_X) & active
         emitting = np.flatnonzero(is_single | is_v12 | is_v8)
@@ -170,21 +159,10 @@ class Evt3Decoder:
         single = is_single[emitting]
         word_data = data[emitting]
         valid_bits = np.where(single, 1, np.where(codes[emitting] == _VECT_12, word_data, word_data & 0xFF))
-        valid_bits = valid_bits.astype(np.uint16)
-        counts = np.bitwise_count(valid_bits)
-        first = np.cumsum(counts) - counts
-        owner = np.repeat(np.arange(emitting.size), counts)
-        column = np.zeros(owner.size, dtype=np.int64)
-        vectors = np.flatnonzero(~single)
-        if vectors.size:
-            bits = np.unpackbits(valid_bits[vectors].view(np.uint8).reshape(-1, 2), axis=1, bitorder='little')
-            rows, cols = np.nonzero(bits)
-            vector_counts = counts[vectors]
-            rank = np.arange(rows.size) - np.repeat(np.cumsum(vector_counts) - vector_counts, vector_counts)
-            column[first[vectors][rows] + rank] = cols
+        owner, bit = expand_valid_bits(valid_bits)
         events = np.empty(owner.size, dtype=EVENT_DTYPE)
         events['t'] = time_us[owner] * _NS_PER_US
-        events['x'] = np.where(single, word_data & 0x7FF, base)[owner] + column
+        events['x'] = np.where(single, word_data & 0x7FF, base)[owner] + bit
         events['y'] = y[owner]
         events['p'] = np.where(single, (word_data >> 11) & 1, base_polarity)[owner]
         return events

@@ -1,0 +1,136 @@
+"""iniVation ``libcaer`` and ``libcaer_cmp`` EventPacket payloads -> numpy events.
+
+``libcaer`` (as written by the ROS libcaer driver) packs each polarity event in 8 bytes:
+a little-endian uint32 ``data`` (bit 0 valid, bit 1 polarity, bits 2-16 y, bits 17-31 x)
+and an int32 microsecond timestamp that is 31 bits wide. The driver puts the host time
+at start-up plus the high timestamp bits into ``time_base``, so sensor time in ns is
+``time_base + 1000 * ts``, plus ``2^31 * 1000`` for every wrap of ``ts`` inside the packet
+(a drop of ``ts``). The driver writes the valid bit as set; events with it cleared are
+counted in ``invalid_events`` and skipped.
+
+``libcaer_cmp`` is the driver's compressed form: 16-bit words, top 4 bits the type:
+TIME_HIGH (0) and TIME_LOW (1) give microseconds since ``time_base`` (reset in each
+packet), ADDR_X (2) sets the column, ADDR_Y (3) emits one event at (column, y) with its
+polarity bit, VECT_BASE_Y (4) sets a base row and polarity and VECT_8 (5) emits up to 8
+events in rows base .. base + 7, then advances the base by 8. The column and vector base
+carry over between packets. Other word types (the reference decoder ignores VECT_12 as
+unused) are counted in ``unknown_words`` and skipped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from msg_adapters.errors import MessageAdapterError
+from msg_adapters.events._words import as_words, expand_valid_bits, fill_positions
+from msg_adapters.events.dtype import EVENT_DTYPE, as_events, empty_triggers
+
+__all__ = ['LIBCAER_ROLLOVER_NS', 'LibcaerCmpDecoder', 'LibcaerDecoder', 'encode_libcaer']
+
+#: Time added for each wrap of the 31-bit microsecond counter.
+LIBCAER_ROLLOVER_NS = (1 << 31) * 1000
+_NS_PER_US = 1000
+_LIBCAER_RECORD = np.dtype([('data', '<u4'), ('ts', '<i4')])
+
+
+class LibcaerDecoder:
+    """Decoder for ``libcaer`` packets (stateless across packets: ``time_base`` carries time)."""
+
+    def __init__(self) -> None:
+        self.invalid_events = 0
+
+    def reset(self) -> None:
+        """Nothing to forget: each packet carries its own time base."""
+
+    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+        """Decode one packet's bytes to (events, no triggers) in sensor ns."""
+        if payload.size % _LIBCAER_RECORD.itemsize:
+            msg = f'libcaer EventPacket.events has {payload.size} bytes; expected a multiple of 8'
+            raise MessageAdapterError(msg)
+        records = np.ascontiguousarray(payload).view(_LIBCAER_RECORD)
+        data = records['data']
+        ts = records['ts'].astype(np.int64)
+        wraps = np.cumsum(np.diff(ts, prepend=ts[:1]) < 0) if ts.size else ts
+        valid = (data & 1).astype(bool)
+        self.invalid_events += int(valid.size - np.count_nonzero(valid))
+        events = np.empty(int(np.count_nonzero(valid)), dtype=EVENT_DTYPE)
+        events['t'] = (time_base + wraps * LIBCAER_ROLLOVER_NS + ts * _NS_PER_US)[valid]
+        events['x'] = (data[valid] >> 17) & 0x7FFF
+        events['y'] = (data[valid] >> 2) & 0x7FFF
+        events['p'] = (data[valid] >> 1) & 1
+        return events, empty_triggers()
+
+
+def encode_libcaer(events: np.ndarray, *, time_base: int) -> bytes:
+    """Encode events as a ``libcaer`` payload relative to ``time_base`` (ns).
+
+    Times are truncated to microseconds; offsets past 2^31 us wrap as the sensor's do.
+    """
+    events = as_events(events)
+    offsets_us = (events['t'] - time_base) // _NS_PER_US
+    if events.size and (offsets_us.min() < 0 or np.any(np.diff(offsets_us) < 0)):
+        msg = 'libcaer encoder needs non-decreasing event times at or after time_base'
+        raise MessageAdapterError(msg)
+    records = np.empty(events.size, dtype=_LIBCAER_RECORD)
+    records['data'] = (
+        (events['x'].astype(np.uint32) << 17) | (events['y'].astype(np.uint32) << 2)
+        | ((events['p'] != 0).astype(np.uint32) << 1) | 1
+    )
+    records['ts'] = offsets_us % (1 << 31)
+    return records.tobytes()
+
+
+# libcaer_cmp word types (top 4 bits).
+_TIME_HIGH, _TIME_LOW, _ADDR_X, _ADDR_Y, _VECT_BASE_Y, _VECT_8 = 0, 1, 2, 3, 4, 5
+
+
+class LibcaerCmpDecoder:
+    """Stateful decoder for ``libcaer_cmp`` packets of one stream."""
+
+    def __init__(self) -> None:
+        self.unknown_words = 0
+        self._column = 0
+        self._base_row = 0
+        self._polarity = 0
+
+    def reset(self) -> None:
+        """Forget the carried column and vector base."""
+        self._column = self._base_row = self._polarity = 0
+
+    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+        """Decode one packet's bytes to (events, no triggers) in sensor ns."""
+        words = as_words(payload, encoding='libcaer_cmp')
+        codes = words >> 12
+        data = (words & 0x0FFF).astype(np.int64)
+        self.unknown_words += int(np.count_nonzero(codes > _VECT_8))
+        is_high, is_low = codes == _TIME_HIGH, codes == _TIME_LOW
+        high_at = np.concatenate(([0], data[is_high] << 12))  # time restarts in every packet
+        low_at = np.concatenate(([0], data[is_low]))
+        is_column = codes == _ADDR_X
+        column_at = np.concatenate(([self._column], data[is_column] & 0x7FF))
+        is_base, is_vector = codes == _VECT_BASE_Y, codes == _VECT_8
+        advance = np.where(is_vector, 8, 0)
+        advanced_before = np.cumsum(advance) - advance
+        base_at = np.concatenate(([self._base_row], (data[is_base] & 0x7FF) - advanced_before[is_base]))
+        polarity_at = np.concatenate(([self._polarity], (data[is_base] >> 11) & 1))
+        high_pos, low_pos = fill_positions(is_high), fill_positions(is_low)
+        column_pos, base_pos = fill_positions(is_column), fill_positions(is_base)
+
+        is_single = codes == _ADDR_Y
+        emitting = np.flatnonzero(is_single | is_vector)
+        single = is_single[emitting]
+        word_data = data[emitting]
+        owner, bit = expand_valid_bits(np.where(single, 1, word_data & 0xFF))
+        row = np.where(single, word_data & 0x7FF, base_at[base_pos[emitting]] + advanced_before[emitting])
+        polarity = np.where(single, (word_data >> 11) & 1, polarity_at[base_pos[emitting]])
+        time_us = high_at[high_pos[emitting]] | low_at[low_pos[emitting]]
+        events = np.empty(owner.size, dtype=EVENT_DTYPE)
+        events['t'] = time_base + time_us[owner] * _NS_PER_US
+        events['x'] = column_at[column_pos[emitting]][owner]
+        events['y'] = row[owner] + bit
+        events['p'] = polarity[owner]
+        if words.size:
+            self._column = int(column_at[column_pos[-1]])
+            self._base_row = int(base_at[base_pos[-1]] + advanced_before[-1] + advance[-1])
+            self._polarity = int(polarity_at[base_pos[-1]])
+        return events, empty_triggers()
