@@ -155,12 +155,15 @@ def current_version(path: str | os.PathLike[str]) -> Path | None:
 
 
 def _remove_unreferenced(root: Path, keep: str) -> None:
-    """Delete old versions and abandoned builds; never touch anything else in ``root``."""
+    """Delete old versions, abandoned builds and pointer temporaries; nothing else in ``root``."""
     for child in root.iterdir():
-        stale = child.name != keep and (
-            _version_number(child.name) is not None or child.name.startswith(_BUILD_PREFIX))
-        if stale and child.is_dir() and not child.is_symlink():
+        if child.is_symlink() or child.name == keep:
+            continue
+        if child.is_dir() and (_version_number(child.name) is not None
+                               or child.name.startswith(_BUILD_PREFIX)):
             shutil.rmtree(child, ignore_errors=True)
+        elif child.is_file() and child.name.startswith(f'.{CURRENT_POINTER}.tmp-'):
+            child.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

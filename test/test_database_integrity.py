@@ -1,0 +1,143 @@
+"""Place database on disk: damaged, edited or mismatched files are refused, naming the file."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fe_fusion_vpr_ros.atomic import CURRENT_POINTER
+from fe_fusion_vpr_ros.database import (
+    CorruptDatabaseError,
+    DatabaseError,
+    IncompatibleDatabaseError,
+    Place,
+    PlaceDatabase,
+)
+from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
+from fe_fusion_vpr_ros.database.storage import INDEX_NAME, TABLE_NAME, read_manifest
+
+FINGERPRINT = 'a1b2c3d4e5f60718'
+DIMENSION = 32
+
+
+@pytest.fixture
+def saved(tmp_path: Path) -> Path:
+    rng = np.random.default_rng(5)
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT, 'hnsw')
+    database.add(rng.standard_normal((300, DIMENSION)).astype(np.float32),
+                 [Place(stamp_ns=i * 1000, sequence='morning') for i in range(300)])
+    database.save(tmp_path / 'map')
+    return tmp_path / 'map'
+
+
+def _version(root: Path) -> Path:
+    return root / (root / CURRENT_POINTER).read_text().strip()
+
+
+def _load(root: Path, fingerprint: str | None = FINGERPRINT, dimension: int | None = DIMENSION):
+    return PlaceDatabase.load(root, model_fingerprint=fingerprint, dimension=dimension)
+
+
+def test_wrong_fingerprint_is_refused_naming_both(saved: Path) -> None:
+    with pytest.raises(IncompatibleDatabaseError) as caught:
+        _load(saved, fingerprint='ffffffffffffffff')
+    message = str(caught.value)
+    assert MANIFEST_NAME in message and FINGERPRINT in message and 'ffffffffffffffff' in message
+
+
+def test_wrong_dimension_is_refused_naming_both(saved: Path) -> None:
+    with pytest.raises(IncompatibleDatabaseError, match=r'holds 32-d descriptors.*expects dimension 4096'):
+        _load(saved, dimension=4096)
+    assert len(_load(saved, fingerprint=None, dimension=None)) == 300
+
+
+@pytest.mark.parametrize('name', [INDEX_NAME, TABLE_NAME])
+def test_truncated_file_is_detected(saved: Path, name: str) -> None:
+    path = _version(saved) / name
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CorruptDatabaseError, match=rf'{name}: \d+ bytes, but the manifest records \d+'):
+        _load(saved)
+
+
+@pytest.mark.parametrize('name', [INDEX_NAME, TABLE_NAME])
+def test_edited_byte_is_detected(saved: Path, name: str) -> None:
+    path = _version(saved) / name
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptDatabaseError, match=rf'{name}: SHA-256 [0-9a-f]+, but the manifest records'):
+        _load(saved)
+
+
+def test_edited_manifest_is_detected(saved: Path) -> None:
+    path = _version(saved) / MANIFEST_NAME
+    content = json.loads(path.read_text())
+    content['place_count'] = 299
+    path.write_text(json.dumps(content))
+    with pytest.raises(CorruptDatabaseError, match='manifest was edited'):
+        _load(saved)
+    path.write_text('{"format": ')
+    with pytest.raises(CorruptDatabaseError, match='not valid JSON'):
+        _load(saved)
+
+
+def test_count_disagreement_is_detected(saved: Path) -> None:
+    """A consistent-looking manifest (re-digested) over a table with a row too few."""
+    import sqlite3
+
+    version = _version(saved)
+    with sqlite3.connect(version / TABLE_NAME) as connection:
+        connection.execute('DELETE FROM places WHERE id = 299')
+    connection.close()
+    manifest = read_manifest(version)
+    files = tuple(file_digest(version / d.name) for d in manifest.files)
+    (version / MANIFEST_NAME).write_text(manifest.with_files(files).to_json())
+    with pytest.raises(CorruptDatabaseError, match=r'index.faiss ntotal = 300.*places.sqlite rows = 299'):
+        _load(saved)
+
+
+def test_missing_pieces_are_reported(saved: Path, tmp_path: Path) -> None:
+    (_version(saved) / TABLE_NAME).unlink()
+    with pytest.raises(CorruptDatabaseError, match=r'places\.sqlite: missing'):
+        _load(saved)
+    (saved / CURRENT_POINTER).write_text('v000009-deadbeef\n')
+    with pytest.raises(CorruptDatabaseError, match='names version'):
+        _load(saved)
+    with pytest.raises(DatabaseError, match='not a directory'):
+        _load(tmp_path / 'nowhere')
+
+
+def test_newer_format_version_is_refused(saved: Path) -> None:
+    path = _version(saved) / MANIFEST_NAME
+    content = json.loads(path.read_text())
+    content['format_version'] = 99
+    path.write_text(json.dumps(content))
+    with pytest.raises(IncompatibleDatabaseError, match='format_version is 99'):
+        _load(saved)
+
+
+def test_save_never_writes_into_unrelated_directory(tmp_path: Path) -> None:
+    target = tmp_path / 'photos'
+    target.mkdir()
+    (target / 'holiday.jpg').write_bytes(b'\xff\xd8')
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT)
+    with pytest.raises(DatabaseError, match='refusing to save'):
+        database.save(target)
+    assert sorted(p.name for p in target.iterdir()) == ['.lock', 'holiday.jpg']
+
+
+def test_resave_keeps_one_version_and_manifest_api(saved: Path) -> None:
+    database = _load(saved)
+    database.add(np.ones((1, DIMENSION), np.float32), [Place(stamp_ns=10**9)])
+    version = database.save(saved)
+    versions = [p.name for p in saved.iterdir() if p.is_dir()]
+    assert versions == [version.name]
+    manifest = Manifest.from_json((version / MANIFEST_NAME).read_text(), source=version)
+    assert manifest.place_count == 301 and manifest.index.kind == 'hnsw'
+    shutil.rmtree(version)
+    with pytest.raises(CorruptDatabaseError):
+        _load(saved)
