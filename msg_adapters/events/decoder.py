@@ -134,12 +134,19 @@ class EventStreamDecoder:
 
     ``width``/``height`` give the sensor size where messages do not (point clouds, or
     packets with 0); messages that carry a size are checked against their own.
+    ``reorder_tolerance_ns`` keeps events up to that much older than the newest one so far
+    (packets that arrive out of order; the event-frame builder sorts them), where the
+    default 0 demands non-decreasing time.
     """
 
-    def __init__(self, *, width: int = 0, height: int = 0, restart_threshold_ns: int = 1_000_000_000) -> None:
+    def __init__(
+        self, *, width: int = 0, height: int = 0, restart_threshold_ns: int = 1_000_000_000,
+        reorder_tolerance_ns: int = 0,
+    ) -> None:
         self.width = width
         self.height = height
         self.restart_threshold_ns = restart_threshold_ns
+        self.reorder_tolerance_ns = reorder_tolerance_ns
         self.triggers: np.ndarray = empty_triggers()
         self.last_header: MessageHeader | None = None
         self._codecs: dict[str, PacketCodec] = {}
@@ -234,7 +241,7 @@ class EventStreamDecoder:
         newest_before = np.maximum.accumulate(times)
         if self._latest_ns is not None:
             np.maximum(newest_before, self._latest_ns, out=newest_before)
-        in_order = times >= newest_before
+        in_order = times >= newest_before - self.reorder_tolerance_ns
         self._counts['time_backwards'] += int(np.count_nonzero(keep & ~in_order))
         keep &= in_order
         self._latest_ns = int(newest_before[-1])

@@ -1,0 +1,152 @@
+"""Event frames synchronized to image stamps, with bounded latency and memory.
+
+Feed decoded events (ROS time) with :meth:`EventFrameBuilder.add_events` and image
+stamps with :meth:`EventFrameBuilder.add_image`; :meth:`EventFrameBuilder.poll` returns
+the frames that are ready, in stamp order. A frame for stamp t_i is ready as soon as an
+event newer than t_i has arrived (streams are time-ordered, so its window is complete),
+or when ``max_latency_ns`` has passed on the caller's clock since the image arrived
+(then it is built from what is there and flagged incomplete). Events that arrive after
+their window was emitted are counted as late and dropped. Time stepping back by more
+than ``clock_jump_ns`` (a bag played again) resets buffer and queue. The builder never
+imports ROS: the node passes its clock's ``now``, the bag tools the bag's log time.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass
+
+import numpy as np
+
+from fe_fusion_vpr_ros.events.accumulate import accumulate_counts
+from fe_fusion_vpr_ros.events.buffer import EventBuffer
+from fe_fusion_vpr_ros.events.config import EventFrame, FrameBuilderConfig
+
+__all__ = ['BuilderStats', 'EventFrameBuilder']
+
+_MAX_PENDING_IMAGES = 256  # images waiting for events; beyond this the oldest is built now
+
+
+@dataclass(frozen=True)
+class BuilderStats:
+    """Counters since the builder was made."""
+
+    frames: int = 0
+    empty_frames: int = 0
+    incomplete_frames: int = 0
+    late_events: int = 0
+    late_images: int = 0
+    dropped_events: int = 0
+    resets: int = 0
+
+
+class EventFrameBuilder:
+    """Cut (t_{i-1}, t_i] or fixed-window ON/OFF count frames for image stamps t_i."""
+
+    def __init__(self, config: FrameBuilderConfig) -> None:
+        self.config = config
+        self._buffer = EventBuffer(config.max_buffered_events)
+        self._pending: list[tuple[int, int]] = []  # (stamp, deadline on the caller's clock), by stamp
+        self._last_stamp_ns: int | None = None  # stamp of the last emitted frame
+        self._counts = dict.fromkeys(BuilderStats.__dataclass_fields__, 0)
+
+    @property
+    def stats(self) -> BuilderStats:
+        """A snapshot of the counters."""
+        return BuilderStats(**{**self._counts, 'dropped_events': self._buffer.dropped})
+
+    def reset(self) -> None:
+        """Forget buffered events, waiting images and the previous stamp."""
+        self._buffer.clear()
+        self._pending.clear()
+        self._last_stamp_ns = None
+        self._counts['resets'] += 1
+
+    def add_events(self, events: np.ndarray) -> None:
+        """Buffer decoded events (EVENT_DTYPE, ROS time); any packet order."""
+        if events.size == 0:
+            return
+        newest = self._newest_known()
+        if newest is not None and int(events['t'].min()) < newest - self.config.clock_jump_ns:
+            self.reset()
+        horizon = self._discard_horizon()
+        if horizon is not None:
+            late = events['t'] <= horizon
+            if late.any():
+                self._counts['late_events'] += int(np.count_nonzero(late))
+                events = events[~late]
+        self._buffer.add(events)
+        if not self._pending and self._buffer.newest_ns is not None:
+            # No image waits: keep only what a window of a future image can reach.
+            self._buffer.discard_until(self._buffer.newest_ns - 2 * self.config.max_window_ns)
+
+    def add_image(self, stamp_ns: int, *, now_ns: int) -> None:
+        """Queue a frame for an image stamp; ``now_ns`` is the caller's clock at arrival."""
+        newest = self._newest_known()
+        if newest is not None and stamp_ns < newest - self.config.clock_jump_ns:
+            self.reset()
+        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+            self._counts['late_images'] += 1  # its window was already given to a newer frame
+            return
+        bisect.insort(self._pending, (stamp_ns, now_ns + self.config.max_latency_ns))
+
+    def poll(self, now_ns: int) -> list[EventFrame]:
+        """Frames whose events are complete or whose wait has run out, oldest first."""
+        frames = []
+        while self._pending:
+            stamp, deadline = self._pending[0]
+            newest = self._buffer.newest_ns
+            complete = newest is not None and newest > stamp
+            if not (complete or now_ns >= deadline or len(self._pending) > _MAX_PENDING_IMAGES):
+                break
+            self._pending.pop(0)
+            frames.append(self._build(stamp, complete=complete))
+        return frames
+
+    def flush(self) -> list[EventFrame]:
+        """Build every waiting frame now (end of a bag)."""
+        frames = []
+        while self._pending:
+            stamp, _ = self._pending.pop(0)
+            newest = self._buffer.newest_ns
+            frames.append(self._build(stamp, complete=newest is not None and newest > stamp))
+        return frames
+
+    def frame_at(self, stamp_ns: int) -> EventFrame:
+        """Build the frame for ``stamp_ns`` from the events buffered now (offline use)."""
+        newest = self._buffer.newest_ns
+        return self._build(stamp_ns, complete=newest is not None and newest > stamp_ns)
+
+    def _newest_known(self) -> int | None:
+        candidates = [value for value in (self._buffer.newest_ns, self._last_stamp_ns) if value is not None]
+        candidates += [self._pending[-1][0]] if self._pending else []
+        return max(candidates) if candidates else None
+
+    def _discard_horizon(self) -> int | None:
+        """Events at or before this time can belong to no future frame."""
+        if self._last_stamp_ns is None:
+            return None
+        if self.config.window_mode == 'interval':
+            return self._last_stamp_ns
+        return self._last_stamp_ns - self.config.fixed_window_ns
+
+    def _build(self, stamp: int, *, complete: bool) -> EventFrame:
+        config = self.config
+        earliest = stamp - config.max_window_ns
+        if config.window_mode == 'interval' and self._last_stamp_ns is not None:
+            wanted = self._last_stamp_ns
+        else:
+            wanted = stamp - config.fixed_window_ns
+        start = max(wanted, earliest)
+        dropped_until = self._buffer.dropped_until_ns
+        clipped = wanted < earliest or (dropped_until is not None and dropped_until > start)
+        events = self._buffer.window(start, stamp)
+        counts = accumulate_counts(events, width=config.width, height=config.height)
+        self._last_stamp_ns = stamp
+        horizon = self._discard_horizon()
+        if horizon is not None:
+            self._buffer.discard_until(horizon)
+        self._counts['frames'] += 1
+        self._counts['empty_frames'] += int(events.size == 0)
+        self._counts['incomplete_frames'] += int(not complete)
+        return EventFrame(stamp, start, counts, int(events.size), events.size == 0, complete, clipped)
