@@ -76,9 +76,9 @@ def test_bad_inputs_name_the_expected_shape_and_range() -> None:
 
 
 def test_for_model_uses_the_checkpoint_contract() -> None:
-    from fe_fusion_vpr_ros.network.config import load_model_config  # imports torch: only here
+    from fe_fusion_vpr_ros.network.config import ModelConfig  # imports torch: only here
 
-    config = load_model_config()
+    config = ModelConfig()
     preprocessor = InputPreprocessor.for_model(config, sensor_height=260, sensor_width=346)
     events = preprocessor.events(np.full((2, 260, 346), config.normalization.event_count_clip * 2))
     assert events.shape == (2, config.input.height, config.input.width)
