@@ -84,7 +84,10 @@ class FEFusionNet(nn.Module):
         """Descriptors (B, D) and the per-scale aggregation weights (B, S)."""
         if not (torch.jit.is_tracing() or torch.jit.is_scripting()):
             self.check_inputs(frame, events)
-        maps = self.local_features(frame, events)
+        return self.aggregate(self.local_features(frame, events))
+
+    def aggregate(self, maps: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """NetVLAD per scale, then DRW-Net (or concatenation): descriptors and scale weights."""
         sub_descriptors = torch.stack(
             [self.netvlads[str(scale)](m) for scale, m in zip(self.config.scales, maps, strict=True)], dim=1)
         return self.aggregation(sub_descriptors)

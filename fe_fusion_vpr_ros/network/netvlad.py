@@ -13,7 +13,7 @@ sampled from the network's own maps gives the centroids c_k; the assignment weig
 d1 >= d2 are each feature's two largest cosine similarities to the centroids. On an
 average feature the nearest centroid thus gets 100x the weight of the second nearest:
 sharp enough to mean something, soft enough to train. Before initialization the layer
-has random centroids (and is still a valid, if poor, descriptor).
+has random unit centroids (and is still a valid, if poor, descriptor).
 """
 
 from __future__ import annotations
@@ -41,7 +41,10 @@ class NetVLAD(nn.Module):
         self.num_clusters = num_clusters
         self.dim = dim
         self.assign = nn.Conv2d(dim, num_clusters, kernel_size=1, bias=True)
-        self.centroids = nn.Parameter(torch.rand(num_clusters, dim))
+        # Unit vectors in the positive orthant, where the (ReLU) features live; random [0, 1)
+        # centroids of norm ~sqrt(C/3) would swamp every residual and make the descriptor of
+        # an uninitialized layer almost independent of the image.
+        self.centroids = nn.Parameter(normalize(torch.rand(num_clusters, dim), p=2, dim=1))
 
     @property
     def output_dim(self) -> int:

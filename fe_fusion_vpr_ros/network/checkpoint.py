@@ -1,0 +1,183 @@
+"""Checkpoints: one file with the config, the weights, the input contract, PCA and a fingerprint.
+
+A checkpoint is a ``torch.save`` of plain containers only (dicts, lists, str, numbers,
+tensors), read back with ``torch.load(weights_only=True)``, so opening a file can never run
+code. Keys: ``format``/``format_version``; ``config`` (:meth:`ModelConfig.to_dict`);
+``input_size`` [H, W] and ``normalization`` (the preprocessing contract, copied out of the
+config for tools that only preprocess); ``state_dict``; ``pca`` (``None`` or
+:meth:`PCAWhitening.to_state`); ``metadata`` (free-form str/number notes such as training
+epochs, excluded from the fingerprint); ``fingerprint``.
+
+The fingerprint is the SHA-256 (hex) of the canonical JSON of the config, then every
+weight's name, dtype, shape and raw bytes in name order, then the PCA tensors: exactly
+what determines the descriptors. Place databases store it as a plain string and refuse
+descriptors from any other model; loading recomputes it, so a file edited or corrupted
+after saving is refused too. Saving goes through :func:`atomic_write_bytes`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pickle
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from fe_fusion_vpr_ros.atomic import atomic_write_bytes
+from fe_fusion_vpr_ros.network.config import ModelConfig
+from fe_fusion_vpr_ros.network.errors import CheckpointError, NetworkError
+from fe_fusion_vpr_ros.network.model import FEFusionNet
+from fe_fusion_vpr_ros.network.pca import PCAWhitening
+
+__all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'LoadedCheckpoint', 'load_checkpoint',
+           'model_fingerprint', 'save_checkpoint']
+
+CHECKPOINT_FORMAT = 'fe_fusion_vpr.checkpoint'
+CHECKPOINT_VERSION = 1
+_REQUIRED_KEYS = ('format', 'format_version', 'config', 'input_size', 'normalization', 'state_dict',
+                  'pca', 'metadata', 'fingerprint')
+
+
+@dataclass(frozen=True)
+class LoadedCheckpoint:
+    """A verified checkpoint: the model (eval mode, on the requested device) and its context."""
+
+    path: Path
+    config: ModelConfig
+    model: FEFusionNet
+    fingerprint: str
+    pca: PCAWhitening | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def descriptor_dim(self) -> int:
+        """Length of the descriptors this model produces, after PCA when there is one."""
+        return self.pca.output_dim if self.pca is not None else self.config.descriptor_dim
+
+
+def model_fingerprint(config: ModelConfig, state_dict: Mapping[str, torch.Tensor],
+                      pca: PCAWhitening | None = None) -> str:
+    """SHA-256 hex over config, weights and PCA: equal exactly when descriptors are equal."""
+    digest = hashlib.sha256()
+    digest.update(json.dumps(config.to_dict(), sort_keys=True, separators=(',', ':')).encode())
+    tensors = sorted(state_dict.items())
+    if pca is not None:
+        tensors += [('pca.matrix', pca.matrix), ('pca.bias', pca.bias),
+                    ('pca.eigen_power', torch.tensor(pca.eigen_power, dtype=torch.float64))]
+    for name, tensor in tensors:
+        flat = tensor.detach().to('cpu').contiguous().reshape(-1)
+        digest.update(f'{name}|{flat.dtype}|{tuple(tensor.shape)}|'.encode())
+        digest.update(flat.view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def save_checkpoint(path: str | os.PathLike[str], model: FEFusionNet, *, pca: PCAWhitening | None = None,
+                    metadata: Mapping[str, Any] | None = None) -> str:
+    """Write ``model`` (and ``pca``) to ``path`` atomically; returns the fingerprint."""
+    config = model.config
+    if pca is not None and pca.input_dim != config.descriptor_dim:
+        msg = f'{path}: PCA input dimension {pca.input_dim} != model descriptor dimension {config.descriptor_dim}'
+        raise CheckpointError(msg)
+    state_dict = {name: tensor.detach().cpu().clone() for name, tensor in model.state_dict().items()}
+    fingerprint = model_fingerprint(config, state_dict, pca)
+    payload = {
+        'format': CHECKPOINT_FORMAT,
+        'format_version': CHECKPOINT_VERSION,
+        'config': config.to_dict(),
+        'input_size': [config.input.height, config.input.width],
+        'normalization': config.to_dict()['normalization'],
+        'state_dict': state_dict,
+        'pca': pca.to_state() if pca is not None else None,
+        'metadata': dict(metadata or {}),
+        'fingerprint': fingerprint,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+    return fingerprint
+
+
+def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device = 'cpu',
+                    expected_fingerprint: str | None = None) -> LoadedCheckpoint:
+    """Read and verify a checkpoint; every failure is a :class:`CheckpointError` naming the file."""
+    path = Path(path)
+    payload = _read_payload(path)
+    try:
+        config = ModelConfig.from_dict(payload['config'], source=f'{path} (config)')
+        pca = PCAWhitening.from_state(payload['pca'], source=str(path)) if payload['pca'] is not None else None
+    except NetworkError as err:
+        msg = f'{path}: invalid checkpoint contents: {err}'
+        raise CheckpointError(msg) from err
+    _check_contract(path, payload, config)
+    state_dict = payload['state_dict']
+    if not isinstance(state_dict, Mapping) or not all(isinstance(t, torch.Tensor) for t in state_dict.values()):
+        msg = f'{path}: state_dict must be a mapping of names to tensors'
+        raise CheckpointError(msg)
+    stored = payload['fingerprint']
+    computed = model_fingerprint(config, state_dict, pca)
+    if stored != computed:
+        msg = (f'{path}: contents changed after saving (stored fingerprint {stored}, '
+               f'computed {computed}); the file is corrupted or was edited')
+        raise CheckpointError(msg)
+    if expected_fingerprint is not None and expected_fingerprint != stored:
+        msg = f'{path}: model fingerprint {stored} differs from the expected {expected_fingerprint}'
+        raise CheckpointError(msg)
+    model = FEFusionNet(config)
+    _check_weights(path, model, state_dict)
+    model.load_state_dict(state_dict, strict=True)
+    model.to(device).eval()
+    return LoadedCheckpoint(path, config, model, stored, pca, dict(payload['metadata']))
+
+
+def _read_payload(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        msg = f'{path}: no such checkpoint file'
+        raise CheckpointError(msg)
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, zipfile.BadZipFile, OSError) as err:
+        msg = f'{path}: not a readable checkpoint (truncated, or not a torch file): {err}'
+        raise CheckpointError(msg) from err
+    if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
+        found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
+        msg = f'{path}: not an FE-Fusion-VPR checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})'
+        raise CheckpointError(msg)
+    if payload.get('format_version') != CHECKPOINT_VERSION:
+        msg = f'{path}: checkpoint format version {payload.get("format_version")!r}, expected {CHECKPOINT_VERSION}'
+        raise CheckpointError(msg)
+    missing = [key for key in _REQUIRED_KEYS if key not in payload]
+    if missing:
+        msg = f'{path}: checkpoint lacks {missing}'
+        raise CheckpointError(msg)
+    return payload
+
+
+def _check_contract(path: Path, payload: dict[str, Any], config: ModelConfig) -> None:
+    input_size = [config.input.height, config.input.width]
+    normalization = config.to_dict()['normalization']
+    if payload['input_size'] != input_size or payload['normalization'] != normalization:
+        msg = (f'{path}: input_size/normalization {payload["input_size"]}/{payload["normalization"]} '
+               f'disagree with the config {input_size}/{normalization}')
+        raise CheckpointError(msg)
+
+
+def _check_weights(path: Path, model: FEFusionNet, state_dict: Mapping[str, torch.Tensor]) -> None:
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state_dict))
+    unexpected = sorted(set(state_dict) - set(expected))
+    reshaped = [f'{name} {tuple(state_dict[name].shape)} != {tuple(tensor.shape)}'
+                for name, tensor in expected.items()
+                if name in state_dict and tuple(state_dict[name].shape) != tuple(tensor.shape)]
+    if missing or unexpected or reshaped:
+        msg = (f'{path}: weights do not match model {model.config.name!r}: '
+               f'missing {missing[:5]}{"..." if len(missing) > 5 else ""} ({len(missing)}), '
+               f'unexpected {unexpected[:5]}{"..." if len(unexpected) > 5 else ""} ({len(unexpected)}), '
+               f'shape mismatches {reshaped[:5]} ({len(reshaped)})')
+        raise CheckpointError(msg)

@@ -1,0 +1,216 @@
+"""Running the network: device choice, an optimized CPU path, and batch inference.
+
+One code path for every device: :class:`DescriptorExtractor` puts the model on CUDA when
+available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`:
+
+- ``eager``: the plain fp32 module (the reference every other path is tested against);
+- ``fp32_frozen``: ``torch.jit.trace`` + ``torch.jit.optimize_for_inference`` (freezing,
+  conv-BatchNorm folding, oneDNN layouts); fp32 throughout;
+- ``bf16_frozen``: the convolutional part (TSFE-Net + MSF-Net, ~99% of the FLOPs) traced
+  and frozen under bfloat16 autocast with channels-last layout (conv-BN folded in fp32,
+  then cast); NetVLAD, normalizations and DRW-Net stay fp32, where the softmax and sums
+  need the precision. Fast only where the CPU has bf16 matrix units (AMX or
+  AVX512-BF16). bf16 keeps 8 mantissa bits: the local features differ from fp32 by about
+  1% (relative norm), and NetVLAD's sharp soft-assignment and intra-normalization
+  amplify that to descriptor cosine similarities of about 0.97-0.99 to eager.
+
+``auto`` picks ``bf16_frozen`` on CPUs with bf16 units, ``fp32_frozen`` on other CPUs and
+``eager`` on CUDA (not measured here: the project machines have no GPU). Measured on the
+2-core development machine (``bench/results/bench_network.md``): bf16_frozen is about 2x
+faster than eager fp32 at a descriptor cosine similarity above 0.999 to eager.
+
+Traced graphs are specialized to an input shape, so each path keeps a small cache keyed
+by (batch, height, width); batch inference should use one batch size.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import os
+import warnings
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint
+from fe_fusion_vpr_ros.network.errors import NetworkError
+from fe_fusion_vpr_ros.network.model import FEFusionNet
+from fe_fusion_vpr_ros.network.pca import PCAWhitening
+
+__all__ = ['OPTIMIZATIONS', 'DescriptorExtractor', 'cpu_has_bf16_units', 'select_device',
+           'select_optimization']
+
+Runner = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+_TRACE_CACHE_SIZE = 4
+
+
+def select_device(device: str | torch.device | None = None) -> torch.device:
+    """``device`` when given, else CUDA when available, else the CPU."""
+    if device is not None:
+        return torch.device(device)
+    return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
+
+
+def cpu_has_bf16_units() -> bool:
+    """Whether this CPU runs bf16 convolutions natively (AMX tiles or AVX512-BF16)."""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+                and (torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()))
+
+
+def select_optimization(device: torch.device) -> str:
+    """The ``auto`` choice for ``device`` (see the module docstring)."""
+    if device.type != 'cpu':
+        return 'eager'
+    return 'bf16_frozen' if cpu_has_bf16_units() else 'fp32_frozen'
+
+
+class _Backbone(nn.Module):
+    """TSFE-Net + MSF-Net returning the per-scale maps as a tuple (a traceable output)."""
+
+    def __init__(self, model: FEFusionNet) -> None:
+        super().__init__()
+        self.tsfe = model.tsfe
+        self.msf = model.msf
+
+    def forward(self, frame: torch.Tensor, events: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return tuple(self.msf(self.tsfe(frame, events)))
+
+
+class _ShapeCache:
+    """Traced callables per input shape, least recently used evicted first."""
+
+    def __init__(self, build: Callable[[torch.Tensor, torch.Tensor], Callable[..., object]]) -> None:
+        self._build = build
+        self._entries: OrderedDict[tuple[int, ...], Callable[..., object]] = OrderedDict()
+
+    def __call__(self, frame: torch.Tensor, events: torch.Tensor) -> object:
+        key = (frame.shape[0], *frame.shape[2:])
+        if key not in self._entries:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', torch.jit.TracerWarning)
+                self._entries[key] = self._build(frame, events)
+            if len(self._entries) > _TRACE_CACHE_SIZE:
+                self._entries.popitem(last=False)
+        self._entries.move_to_end(key)
+        return self._entries[key](frame, events)
+
+
+def _eager(model: FEFusionNet) -> Runner:
+    return model
+
+
+def _fp32_frozen(model: FEFusionNet) -> Runner:
+    def build(frame: torch.Tensor, events: torch.Tensor) -> Callable[..., object]:
+        traced = torch.jit.trace(model, (frame, events), check_trace=False)
+        return torch.jit.optimize_for_inference(traced)
+    return _ShapeCache(build)  # type: ignore[return-value]
+
+
+def _bf16_frozen(model: FEFusionNet) -> Runner:
+    # Traced under autocast: BatchNorm is folded into the fp32 weights first, which are then
+    # cast to bf16 once (more accurate than folding in bf16); the graph runs channels-last.
+    backbone = _Backbone(copy.deepcopy(model)).eval().to(memory_format=torch.channels_last)
+    backbone.requires_grad_(False)
+    autocast = functools.partial(torch.autocast, 'cpu', dtype=torch.bfloat16)
+
+    def build(frame: torch.Tensor, events: torch.Tensor) -> Callable[..., object]:
+        with autocast():
+            return torch.jit.freeze(torch.jit.trace(backbone, (frame, events), check_trace=False))
+
+    traced_backbone = _ShapeCache(build)
+
+    def run(frame: torch.Tensor, events: torch.Tensor) -> torch.Tensor:
+        with autocast():
+            maps = traced_backbone(frame.contiguous(memory_format=torch.channels_last),
+                                   events.contiguous(memory_format=torch.channels_last))
+        return model.aggregate([m.float().contiguous() for m in maps])[0]  # type: ignore[union-attr]
+    return run
+
+
+#: Inference path name -> builder taking the eval-mode model (already on its device).
+OPTIMIZATIONS: dict[str, Callable[[FEFusionNet], Runner]] = {
+    'bf16_frozen': _bf16_frozen,
+    'eager': _eager,
+    'fp32_frozen': _fp32_frozen,
+}
+
+
+class DescriptorExtractor:
+    """Descriptors from normalized (frame, events) tensors, optionally PCA-whitened."""
+
+    def __init__(self, model: FEFusionNet, *, pca: PCAWhitening | None = None,
+                 device: str | torch.device | None = None, optimization: str = 'auto',
+                 fingerprint: str | None = None) -> None:
+        self.device = select_device(device)
+        name = select_optimization(self.device) if optimization == 'auto' else optimization
+        if name not in OPTIMIZATIONS:
+            msg = f'unknown inference optimization {optimization!r}; expected auto or one of {sorted(OPTIMIZATIONS)}'
+            raise NetworkError(msg)
+        self.model = model.to(self.device).eval()
+        self.optimization = name
+        self.pca = pca
+        self.fingerprint = fingerprint
+        self._run = OPTIMIZATIONS[name](self.model)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike[str], *, device: str | torch.device | None = None,
+                        optimization: str = 'auto', expected_fingerprint: str | None = None,
+                        ) -> DescriptorExtractor:
+        """Load a verified checkpoint (with its PCA, if any) and wrap it."""
+        target = select_device(device)
+        loaded = load_checkpoint(Path(path), device=target, expected_fingerprint=expected_fingerprint)
+        return cls(loaded.model, pca=loaded.pca, device=target, optimization=optimization,
+                   fingerprint=loaded.fingerprint)
+
+    @property
+    def descriptor_dim(self) -> int:
+        """Length of the returned descriptors (after PCA when there is one)."""
+        return self.pca.output_dim if self.pca is not None else self.model.descriptor_dim
+
+    @torch.inference_mode()
+    def __call__(self, frame: torch.Tensor | np.ndarray, events: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """(B, D) float32 CPU descriptors of (B, 1, H, W) frames and (B, 2, H, W) events.
+
+        A single unbatched pair, (1, H, W) and (2, H, W), is accepted as a batch of one.
+        """
+        frame_t, events_t = self._as_input(frame), self._as_input(events)
+        self.model.check_inputs(frame_t, events_t)
+        descriptors = self._run(frame_t, events_t).float()
+        if self.pca is not None:
+            descriptors = self.pca.apply(descriptors)
+        return descriptors.cpu()
+
+    def describe_batches(self, pairs: Iterable[tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray]],
+                         *, batch_size: int = 8, progress: bool = False) -> np.ndarray:
+        """(N, D) float32 descriptors of an iterable of unbatched (frame, events) pairs."""
+        if batch_size < 1:
+            msg = f'batch_size must be >= 1, got {batch_size}'
+            raise NetworkError(msg)
+        chunks: list[np.ndarray] = []
+        frames: list[torch.Tensor] = []
+        events: list[torch.Tensor] = []
+        for frame, event_frame in tqdm(pairs, desc='descriptors', unit='frame', disable=not progress):
+            frames.append(torch.as_tensor(frame, dtype=torch.float32))
+            events.append(torch.as_tensor(event_frame, dtype=torch.float32))
+            if len(frames) == batch_size:
+                chunks.append(self(torch.stack(frames), torch.stack(events)).numpy())
+                frames, events = [], []
+        if frames:
+            chunks.append(self(torch.stack(frames), torch.stack(events)).numpy())
+        if not chunks:
+            return np.zeros((0, self.descriptor_dim), dtype=np.float32)
+        return np.concatenate(chunks)
+
+    def _as_input(self, value: torch.Tensor | np.ndarray) -> torch.Tensor:
+        tensor = torch.as_tensor(value)
+        if not tensor.is_floating_point():
+            tensor = tensor.float()
+        if tensor.ndim == 3:
+            tensor = tensor.unsqueeze(0)
+        return tensor.to(self.device, dtype=torch.float32)
