@@ -8,7 +8,8 @@ config for tools that only preprocess); ``state_dict``; ``pca`` (``None`` or
 :meth:`PCAWhitening.to_state`); ``metadata`` (free-form str/number notes such as training
 epochs, excluded from the fingerprint); ``fingerprint``.
 
-The fingerprint is the SHA-256 (hex) of the canonical JSON of the config, then every
+The fingerprint is the SHA-256 (hex) of the canonical JSON of the config (less its
+``name`` and ``description`` labels), then every
 weight's name, dtype, shape and raw bytes in name order, then the PCA tensors: exactly
 what determines the descriptors. Place databases store it as a plain string and refuse
 descriptors from any other model; loading recomputes it, so a file edited or corrupted
@@ -41,6 +42,7 @@ __all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'LoadedCheckpoint', 'load_
 
 CHECKPOINT_FORMAT = 'fe_fusion_vpr.checkpoint'
 CHECKPOINT_VERSION = 1
+_LABELS = ('name', 'description')  # config fields that do not change descriptors
 _REQUIRED_KEYS = ('format', 'format_version', 'config', 'input_size', 'normalization', 'state_dict',
                   'pca', 'metadata', 'fingerprint')
 
@@ -66,7 +68,8 @@ def model_fingerprint(config: ModelConfig, state_dict: Mapping[str, torch.Tensor
                       pca: PCAWhitening | None = None) -> str:
     """SHA-256 hex over config, weights and PCA: equal exactly when descriptors are equal."""
     digest = hashlib.sha256()
-    digest.update(json.dumps(config.to_dict(), sort_keys=True, separators=(',', ':')).encode())
+    architecture = {key: value for key, value in config.to_dict().items() if key not in _LABELS}
+    digest.update(json.dumps(architecture, sort_keys=True, separators=(',', ':')).encode())
     tensors = sorted(state_dict.items())
     if pca is not None:
         tensors += [('pca.matrix', pca.matrix), ('pca.bias', pca.bias),

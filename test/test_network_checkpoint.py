@@ -1,0 +1,162 @@
+"""Checkpoints: round trip, fingerprint stability, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import io
+import pickle
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from network_inputs import textured_batch
+
+from fe_fusion_vpr_ros.network import CheckpointError, FEFusionNet, ModelConfig, build_model
+from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
+from fe_fusion_vpr_ros.network.pca import fit_pca_whitening
+
+SMALL = {'name': 'small', 'scales': [32], 'aggregation': 'concat', 'netvlad_clusters': 8}  # no conv5_x
+
+
+@pytest.fixture(scope='module')
+def small_model() -> FEFusionNet:
+    return build_model(SMALL, seed=0).eval()
+
+
+@pytest.fixture
+def saved(tmp_path: Path, small_model: FEFusionNet) -> Path:
+    path = tmp_path / 'small.pt'
+    save_checkpoint(path, small_model, metadata={'epochs': 0})
+    return path
+
+
+def _rewrite(path: Path, edit: Callable[[dict], object]) -> None:
+    payload = torch.load(path, weights_only=True)
+    edit(payload)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path.write_bytes(buffer.getvalue())
+
+
+def test_round_trip_of_the_full_network_restores_config_contract_weights_and_descriptors(tmp_path: Path) -> None:
+    model = build_model(seed=3).eval()
+    path = tmp_path / 'fe_fusion.pt'
+    fingerprint = save_checkpoint(path, model, metadata={'note': 'untrained'})
+    loaded = load_checkpoint(path)
+    assert loaded.config == model.config and loaded.fingerprint == fingerprint
+    assert loaded.metadata == {'note': 'untrained'} and loaded.pca is None
+    assert len(fingerprint) == 64 and int(fingerprint, 16) >= 0
+    payload = torch.load(path, weights_only=True)
+    assert payload['input_size'] == [256, 256]
+    assert payload['normalization'] == {'frame_mean': 0.449, 'frame_std': 0.226, 'event_count_clip': 10.0}
+    frame, events = textured_batch([4], 64, 64)
+    with torch.no_grad():
+        assert torch.equal(loaded.model(frame, events), model(frame, events))
+    assert [p.name for p in tmp_path.iterdir()] == ['fe_fusion.pt'], 'the atomic save left a temporary file'
+
+
+def test_the_fingerprint_depends_on_weights_and_pca_only(tmp_path: Path, small_model: FEFusionNet) -> None:
+    first = save_checkpoint(tmp_path / 'a.pt', small_model)
+    assert save_checkpoint(tmp_path / 'b.pt', small_model) == first
+    assert model_fingerprint(small_model.config, build_model(SMALL, seed=0).state_dict()) == first
+    assert model_fingerprint(build_model({**SMALL, 'name': 'renamed'}).config, small_model.state_dict()) == first
+    assert model_fingerprint(small_model.config, build_model(SMALL, seed=1).state_dict()) != first
+    changed = OrderedDict(small_model.state_dict())
+    changed['netvlads.32.centroids'] = changed['netvlads.32.centroids'] + 1e-6
+    assert model_fingerprint(small_model.config, changed) != first
+    descriptors = np.random.default_rng(0).standard_normal((40, small_model.descriptor_dim)).astype(np.float32)
+    pca = fit_pca_whitening(descriptors, 16)
+    with_pca = save_checkpoint(tmp_path / 'c.pt', small_model, pca=pca)
+    assert with_pca != first
+    loaded = load_checkpoint(tmp_path / 'c.pt')
+    assert loaded.fingerprint == with_pca and loaded.descriptor_dim == 16
+    assert torch.equal(loaded.pca.matrix, pca.matrix)
+
+
+def test_a_missing_file_is_named(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match=f'{tmp_path / "none.pt"}: no such checkpoint file'):
+        load_checkpoint(tmp_path / 'none.pt')
+
+
+def test_a_truncated_file_is_refused_naming_it(saved: Path) -> None:
+    data = saved.read_bytes()
+    saved.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match=f'{saved}: not a readable checkpoint'):
+        load_checkpoint(saved)
+
+
+@pytest.mark.parametrize('content', [b'name: fe_fusion\n', b'\x00' * 100, b''])
+def test_a_file_that_is_not_a_torch_checkpoint_is_refused(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / 'wrong.pt'
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError, match=f'{path}: not a readable checkpoint'):
+        load_checkpoint(path)
+
+
+def test_another_torch_file_is_refused_as_not_a_checkpoint(tmp_path: Path, small_model: FEFusionNet) -> None:
+    path = tmp_path / 'state_dict.pt'
+    torch.save(small_model.state_dict(), path)
+    with pytest.raises(CheckpointError, match=f"{path}: not an FE-Fusion-VPR checkpoint"):
+        load_checkpoint(path)
+
+
+class _Payload:
+    """A custom class: weights_only loading must refuse to unpickle it (no code from files)."""
+
+
+def test_a_file_with_pickled_objects_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / 'object.pt'
+    torch.save({'format': 'fe_fusion_vpr.checkpoint', 'object': _Payload()}, path)
+    with pytest.raises(CheckpointError, match='not a readable checkpoint') as info:
+        load_checkpoint(path)
+    assert isinstance(info.value.__cause__, pickle.UnpicklingError)
+
+
+def test_weights_edited_after_saving_are_detected(saved: Path) -> None:
+    def edit(payload: dict) -> None:
+        payload['state_dict']['netvlads.32.centroids'][0, 0] += 1.0
+    _rewrite(saved, edit)
+    with pytest.raises(CheckpointError, match=f'{saved}: contents changed after saving'):
+        load_checkpoint(saved)
+
+
+def test_weights_that_do_not_match_the_config_are_named(saved: Path) -> None:
+    other = build_model({**SMALL, 'netvlad_clusters': 4}, seed=0)
+
+    def edit(payload: dict) -> None:
+        payload['state_dict'] = OrderedDict(other.state_dict())
+        del payload['state_dict']['tsfe.encoders.frame.conv1.0.weight']
+        # A consistent fingerprint: only the config/weights mismatch is left to detect.
+        payload['fingerprint'] = model_fingerprint(ModelConfig.from_dict(payload['config']), payload['state_dict'])
+    _rewrite(saved, edit)
+    with pytest.raises(CheckpointError, match=(
+            rf"{saved}: weights do not match model 'small': missing \['tsfe.encoders.frame.conv1.0.weight'\].*"
+            r"shape mismatches \[.*'netvlads.32.assign.bias \(4,\) != \(8,\)'\] \(3\)")):
+        load_checkpoint(saved)
+
+
+def test_a_contract_that_disagrees_with_the_config_is_refused(saved: Path) -> None:
+    _rewrite(saved, lambda payload: payload.update(input_size=[128, 128]))
+    with pytest.raises(CheckpointError, match='input_size/normalization'):
+        load_checkpoint(saved)
+
+
+def test_an_invalid_config_inside_the_checkpoint_is_named(saved: Path) -> None:
+    _rewrite(saved, lambda payload: payload['config'].update(aggregation='mean'))
+    with pytest.raises(CheckpointError, match=f"{saved}: invalid checkpoint contents.*aggregation"):
+        load_checkpoint(saved)
+
+
+def test_an_unexpected_fingerprint_names_both_values(saved: Path, small_model: FEFusionNet) -> None:
+    actual = model_fingerprint(small_model.config, small_model.state_dict())
+    with pytest.raises(CheckpointError, match=f'{actual} differs from the expected {"0" * 64}'):
+        load_checkpoint(saved, expected_fingerprint='0' * 64)
+    assert load_checkpoint(saved, expected_fingerprint=actual).fingerprint == actual
+
+
+def test_a_future_format_version_is_refused(saved: Path) -> None:
+    _rewrite(saved, lambda payload: payload.update(format_version=99))
+    with pytest.raises(CheckpointError, match='format version 99, expected 1'):
+        load_checkpoint(saved)
