@@ -85,7 +85,8 @@ INDEX_TYPES: dict[str, IndexType] = {
         description='inverted lists of product-quantized codes (IndexIVFPQ); compact',
         defaults={'nlist': 1024, 'pq_m': 64, 'nbits': 8, 'nprobe': 32, 'pca_dim': 0},
         search_time=frozenset({'nprobe'}),
-        factory=lambda params: f'IVF{params["nlist"]},PQ{params["pq_m"]}x{params["nbits"]}',
+        # 'np': no polysemous training (minutes of annealing for codes this index never uses)
+        factory=lambda params: f'IVF{params["nlist"]},PQ{params["pq_m"]}x{params["nbits"]}np',
         parameters=_ivf_parameters,
         min_training=lambda params: max(params['nlist'], 1 << params['nbits'])),
 }
