@@ -26,8 +26,8 @@ def share_dir() -> Path:
     else:
         try:
             return Path(get_package_share_directory(PACKAGE_NAME))
-        except (PackageNotFoundError, LookupError, ValueError):
-            pass  # not on AMENT_PREFIX_PATH: fall through to the source tree
+        except (PackageNotFoundError, LookupError, ValueError, OSError):
+            pass  # AMENT_PREFIX_PATH unset or lacks the package: use the source tree
     if (_SOURCE_ROOT / 'package.xml').is_file():
         return _SOURCE_ROOT
     msg = (
