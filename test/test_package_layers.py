@@ -66,3 +66,12 @@ def test_cli_lists_commands_and_rejects_unknown_ones() -> None:
 
     assert main(['--help']) == 0
     assert main(['no-such-command']) == 2
+
+
+def test_resources_fall_back_to_the_source_tree_without_ament(repo_root: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from fe_fusion_vpr_ros.resources import config_dir, models_dir
+
+    monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
+    assert models_dir() == repo_root / 'models'
+    assert (config_dir() / 'vpr_node.yaml').is_file()
