@@ -38,7 +38,10 @@ __all__ = [
 
 
 def fsync_directory(path: Path) -> None:
-    """Flush a directory entry so that a rename inside it survives a power loss."""
+    """Flush a directory entry so that a rename inside it survives a power loss.
+
+    Works on a regular file too (flushes its data), which :func:`versioned_directory` uses.
+    """
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -203,9 +206,7 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
         try:
             yield build
             for child in build.rglob('*'):
-                if child.is_file():
-                    _fsync_file(child)
-                elif child.is_dir():
+                if child.is_file() or child.is_dir():
                     fsync_directory(child)
             fsync_directory(build)
             version_name = f'v{number:06d}-{secrets.token_hex(4)}'
@@ -218,11 +219,3 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
         _remove_unreferenced(root, keep=version_name)
     finally:
         os.close(lock_fd)
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -73,11 +73,17 @@ def test_edited_byte_is_detected(saved: Path, name: str) -> None:
         _load(saved)
 
 
-def test_edited_manifest_is_detected(saved: Path) -> None:
-    path = _version(saved) / MANIFEST_NAME
+def _edit_manifest(root: Path, field: str, value: object) -> Path:
+    """Change one manifest field by hand, as a user with a text editor would."""
+    path = _version(root) / MANIFEST_NAME
     content = json.loads(path.read_text())
-    content['place_count'] = 299
+    content[field] = value
     path.write_text(json.dumps(content))
+    return path
+
+
+def test_edited_manifest_is_detected(saved: Path) -> None:
+    path = _edit_manifest(saved, 'place_count', 299)
     with pytest.raises(CorruptDatabaseError, match='manifest was edited'):
         _load(saved)
     path.write_text('{"format": ')
@@ -112,10 +118,7 @@ def test_missing_pieces_are_reported(saved: Path, tmp_path: Path) -> None:
 
 
 def test_newer_format_version_is_refused(saved: Path) -> None:
-    path = _version(saved) / MANIFEST_NAME
-    content = json.loads(path.read_text())
-    content['format_version'] = 99
-    path.write_text(json.dumps(content))
+    _edit_manifest(saved, 'format_version', 99)
     with pytest.raises(IncompatibleDatabaseError, match='format_version is 99'):
         _load(saved)
 
