@@ -93,7 +93,11 @@ class _ShapeCache:
         key = (frame.shape[0], *frame.shape[2:])
         if key not in self._entries:
             with warnings.catch_warnings():
+                # Tracing warns about shape-dependent Python values (intended: one graph per
+                # shape), and torch 2.13 marks torch.jit deprecated in favour of torch.compile,
+                # which is slower here and compiles for about a minute (see the benchmark).
                 warnings.simplefilter('ignore', torch.jit.TracerWarning)
+                warnings.simplefilter('ignore', DeprecationWarning)
                 self._entries[key] = self._build(frame, events)
             if len(self._entries) > _TRACE_CACHE_SIZE:
                 self._entries.popitem(last=False)
