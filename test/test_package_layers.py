@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import pkgutil
 import shutil
 import subprocess
@@ -39,15 +40,16 @@ def test_core_and_adapters_never_import_rclpy() -> None:
 
 
 def test_msg_adapters_depend_on_numpy_and_rosbags_image_only(repo_root: Path) -> None:
-    allowed = {'numpy', 'rosbags', 'cv2', 'msg_adapters', '__future__'}
-    stdlib = set(sys.stdlib_module_names)
+    allowed = {'numpy', 'rosbags', 'cv2', 'msg_adapters', '__future__', *sys.stdlib_module_names}
     for path in (repo_root / 'msg_adapters').rglob('*.py'):
-        for line in path.read_text().splitlines():
-            words = line.split()
-            if len(words) >= 2 and words[0] in {'import', 'from'} and not line.startswith(' ' * 8 + '#'):
-                top = words[1].split('.')[0]
-                if top and top not in stdlib:
-                    assert top in allowed, f'{path.name} imports {top!r}: msg_adapters must stay numpy-only'
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                tops = {alias.name.split('.')[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                tops = {node.module.split('.')[0]}
+            else:
+                continue
+            assert tops <= allowed, f'{path.name} imports {tops - allowed}: msg_adapters must stay numpy-only'
 
 
 def test_ruff_lint_is_clean(repo_root: Path) -> None:
