@@ -22,6 +22,7 @@ from msg_adapters import (
     make_events,
 )
 from msg_adapters.events import PACKET_CODECS, Evt3Decoder, encode_libcaer, encode_mono
+from msg_adapters.events._reference import evt3_reference_decode, synthetic_evt3_words
 from msg_adapters.events.libcaer import LIBCAER_ROLLOVER_NS
 
 STAMP = 1_700_000_000_000_000_000
@@ -194,3 +195,15 @@ def test_ros1_event_packet_and_evt3_through_the_stream_decoder() -> None:
     decoded = EventStreamDecoder().decode_serialized(raw, PACKET, serialization='ros1')
     np.testing.assert_array_equal(decoded, events)
     assert decoded.dtype == EVENT_DTYPE
+
+
+def test_evt3_matches_the_word_by_word_reference_on_any_packet_split() -> None:
+    words = synthetic_evt3_words(3000, seed=7)
+    expected = evt3_reference_decode(words.tobytes())
+    assert len(expected) > 10_000
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        cuts = np.sort(rng.choice(np.arange(1, words.size), 25, replace=False))
+        decoder = Evt3Decoder()
+        decoded = np.concatenate([decoder.decode(part.view(np.uint8))[0] for part in np.split(words, cuts)])
+        assert [tuple(event) for event in decoded.tolist()] == expected

@@ -39,21 +39,13 @@ def fill_positions(mask: np.ndarray) -> np.ndarray:
 
 
 def expand_valid_bits(valid_bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Expand per-word valid-bit masks (uint16) into one entry per set bit.
+    """Expand per-word valid-bit masks (up to 16 bits) into one entry per set bit.
 
     Returns (owner, bit): the index of the emitting word and the bit position, in word
-    order then bit order (low bit first), as the sensors define.
+    order then bit order (low bit first), as the sensors define. The masks are unpacked
+    to a (words, 16) bit matrix whose flat non-zero positions encode both at once.
     """
-    valid_bits = np.ascontiguousarray(valid_bits, dtype=np.uint16)
-    counts = np.bitwise_count(valid_bits).astype(np.intp)
-    owner = np.repeat(np.arange(valid_bits.size), counts)
-    bit = np.zeros(owner.size, dtype=np.intp)
-    vectors = np.flatnonzero(valid_bits > 1)  # mask 1 is bit 0 (the default), mask 0 emits nothing
-    if vectors.size:
-        bits = np.unpackbits(valid_bits[vectors].view(np.uint8).reshape(-1, 2), axis=1, bitorder='little')
-        rows, cols = np.nonzero(bits)
-        first = np.cumsum(counts) - counts
-        vector_counts = counts[vectors]
-        rank = np.arange(rows.size) - np.repeat(np.cumsum(vector_counts) - vector_counts, vector_counts)
-        bit[first[vectors][rows] + rank] = cols
-    return owner, bit
+    masks = np.ascontiguousarray(valid_bits, dtype='<u2')
+    bits = np.unpackbits(masks.view(np.uint8), bitorder='little')
+    flat = np.flatnonzero(bits.view(bool))
+    return flat >> 4, flat & 15

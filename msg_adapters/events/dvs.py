@@ -86,10 +86,12 @@ def _to_events(records: list[np.ndarray]) -> np.ndarray:
     for part in records:
         stop = start + part.size
         view = events[start:stop]
-        view['t'] = part['sec'].astype(np.int64) * _NS_PER_S + part['nsec']
+        times = view['t']
+        np.multiply(part['sec'], np.int64(_NS_PER_S), out=times)  # no temporaries: 2 passes
+        np.add(times, part['nsec'], out=times)
         view['x'] = part['x']
         view['y'] = part['y']
-        view['p'] = part['p'] != 0
+        np.not_equal(part['p'], 0, out=view['p'], casting='unsafe')
         start = stop
     return events
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
-from msg_adapters.events._words import as_words, expand_valid_bits, fill_positions
+from msg_adapters.events._words import as_words, expand_valid_bits
 from msg_adapters.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, as_events
 
 __all__ = ['EVT3_MAX_COORDINATE', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encode_evt3']
@@ -31,9 +31,11 @@ __all__ = ['EVT3_MAX_COORDINATE', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encod
 _ADDR_Y, _ADDR_X, _VECT_BASE_X, _VECT_12, _VECT_8 = 0x0, 0x2, 0x3, 0x4, 0x5
 _TIME_LOW, _CONTINUED_4, _TIME_HIGH, _PADDING, _EXT_TRIGGER = 0x6, 0x7, 0x8, 0x9, 0xA
 _OTHERS, _CONTINUED_12 = 0xE, 0xF
-_KNOWN_CODES = np.zeros(16, dtype=bool)
-_KNOWN_CODES[[_ADDR_Y, _ADDR_X, _VECT_BASE_X, _VECT_12, _VECT_8, _TIME_LOW, _CONTINUED_4, _TIME_HIGH,
-              _PADDING, _EXT_TRIGGER, _OTHERS, _CONTINUED_12]] = True
+# Every other type (1, 11, 12, 13) is unknown: counted and skipped. OTHERS, CONTINUED and
+# padding words carry no change-detection events and are skipped silently.
+
+_VECTOR_ADVANCE = np.zeros(16, dtype=np.int64)  # columns a vector word moves the base on
+_VECTOR_ADVANCE[[_VECT_12, _VECT_8]] = 12, 8
 
 #: TIME_HIGH steps back by at most this much (4.096 ms units) without a wrap.
 ROLLOVER_MIN_DISTANCE = 10
@@ -52,6 +54,39 @@ class _Evt3State:
     y: int = 0
     base_x: int = 0
     polarity: int = 0
+
+
+class _StateWords:
+    """The non-emitting words of a packet, and for each emitting word how many precede it.
+
+    Emitting words (ADDR_X, VECT_12, VECT_8) never change state, so the state seen by an
+    emitting word is the state after the last state word before it: counting those
+    (``rank``) replaces a forward fill over every word by one over the state words.
+    """
+
+    def __init__(self, words: np.ndarray, codes: np.ndarray, emitting: np.ndarray) -> None:
+        self.emit_index = np.flatnonzero(emitting)
+        self.index = np.flatnonzero(~emitting)
+        self.codes = codes[self.index]
+        self.data = words[self.index] & 0x0FFF
+        self.rank = self.emit_index - np.arange(self.emit_index.size)
+
+    def positions(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Table positions after each state word and as seen by each emitting word.
+
+        Position 0 is the value carried in from the previous packet, position k the value
+        set by the k-th state word selected by ``mask``.
+        """
+        if not mask.any():
+            return np.zeros(self.codes.size, dtype=np.int32), np.zeros(self.rank.size, dtype=np.int32)
+        after = np.cumsum(mask, dtype=np.int32)  # int32: half the memory traffic of intp
+        seen = np.concatenate((np.zeros(1, dtype=np.int32), after))[self.rank]
+        return after, seen
+
+
+def _table(carried: int, values: np.ndarray) -> np.ndarray:
+    """Lookup table for :meth:`_StateWords.positions`: the carried value, then ``values``."""
+    return np.concatenate((np.array([carried], dtype=np.int64), values.astype(np.int64)))
 
 
 class Evt3Decoder:
@@ -74,69 +109,104 @@ class Evt3Decoder:
         del time_base  # the stream carries its own time
         words = as_words(payload, encoding='evt3')
         codes = words >> 12
-        data = words & 0x0FFF
+        # Unknown word types are 1 and 11..13 (uint16 subtraction wraps the small codes away).
+        self.unknown_words += int(np.count_nonzero(codes == 1) + np.count_nonzero(codes - np.uint16(11) < 3))
+        if not self._state.valid:
+            start = self._skip_to_valid_time(words, codes)
+            words, codes = words[start:], codes[start:]
+        if words.size == 0:
+            return np.zeros(0, dtype=EVENT_DTYPE), np.zeros(0, dtype=TRIGGER_DTYPE)
+        return self._decode_valid(words, codes)
+
+    def _skip_to_valid_time(self, words: np.ndarray, codes: np.ndarray) -> int:
+        """Index after the first TIME_LOW that follows a TIME_HIGH; takes time state up to it."""
         state = self._state
-        self.unknown_words += int(np.count_nonzero(~_KNOWN_CODES[codes]))
+        first_high = 0
+        if not state.seen_high:
+            is_high = codes == _TIME_HIGH
+            first_high = int(np.argmax(is_high)) if is_high.any() else codes.size
+        is_low = codes[first_high:] == _TIME_LOW
+        start = first_high + int(np.argmax(is_low)) + 1 if is_low.any() else codes.size
+        prefix_highs = np.flatnonzero(codes[:start] == _TIME_HIGH)
+        if prefix_highs.size:
+            state.seen_high = True
+            state.high = int(self._high_values((words[prefix_highs] & 0x0FFF).astype(np.int64))[-1])
+        if start < codes.size or (is_low.size and is_low[-1]):
+            state.valid = True
+            state.low = int(words[start - 1] & 0x0FFF)
+        return start
 
-        is_high = codes == _TIME_HIGH
-        is_low = codes == _TIME_LOW
-        active = self._active_mask(is_high, is_low)
-        high_values = self._high_values(data[is_high].astype(np.int64))
-        low_values = data[is_low].astype(np.int64)
-        high_at = np.concatenate(([state.high], high_values))
-        low_at = np.concatenate(([state.low], low_values))
-        high_pos = fill_positions(is_high)
-        low_pos = fill_positions(is_low)
+    def _decode_valid(self, words: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        state = self._state
+        emitting = codes == _ADDR_X
+        vectors = (codes == _VECT_12) | (codes == _VECT_8)
+        has_vectors = bool(vectors.any())
+        if has_vectors:
+            emitting |= vectors
+        stream = _StateWords(words, codes, emitting)
+        is_high = stream.codes == _TIME_HIGH
+        is_low = stream.codes == _TIME_LOW
+        is_row = stream.codes == _ADDR_Y
+        highs = _table(state.high, self._high_values(stream.data[is_high].astype(np.int64)))
+        lows = _table(state.low, stream.data[is_low])
+        rows = _table(state.y, stream.data[is_row] & 0x7FF)
+        (high_after, high_seen), (low_after, low_seen) = stream.positions(is_high), stream.positions(is_low)
+        _, row_seen = stream.positions(is_row)
+        time_us = highs[high_seen] | lows[low_seen]
 
-        is_y = (codes == _ADDR_Y) & active
-        y_at = np.concatenate(([state.y], data[is_y] & 0x7FF))
-        y_pos = fill_positions(is_y)
+        is_trigger = stream.codes == _EXT_TRIGGER
+        triggers = np.empty(int(np.count_nonzero(is_trigger)), dtype=TRIGGER_DTYPE)
+        if triggers.size:
+            triggers['t'] = (highs[high_after[is_trigger]] | lows[low_after[is_trigger]]) * _NS_PER_US
+            triggers['edge'] = stream.data[is_trigger] & 1
+            triggers['id'] = (stream.data[is_trigger] >> 8) & 0xF
 
-        # Vector base column: VECT_BASE_X sets it, each VECT_12 / VECT_8 advances it.
-        is_base = (codes == _VECT_BASE_X) & active
-        is_v12 = (codes == _VECT_12) & active
-        is_v8 = (codes == _VECT_8) & active
-        advance = np.where(is_v12, 12, 0) + np.where(is_v8, 8, 0)
-        advanced_before = np.cumsum(advance) - advance
-        base_at = np.concatenate(([state.base_x], (data[is_base] & 0x7FF) - advanced_before[is_base]))
-        base_polarity_at = np.concatenate(([state.polarity], (data[is_base] >> 11) & 1))
-        base_pos = fill_positions(is_base)
-
-        is_single = (codes == _ADDR_X) & active
-        emitting = np.flatnonzero(is_single | is_v12 | is_v8)
-        events = self._expand(
-            emitting, codes, data, is_single,
-            time_us=high_at[high_pos[emitting]] | low_at[low_pos[emitting]],
-            y=y_at[y_pos[emitting]],
-            base=base_at[base_pos[emitting]] + advanced_before[emitting],
-            base_polarity=base_polarity_at[base_pos[emitting]],
-        )
-        triggering = np.flatnonzero((codes == _EXT_TRIGGER) & active)
-        triggers = np.empty(triggering.size, dtype=TRIGGER_DTYPE)
-        triggers['t'] = (high_at[high_pos[triggering]] | low_at[low_pos[triggering]]) * _NS_PER_US
-        triggers['edge'] = data[triggering] & 1
-        triggers['id'] = (data[triggering] >> 8) & 0xF
-
-        if words.size:
-            state.high, state.low, state.y = int(high_at[high_pos[-1]]), int(low_at[low_pos[-1]]), int(y_at[-1])
-            state.base_x = int(base_at[base_pos[-1]] + advanced_before[-1] + advance[-1])
-            state.polarity = int(base_polarity_at[-1])
+        emitted = words[stream.emit_index]
+        if has_vectors:
+            events = self._expand_vectors(stream, emitted, time_us, rows[row_seen])
+        else:
+            events = np.empty(emitted.size, dtype=EVENT_DTYPE)
+            events['t'] = time_us * _NS_PER_US
+            events['x'] = emitted & 0x7FF
+            events['y'] = rows[row_seen]
+            events['p'] = (emitted >> 11) & 1
+            is_base = stream.codes == _VECT_BASE_X
+            if is_base.any():
+                last_base = int(stream.data[is_base][-1])
+                state.base_x, state.polarity = last_base & 0x7FF, (last_base >> 11) & 1
+        state.high, state.low, state.y = int(highs[-1]), int(lows[-1]), int(rows[-1])
         return events, triggers
 
-    def _active_mask(self, is_high: np.ndarray, is_low: np.ndarray) -> np.ndarray:
-        """Words that may emit or set row/column state: all once the time is valid."""
+    def _expand_vectors(
+        self, stream: _StateWords, emitted: np.ndarray, time_us: np.ndarray, row: np.ndarray,
+    ) -> np.ndarray:
+        """Events of a packet with vector words: VECT_BASE_X sets a base, each vector advances it."""
         state = self._state
-        if state.valid:
-            return np.ones(is_high.size, dtype=bool)
-        highs = np.flatnonzero(is_high)
-        first_high = 0 if state.seen_high else (int(highs[0]) if highs.size else is_high.size)
-        state.seen_high = state.seen_high or highs.size > 0
-        lows = np.flatnonzero(is_low[first_high:])
-        start = is_high.size if lows.size == 0 else first_high + int(lows[0]) + 1
-        state.valid = lows.size > 0
-        active = np.zeros(is_high.size, dtype=bool)
-        active[start:] = True
-        return active
+        codes = emitted >> 12
+        data = (emitted & 0x0FFF).astype(np.int64)
+        advance = _VECTOR_ADVANCE[codes]
+        advanced = np.concatenate((np.zeros(1, dtype=np.int64), np.cumsum(advance)))
+        is_base = stream.codes == _VECT_BASE_X
+        emitted_before_base = stream.index[is_base] - np.flatnonzero(is_base)
+        base_data = stream.data[is_base].astype(np.int64)
+        bases = _table(state.base_x, (base_data & 0x7FF) - advanced[emitted_before_base])
+        polarities = _table(state.polarity, (base_data >> 11) & 1)
+        base_after, base_seen = stream.positions(is_base)
+        single = codes == _ADDR_X
+        valid_bits = np.where(single, 1, np.where(codes == _VECT_12, data, data & 0xFF))
+        owner, bit = expand_valid_bits(valid_bits)
+        # One record per emitting word, copied once per event it emits: a single gather.
+        per_word = np.empty(emitted.size, dtype=EVENT_DTYPE)
+        per_word['t'] = time_us * _NS_PER_US
+        per_word['x'] = np.where(single, data & 0x7FF, bases[base_seen] + advanced[:-1])
+        per_word['y'] = row
+        per_word['p'] = np.where(single, (data >> 11) & 1, polarities[base_seen])
+        events = per_word.take(owner)
+        events['x'] += bit.astype(np.uint16)
+        final = int(base_after[-1]) if base_after.size else 0
+        state.base_x = int(bases[final] + advanced[-1])
+        state.polarity = int(polarities[final])
+        return events
 
     def _high_values(self, fields: np.ndarray) -> np.ndarray:
         """(wraps << 24) | (field << 12) for each TIME_HIGH field, counting wraps."""
@@ -149,23 +219,6 @@ class Evt3Decoder:
         values = (wraps << 24) | (fields << 12)
         state.last_high = int(fields[-1])
         return values
-
-    @staticmethod
-    def _expand(
-        emitting: np.ndarray, codes: np.ndarray, data: np.ndarray, is_single: np.ndarray, *,
-        time_us: np.ndarray, y: np.ndarray, base: np.ndarray, base_polarity: np.ndarray,
-    ) -> np.ndarray:
-        """Events of the emitting words, in word order (a vector word: its set bits, low first)."""
-        single = is_single[emitting]
-        word_data = data[emitting]
-        valid_bits = np.where(single, 1, np.where(codes[emitting] == _VECT_12, word_data, word_data & 0xFF))
-        owner, bit = expand_valid_bits(valid_bits)
-        events = np.empty(owner.size, dtype=EVENT_DTYPE)
-        events['t'] = time_us[owner] * _NS_PER_US
-        events['x'] = np.where(single, word_data & 0x7FF, base)[owner] + bit
-        events['y'] = y[owner]
-        events['p'] = np.where(single, (word_data >> 11) & 1, base_polarity)[owner]
-        return events
 
 
 def encode_evt3(events: np.ndarray, *, triggers: np.ndarray | None = None) -> bytes:

@@ -1,0 +1,203 @@
+"""Benchmark: event decoding and event-frame accumulation against the obvious baselines.
+
+Measures events per second, each against a baseline run in the same process:
+raw ROS 1 / CDR ``dvs_msgs/EventArray`` parsing (vs rosbags' generic deserializer),
+EVT 3.0 decoding of a sensor-like vector-rich stream and of a single-event stream (vs a
+word-by-word Python loop), the real libcaer_cmp recording, and ON/OFF count
+accumulation (vs a per-event loop and ``np.add.at``). Timing is the best of
+``--repeats`` runs after a warm-up, in thread CPU time (robust on a shared machine) with
+wall time alongside; numpy runs these on one core. Results and the exact command go to
+``bench/results/bench_events.md``.
+
+Targets (issue 3): >= 50 M events/s for ROS 1 dvs parsing and accumulation, >= 20 M
+events/s for EVT 3.0, on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rosbags.typesys import Stores
+
+from fe_fusion_vpr_ros.atomic import atomic_write_text
+from fe_fusion_vpr_ros.bag import BagReader, make_typestore
+from fe_fusion_vpr_ros.events import accumulate_counts
+from msg_adapters import (
+    EventStreamDecoder,
+    decode_dvs_event_array_cdr,
+    decode_dvs_event_array_ros1,
+    encode_dvs_event_array_cdr,
+    encode_dvs_event_array_ros1,
+    encode_evt3,
+    make_events,
+)
+from msg_adapters.events import Evt3Decoder
+from msg_adapters.events._reference import evt3_reference_decode, synthetic_evt3_words
+
+REPO = Path(__file__).resolve().parents[1]
+RECORDING = REPO.parent / 'shared' / 'data' / 'event_packets' / 'test_events_2'
+WIDTH, HEIGHT = 346, 260
+
+
+@dataclass(frozen=True)
+class Timing:
+    cpu_s: float
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    events: int
+    ours: Timing
+    baseline_name: str
+    baseline_events: int
+    baseline: Timing | None
+    target_meps: float | None
+
+    def rate(self, timing: Timing, count: int) -> float:
+        return count / timing.cpu_s / 1e6
+
+
+def measure(function: Callable[[], object], repeats: int) -> Timing:
+    """Best thread-CPU and wall time of ``repeats`` calls after one warm-up call."""
+    function()
+    cpu, wall = [], []
+    for _ in range(repeats):
+        cpu_start, wall_start = time.thread_time(), time.perf_counter()
+        function()
+        cpu.append(time.thread_time() - cpu_start)
+        wall.append(time.perf_counter() - wall_start)
+    return Timing(min(cpu), min(wall))
+
+
+def random_events(count: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = 1_700_000_000 * 10**9 + np.sort(rng.integers(0, 10**9, count))
+    return make_events(t, rng.integers(0, WIDTH, count), rng.integers(0, HEIGHT, count), rng.integers(0, 2, count))
+
+
+def loop_accumulate(events: np.ndarray) -> np.ndarray:
+    counts = np.zeros((2, HEIGHT, WIDTH), dtype=np.int32)
+    for _t, x, y, p in events.tolist():
+        counts[0 if p else 1, y, x] += 1
+    return counts
+
+
+def add_at_accumulate(events: np.ndarray) -> np.ndarray:
+    counts = np.zeros((2, HEIGHT, WIDTH), dtype=np.int32)
+    np.add.at(counts, ((events['p'] == 0).astype(np.intp), events['y'], events['x']), 1)
+    return counts
+
+
+def run(count: int, baseline_count: int, repeats: int) -> list[Case]:
+    events = random_events(count)
+    small = events[:baseline_count]
+    header = {'stamp_ns': int(events['t'][0]), 'frame_id': 'dvs', 'width': WIDTH, 'height': HEIGHT}
+    cases = []
+
+    ros1 = make_typestore(Stores.ROS1_NOETIC)
+    raw1 = encode_dvs_event_array_ros1(events, **header)
+    raw1_small = encode_dvs_event_array_ros1(small, **header)
+    cases.append(Case(
+        'ROS 1 dvs_msgs/EventArray parse', count, measure(lambda: decode_dvs_event_array_ros1(raw1), repeats),
+        'rosbags deserialize_ros1', baseline_count,
+        measure(lambda: ros1.deserialize_ros1(raw1_small, 'dvs_msgs/msg/EventArray'), repeats), 50.0))
+    ros2 = make_typestore()
+    raw2 = encode_dvs_event_array_cdr(events, **header)
+    raw2_small = encode_dvs_event_array_cdr(small, **header)
+    cases.append(Case(
+        'CDR dvs_msgs/EventArray parse', count, measure(lambda: decode_dvs_event_array_cdr(raw2), repeats),
+        'rosbags deserialize_cdr', baseline_count,
+        measure(lambda: ros2.deserialize_cdr(raw2_small, 'dvs_msgs/msg/EventArray'), repeats), None))
+
+    words = synthetic_evt3_words(max(1, count // 14), seed=1)
+    vector_events = Evt3Decoder().decode(words.view(np.uint8))[0].size
+    words_small = synthetic_evt3_words(max(1, baseline_count // 14), seed=1).tobytes()
+    small_events = len(evt3_reference_decode(words_small))
+    cases.append(Case(
+        f'EVT 3.0 decode, sensor-like ({words.size / vector_events:.2f} words/event)', vector_events,
+        measure(lambda: Evt3Decoder().decode(words.view(np.uint8)), repeats),
+        'word-by-word Python loop', small_events,
+        measure(lambda: evt3_reference_decode(words_small), max(1, repeats // 2)), 20.0))
+    singles = np.frombuffer(encode_evt3(events), dtype=np.uint8)
+    singles_small = encode_evt3(small)
+    cases.append(Case(
+        f'EVT 3.0 decode, single events only ({singles.size / 2 / count:.2f} words/event)', count,
+        measure(lambda: Evt3Decoder().decode(singles), repeats),
+        'word-by-word Python loop', baseline_count,
+        measure(lambda: evt3_reference_decode(singles_small), max(1, repeats // 2)), 20.0))
+
+    if RECORDING.is_dir():
+        with BagReader(RECORDING) as bag:
+            packets = [(message.data, message.msgtype) for message in bag.messages()]
+
+        def decode_recording() -> int:
+            decoder = EventStreamDecoder()
+            return sum(decoder.decode_serialized(data, msgtype).size for data, msgtype in packets)
+
+        typestore = make_typestore()
+        cases.append(Case(
+            'libcaer_cmp real recording (100 packets, stream decoder)', decode_recording(),
+            measure(decode_recording, repeats), 'rosbags deserialize_cdr (envelope only)', decode_recording(),
+            measure(lambda: [typestore.deserialize_cdr(data, msgtype) for data, msgtype in packets], repeats),
+            None))
+
+    cases.append(Case(
+        f'accumulate ON/OFF counts ({WIDTH}x{HEIGHT})', count,
+        measure(lambda: accumulate_counts(events, width=WIDTH, height=HEIGHT), repeats),
+        'per-event Python loop', baseline_count, measure(lambda: loop_accumulate(small), 1), 50.0))
+    cases.append(Case(
+        f'accumulate ON/OFF counts ({WIDTH}x{HEIGHT})', count,
+        measure(lambda: accumulate_counts(events, width=WIDTH, height=HEIGHT), repeats),
+        'np.add.at', count, measure(lambda: add_at_accumulate(events), repeats), 50.0))
+    return cases
+
+
+def report(cases: list[Case], command: str) -> str:
+    lines = [
+        '# bench_events: event decoding and accumulation',
+        '',
+        f'Command: `{command}`',
+        '',
+        f'Machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; '
+        'rates from thread CPU time (best of repeats, warm), wall time in brackets.',
+        '',
+        '| case | events | ours M ev/s | baseline | baseline M ev/s | ratio | target | met |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
+    for case in cases:
+        ours = case.rate(case.ours, case.events)
+        ours_wall = case.events / case.ours.wall_s / 1e6
+        base = case.rate(case.baseline, case.baseline_events) if case.baseline else float('nan')
+        target = f'{case.target_meps:.0f}' if case.target_meps else '-'
+        met = '-' if case.target_meps is None else ('yes' if ours >= case.target_meps else 'no')
+        lines.append(
+            f'| {case.name} | {case.events:,} | {ours:.1f} ({ours_wall:.1f}) | {case.baseline_name} | '
+            f'{base:.3f} | {ours / base:,.0f}x | {target} | {met} |')
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--events', type=int, default=2_000_000, help='events per measured call')
+    parser.add_argument('--baseline-events', type=int, default=50_000, help='events for the slow baselines')
+    parser.add_argument('--repeats', type=int, default=5)
+    parser.add_argument('--output', type=Path, default=REPO / 'bench' / 'results' / 'bench_events.md')
+    args = parser.parse_args(argv)
+    command = 'python bench/bench_events.py ' + ' '.join(sys.argv[1:] if argv is None else argv)
+    text = report(run(args.events, args.baseline_events, args.repeats), command.strip())
+    print(text)
+    atomic_write_text(args.output, text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
