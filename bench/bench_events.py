@@ -143,12 +143,9 @@ def run(count: int, baseline_count: int, repeats: int) -> list[Case]:
             decoder = EventStreamDecoder()
             return sum(decoder.decode_serialized(data, msgtype).size for data, msgtype in packets)
 
-        typestore = make_typestore()
         cases.append(Case(
             'libcaer_cmp real recording (100 packets, stream decoder)', decode_recording(),
-            measure(decode_recording, repeats), 'rosbags deserialize_cdr (envelope only)', decode_recording(),
-            measure(lambda: [typestore.deserialize_cdr(data, msgtype) for data, msgtype in packets], repeats),
-            None))
+            measure(decode_recording, repeats), '(no reference decoder)', 0, None, None))
 
     cases.append(Case(
         f'accumulate ON/OFF counts ({WIDTH}x{HEIGHT})', count,
@@ -176,12 +173,14 @@ def report(cases: list[Case], command: str) -> str:
     for case in cases:
         ours = case.rate(case.ours, case.events)
         ours_wall = case.events / case.ours.wall_s / 1e6
-        base = case.rate(case.baseline, case.baseline_events) if case.baseline else float('nan')
+        base = case.rate(case.baseline, case.baseline_events) if case.baseline else None
+        base_text = f'{base:.3f}' if base else '-'
+        ratio_text = f'{ours / base:,.0f}x' if base else '-'
         target = f'{case.target_meps:.0f}' if case.target_meps else '-'
         met = '-' if case.target_meps is None else ('yes' if ours >= case.target_meps else 'no')
         lines.append(
             f'| {case.name} | {case.events:,} | {ours:.1f} ({ours_wall:.1f}) | {case.baseline_name} | '
-            f'{base:.3f} | {ours / base:,.0f}x | {target} | {met} |')
+            f'{base_text} | {ratio_text} | {target} | {met} |')
     return '\n'.join(lines) + '\n'
 
 
@@ -189,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--events', type=int, default=2_000_000, help='events per measured call')
     parser.add_argument('--baseline-events', type=int, default=50_000, help='events for the slow baselines')
-    parser.add_argument('--repeats', type=int, default=5)
+    parser.add_argument('--repeats', type=int, default=10)
     parser.add_argument('--output', type=Path, default=REPO / 'bench' / 'results' / 'bench_events.md')
     args = parser.parse_args(argv)
     command = 'python bench/bench_events.py ' + ' '.join(sys.argv[1:] if argv is None else argv)

@@ -158,31 +158,30 @@ def _check_end(cursor: WireCursor) -> None:
         raise MessageAdapterError(msg)
 
 
-def decode_dvs_event_array_ros1(data: object, *, msgtype: str = 'dvs_msgs/msg/EventArray') -> EventArrayContent:
-    """Parse a ROS 1 serialized dvs / prophesee ``EventArray`` with numpy."""
-    cursor = WireCursor(data, cdr=False, what=f'{msgtype} (ROS 1)')
+def _decode(data: object, *, cdr: bool, msgtype: str) -> EventArrayContent:
+    cursor = WireCursor(data, cdr=cdr, what=f'{msgtype} ({"CDR" if cdr else "ROS 1"})')
     stamp_ns, frame_id = cursor.header()
     height = cursor.scalar('I', 'height')
     width = cursor.scalar('I', 'width')
     count = cursor.scalar('I', 'events length')
-    raw = cursor.take(count * _ROS1_EVENT.itemsize, f'events ({count} x 13 bytes)')
+    if cdr:
+        raw = cursor.take(0 if count == 0 else 13 + (count - 1) * _CDR_STRIDE, f'events ({count} events)')
+        parts = _cdr_event_views(raw, 0, count, cursor.order)
+    else:
+        parts = [np.frombuffer(cursor.take(count * _ROS1_EVENT.itemsize, f'events ({count} x 13 bytes)'),
+                               dtype=_ROS1_EVENT)]
     _check_end(cursor)
-    records = np.frombuffer(raw, dtype=_ROS1_EVENT)
-    return EventArrayContent(stamp_ns, frame_id, width, height, _to_events([records]))
+    return EventArrayContent(stamp_ns, frame_id, width, height, _to_events(parts))
+
+
+def decode_dvs_event_array_ros1(data: object, *, msgtype: str = 'dvs_msgs/msg/EventArray') -> EventArrayContent:
+    """Parse a ROS 1 serialized dvs / prophesee ``EventArray`` with numpy."""
+    return _decode(data, cdr=False, msgtype=msgtype)
 
 
 def decode_dvs_event_array_cdr(data: object, *, msgtype: str = 'dvs_msgs/msg/EventArray') -> EventArrayContent:
     """Parse a CDR serialized (ROS 2) dvs / prophesee ``EventArray`` with numpy."""
-    cursor = WireCursor(data, cdr=True, what=f'{msgtype} (CDR)')
-    stamp_ns, frame_id = cursor.header()
-    height = cursor.scalar('I', 'height')
-    width = cursor.scalar('I', 'width')
-    count = cursor.scalar('I', 'events length')
-    size = 0 if count == 0 else 13 + (count - 1) * _CDR_STRIDE
-    raw = cursor.take(size, f'events ({count} events)')
-    _check_end(cursor)
-    parts = _cdr_event_views(raw, 0, count, cursor.order)
-    return EventArrayContent(stamp_ns, frame_id, width, height, _to_events(parts))
+    return _decode(data, cdr=True, msgtype=msgtype)
 
 
 def _stamp_ns(stamp: Any) -> int:
