@@ -20,6 +20,7 @@ __all__ = ['COMMANDS', 'main']
 COMMANDS: dict[str, tuple[str, str]] = {
     'db-info': ('fe_fusion_vpr_ros.database.cli:main', 'print a place database manifest and counts'),
     'demo': ('fe_fusion_vpr_ros.demo:main', 'run the end-to-end demo on built-in data'),
+    'events-info': ('fe_fusion_vpr_ros.events.info:main', 'decode the event topics of a bag and summarize them'),
     'simulate': ('fe_fusion_vpr_ros.sim.cli:main', 'write synthetic multi-condition driving bags'),
 }
 

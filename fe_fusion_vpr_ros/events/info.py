@@ -1,0 +1,69 @@
+"""``fe-fusion-vpr events-info BAG``: decode every event topic of a bag and summarize it.
+
+The quickest check that a recording (or a simulated bag) carries events this package
+understands: message type and encoding, sensor size, counts, time span and rate, and
+the decoder's counters of skipped events and unknown words, which should all be zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from fe_fusion_vpr_ros.bag import BagReader
+from msg_adapters import EventStreamDecoder, SensorToRosTime
+from msg_adapters.events import SUPPORTED_MESSAGE_TYPES
+
+__all__ = ['main']
+
+
+def _summarize(bag: BagReader, topic: str) -> list[str]:
+    decoder, policy = EventStreamDecoder(), SensorToRosTime()
+    count = on = 0
+    first = last = None
+    x_max = y_max = -1
+    encodings: set[str] = set()
+    for message in bag.messages([topic]):
+        events = decoder.decode_serialized(message.data, message.msgtype, serialization=message.serialization)
+        header = decoder.last_header
+        encodings.add(header.encoding or '-')
+        events = policy.to_ros(events, header)
+        if events.size:
+            count += events.size
+            on += int(np.count_nonzero(events['p']))
+            first = int(events['t'][0]) if first is None else first
+            last = int(events['t'][-1])
+            x_max, y_max = max(x_max, int(events['x'].max())), max(y_max, int(events['y'].max()))
+    header = decoder.last_header
+    stats = decoder.stats
+    span_s = (last - first) / 1e9 if count else 0.0
+    rate = f'{count / span_s / 1e6:.2f} M events/s' if span_s > 0 else '-'
+    size = f'{header.width}x{header.height}' if header and header.width else 'not in the messages'
+    return [
+        f'topic            {topic} ({bag.topics[topic]}, encoding {", ".join(sorted(encodings))})',
+        f'sensor           {size}; coordinates up to x={x_max}, y={y_max}',
+        f'messages         {stats.messages}',
+        f'events           {count:,} ({on / count:.1%} ON)' if count else 'events           0',
+        f'time (ROS)       {first} .. {last} ns ({span_s:.3f} s, {rate})' if count else 'time             -',
+        f'skipped          out_of_bounds={stats.out_of_bounds} time_backwards={stats.time_backwards} '
+        f'invalid={stats.invalid_events} unknown_words={stats.unknown_words} restarts={stats.restarts}',
+    ]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Print a summary per event topic; returns 0, or raises BagError / MessageAdapterError."""
+    parser = argparse.ArgumentParser(prog='fe-fusion-vpr events-info', description=__doc__.splitlines()[0])
+    parser.add_argument('bag', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3 or .mcap')
+    parser.add_argument('--topic', action='append', help='event topic (default: every event topic)')
+    args = parser.parse_args(list(argv or []))
+    with BagReader(args.bag) as bag:
+        topics = args.topic or sorted(name for name, kind in bag.topics.items() if kind in SUPPORTED_MESSAGE_TYPES)
+        print(f'bag              {args.bag}')
+        if not topics:
+            print('event topics     none (types: ' + ', '.join(SUPPORTED_MESSAGE_TYPES) + ')')
+        for topic in topics:
+            print('\n'.join(_summarize(bag, topic)))
+    return 0
