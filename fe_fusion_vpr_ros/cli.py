@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'db-info': ('fe_fusion_vpr_ros.database.cli:main', 'print a place database manifest and counts'),
     'demo': ('fe_fusion_vpr_ros.demo:main', 'run the end-to-end demo on built-in data'),
     'events-info': ('fe_fusion_vpr_ros.events.info:main', 'decode the event topics of a bag and summarize them'),
+    'model-info': ('fe_fusion_vpr_ros.network.info:main', 'describe a model config or verify a checkpoint'),
     'simulate': ('fe_fusion_vpr_ros.sim.cli:main', 'write synthetic multi-condition driving bags'),
 }
 

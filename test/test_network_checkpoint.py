@@ -87,7 +87,7 @@ def test_a_truncated_file_is_refused_naming_it(saved: Path) -> None:
         load_checkpoint(saved)
 
 
-@pytest.mark.parametrize('content', [b'name: fe_fusion\n', b'\x00' * 100, b''])
+@pytest.mark.parametrize('content', [b'name: fe_fusion\n', b'root:x:0:0:root:/root:/bin/bash\n', b'\x00' * 100, b''])
 def test_a_file_that_is_not_a_torch_checkpoint_is_refused(tmp_path: Path, content: bytes) -> None:
     path = tmp_path / 'wrong.pt'
     path.write_bytes(content)
@@ -160,3 +160,16 @@ def test_a_future_format_version_is_refused(saved: Path) -> None:
     _rewrite(saved, lambda payload: payload.update(format_version=99))
     with pytest.raises(CheckpointError, match='format version 99, expected 1'):
         load_checkpoint(saved)
+
+
+def test_model_info_prints_the_fingerprint_and_refuses_bad_files(
+        saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fe_fusion_vpr_ros.cli import main
+
+    assert main(['model-info', '--checkpoint', str(saved)]) == 0
+    assert f'fingerprint: {load_checkpoint(saved).fingerprint}' in capsys.readouterr().out
+    assert main(['model-info']) == 0
+    assert 'single_scale_16' in capsys.readouterr().out
+    (tmp_path / 'bad.pt').write_text('not a checkpoint')
+    assert main(['model-info', '--checkpoint', str(tmp_path / 'bad.pt')]) == 2
+    assert 'bad.pt: not a readable checkpoint' in capsys.readouterr().err

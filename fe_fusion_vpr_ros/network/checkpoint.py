@@ -22,8 +22,6 @@ import hashlib
 import io
 import json
 import os
-import pickle
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -145,7 +143,9 @@ def _read_payload(path: Path) -> dict[str, Any]:
         raise CheckpointError(msg)
     try:
         payload = torch.load(path, map_location='cpu', weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, zipfile.BadZipFile, OSError) as err:
+    # The unpickler over arbitrary bytes raises many types (UnpicklingError, EOFError,
+    # RuntimeError, IndexError, ...); every one means the same: not a readable checkpoint.
+    except Exception as err:
         msg = f'{path}: not a readable checkpoint (truncated, or not a torch file): {err}'
         raise CheckpointError(msg) from err
     if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
