@@ -26,6 +26,7 @@ SPECS = {
     'hnsw': IndexSpec('hnsw', {'m': 16}),
     'ivfpq': IndexSpec('ivfpq', {'nlist': 8, 'pq_m': 16, 'nbits': 4, 'nprobe': 8}),
     'hnsw-pca': IndexSpec('hnsw', {'m': 16, 'pca_dim': 32}),
+    'ivfpq-pca-rerank': IndexSpec('ivfpq', {'nlist': 8, 'pq_m': 16, 'nbits': 4, 'pca_dim': 32, 'rerank': 16}),
 }
 
 
@@ -91,7 +92,7 @@ def test_min_similarity_drops_weak_matches(route) -> None:
     assert np.all(np.diff(result.similarities) <= 0)
 
 
-@pytest.mark.parametrize('name', ['exact', 'hnsw', 'ivfpq'])
+@pytest.mark.parametrize('name', ['exact', 'hnsw', 'ivfpq', 'ivfpq-pca-rerank'])
 def test_append_keeps_order_ids_and_metadata(route, tmp_path: Path, name: str) -> None:
     first = _build(route, SPECS[name])
     second = first.create_like()

@@ -97,7 +97,8 @@ def test_search_on_empty_database_returns_nothing() -> None:
     (IndexSpec('hnsw', {'m': 16, 'ef_search': 96}), 0.95),
     (IndexSpec('hnsw', {'m': 16, 'ef_search': 96, 'pca_dim': 64}), 0.8),
     (IndexSpec('ivfpq', {'nlist': 64, 'pq_m': 32, 'nbits': 6, 'nprobe': 16}), 0.7),
-], ids=['hnsw', 'hnsw-pca', 'ivfpq'])
+    (IndexSpec('ivfpq', {'nlist': 64, 'pq_m': 32, 'nbits': 6, 'nprobe': 16, 'rerank': 4}), 0.9),
+], ids=['hnsw', 'hnsw-pca', 'ivfpq', 'ivfpq-rerank'])
 def test_approximate_recall_against_exact_on_route(spec: IndexSpec, minimum_recall: float) -> None:
     """Recall@10 of an approximate index against exact on places with noisy revisits."""
     route = synthetic_route(6000, 128, 200, seed=21)

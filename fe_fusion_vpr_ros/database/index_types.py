@@ -10,7 +10,9 @@ inside the search rather than filtered from a truncated result.
   keeps full vectors plus ``2*m`` links per place; right for large maps that fit in RAM.
 - ``ivfpq``: inverted lists of product-quantized codes. ``pq_m`` bytes per place (with
   ``nbits=8``), so multi-million maps fit in little memory, at lower recall; needs
-  training descriptors.
+  training descriptors. ``rerank=R`` (> 0) keeps an 8-bit scalar-quantized copy too
+  (1 byte per dimension) and re-scores the ``R * k`` best PQ candidates with it
+  (FAISS ``Refine(SQ8)``): most of the recall back at a quarter of the flat memory.
 
 ``pca_dim`` (approximate types) prepends a FAISS PCA trained on the training
 descriptors, then re-normalizes, so similarities stay cosines in the reduced space. A
@@ -67,6 +69,12 @@ def _ivf_parameters(params: Mapping[str, int], selector: Any) -> faiss.SearchPar
     return faiss.SearchParametersIVF(nprobe=params['nprobe'], sel=selector)
 
 
+def _ivfpq_factory(params: Mapping[str, int]) -> str:
+    # 'np': no polysemous training (minutes of annealing for codes this index never uses)
+    factory = f'IVF{params["nlist"]},PQ{params["pq_m"]}x{params["nbits"]}np'
+    return factory + (',Refine(SQ8)' if params['rerank'] else '')
+
+
 INDEX_TYPES: dict[str, IndexType] = {
     'exact': IndexType(
         description='brute-force inner product (IndexFlatIP); exact',
@@ -83,10 +91,9 @@ INDEX_TYPES: dict[str, IndexType] = {
         min_training=lambda params: 0),
     'ivfpq': IndexType(
         description='inverted lists of product-quantized codes (IndexIVFPQ); compact',
-        defaults={'nlist': 1024, 'pq_m': 64, 'nbits': 8, 'nprobe': 32, 'pca_dim': 0},
-        search_time=frozenset({'nprobe'}),
-        # 'np': no polysemous training (minutes of annealing for codes this index never uses)
-        factory=lambda params: f'IVF{params["nlist"]},PQ{params["pq_m"]}x{params["nbits"]}np',
+        defaults={'nlist': 1024, 'pq_m': 64, 'nbits': 8, 'nprobe': 32, 'pca_dim': 0, 'rerank': 0},
+        search_time=frozenset({'nprobe', 'rerank'}),
+        factory=_ivfpq_factory,
         parameters=_ivf_parameters,
         min_training=lambda params: max(params['nlist'], 1 << params['nbits'])),
 }
@@ -162,46 +169,65 @@ def build_index(spec: IndexSpec, dimension: int) -> faiss.Index:
     except RuntimeError as err:
         msg = f'index type {spec.kind!r}: FAISS cannot build {spec.factory_string!r}: {err}'
         raise DatabaseError(msg) from err
-    inner = _innermost(index)
-    if isinstance(inner, faiss.IndexHNSW):
-        inner.hnsw.efConstruction = spec.params['ef_construction']
-        inner.hnsw.efSearch = spec.params['ef_search']
+    leaf = _leaf(index)
+    if isinstance(leaf, faiss.IndexHNSW):
+        leaf.hnsw.efConstruction = spec.params['ef_construction']
+        leaf.hnsw.efSearch = spec.params['ef_search']
     return index
 
 
-def _innermost(index: faiss.Index) -> faiss.Index:
+def _leaf(index: faiss.Index) -> faiss.Index:
+    """The index that holds the searched codes, below any pre-transform or refinement."""
     index = faiss.downcast_index(index)
-    return faiss.downcast_index(index.index) if isinstance(index, faiss.IndexPreTransform) else index
+    if isinstance(index, faiss.IndexPreTransform):
+        return _leaf(index.index)
+    if isinstance(index, faiss.IndexRefine):
+        return _leaf(index.base_index)
+    return index
 
 
 def search_parameters(spec: IndexSpec, index: faiss.Index, selector: Any) -> faiss.SearchParameters | None:
-    """Search parameters for ``index`` (wrapped for a PCA pre-transform) with ``selector``."""
-    inner = index_type(spec.kind).parameters(spec.params, selector)
-    if inner is not None and spec.params.get('pca_dim', 0):
+    """Search parameters for ``index`` with ``selector``, nested as its wrappers need."""
+    leaf_parameters = index_type(spec.kind).parameters(spec.params, selector)
+    if leaf_parameters is None:
+        return None
+    return _wrap_parameters(faiss.downcast_index(index), leaf_parameters, spec.params.get('rerank', 0))
+
+
+def _wrap_parameters(index: faiss.Index, leaf: faiss.SearchParameters, rerank: int) -> faiss.SearchParameters:
+    if isinstance(index, faiss.IndexPreTransform):
+        inner = _wrap_parameters(faiss.downcast_index(index.index), leaf, rerank)
         return faiss.SearchParametersPreTransform(index_params=inner)
-    return inner
+    if isinstance(index, faiss.IndexRefine):
+        inner = _wrap_parameters(faiss.downcast_index(index.base_index), leaf, rerank)
+        return faiss.IndexRefineSearchParameters(k_factor=float(max(rerank, 1)), base_index_params=inner)
+    return leaf
 
 
 def merge_index(target: faiss.Index, source: faiss.Index) -> None:
     """Append all vectors of ``source`` to ``target`` (same recipe and training), in order.
 
-    Inverted-file indexes move their codes with ``merge_from`` (a clone of ``source`` is
-    consumed, so ``source`` is left intact); flat and HNSW storage is reconstructed exactly
-    and added, which for HNSW links the new places into the graph. A PCA pre-transform
-    is bypassed: the stored vectors are already reduced.
+    Inverted-file and flat-code indexes move their codes with ``merge_from`` (on a clone,
+    which it consumes, so ``source`` is left intact); HNSW storage is reconstructed exactly
+    and added, which links the new places into the graph. Pre-transforms and refinement
+    wrappers are walked through: their parts are merged, then their counts updated.
     """
-    outer = faiss.downcast_index(target)
-    inner_target, inner_source = _innermost(target), _innermost(source)
-    if isinstance(inner_target, faiss.IndexIVF):
-        inner_target.merge_from(faiss.clone_index(inner_source), inner_target.ntotal)
-    else:
-        storage = (inner_source.storage if isinstance(inner_source, faiss.IndexHNSW)
-                   else inner_source)
+    target, source = faiss.downcast_index(target), faiss.downcast_index(source)
+    if isinstance(target, faiss.IndexPreTransform):
+        merge_index(target.index, source.index)
+        target.ntotal = target.index.ntotal
+    elif isinstance(target, faiss.IndexRefine):
+        merge_index(target.base_index, source.base_index)
+        merge_index(target.refine_index, source.refine_index)
+        target.ntotal = target.base_index.ntotal
+    elif isinstance(target, faiss.IndexIVF):
+        target.merge_from(faiss.clone_index(source), target.ntotal)
+    elif isinstance(target, faiss.IndexHNSW):
+        storage = faiss.downcast_index(source.storage)
         for start in range(0, storage.ntotal, _RECONSTRUCT_ROWS):
-            count = min(_RECONSTRUCT_ROWS, storage.ntotal - start)
-            inner_target.add(storage.reconstruct_n(start, count))
-    if isinstance(outer, faiss.IndexPreTransform):
-        outer.ntotal = inner_target.ntotal
-    if target.ntotal != inner_target.ntotal:
-        msg = f'merge left {target.ntotal} outer and {inner_target.ntotal} inner vectors'
+            target.add(storage.reconstruct_n(start, min(_RECONSTRUCT_ROWS, storage.ntotal - start)))
+    elif isinstance(target, faiss.IndexFlatCodes):
+        target.merge_from(faiss.clone_index(source), 0)  # flat ids are positions: no offset
+    else:
+        msg = f'cannot append to a {type(target).__name__} index'
         raise IncompatibleDatabaseError(msg)

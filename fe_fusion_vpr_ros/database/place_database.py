@@ -112,6 +112,9 @@ class PlaceDatabase:
                 raise DatabaseError(msg)
             faiss_index.train(training)
         trained = faiss.serialize_index(faiss_index).tobytes()
+        # Use the index as FAISS reads it back (index_factory's IndexFlat with an IP metric
+        # reads back as IndexFlatIP), so built, loaded and create_like maps merge alike.
+        faiss_index = faiss.deserialize_index(np.frombuffer(trained, dtype=np.uint8))
         return cls(dimension=dimension, model_fingerprint=model_fingerprint, spec=spec,
                    index=faiss_index, trained=trained, table=PlaceTable(), stamps=StampLog())
 
