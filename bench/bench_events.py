@@ -2,8 +2,9 @@
 
 Measures events per second, each against a baseline run in the same process:
 raw ROS 1 / CDR ``dvs_msgs/EventArray`` parsing (vs rosbags' generic deserializer),
-EVT 3.0 decoding of a sensor-like vector-rich stream and of a single-event stream (vs a
-word-by-word Python loop), the real libcaer_cmp recording, and ON/OFF count
+EVT 3.0 decoding of a sensor-like vector-rich stream and of a single-event stream, in
+64 KiB packets through one stream decoder as a driver delivers them (vs a word-by-word
+Python loop), the real libcaer_cmp recording, and ON/OFF count
 accumulation (vs a per-event loop and ``np.add.at``). Timing is the best of
 ``--repeats`` runs after a warm-up, in thread CPU time (robust on a shared machine) with
 wall time alongside; numpy runs these on one core. Results and the exact command go to
@@ -44,6 +45,7 @@ from msg_adapters.events._reference import evt3_reference_decode, synthetic_evt3
 REPO = Path(__file__).resolve().parents[1]
 RECORDING = REPO.parent / 'shared' / 'data' / 'event_packets' / 'test_events_2'
 WIDTH, HEIGHT = 346, 260
+EVT3_PACKET_WORDS = 32768  # 64 KiB, a typical driver packet
 
 
 @dataclass(frozen=True)
@@ -119,21 +121,24 @@ def run(count: int, baseline_count: int, repeats: int) -> list[Case]:
         measure(lambda: ros2.deserialize_cdr(raw2_small, 'dvs_msgs/msg/EventArray'), repeats), None))
 
     words = synthetic_evt3_words(max(1, count // 14), seed=1)
-    vector_events = Evt3Decoder().decode(words.view(np.uint8))[0].size
     words_small = synthetic_evt3_words(max(1, baseline_count // 14), seed=1).tobytes()
-    small_events = len(evt3_reference_decode(words_small))
-    cases.append(Case(
-        f'EVT 3.0 decode, sensor-like ({words.size / vector_events:.2f} words/event)', vector_events,
-        measure(lambda: Evt3Decoder().decode(words.view(np.uint8)), repeats),
-        'word-by-word Python loop', small_events,
-        measure(lambda: evt3_reference_decode(words_small), max(1, repeats // 2)), 20.0))
-    singles = np.frombuffer(encode_evt3(events), dtype=np.uint8)
+    singles = np.frombuffer(encode_evt3(events), dtype='<u2')
     singles_small = encode_evt3(small)
-    cases.append(Case(
-        f'EVT 3.0 decode, single events only ({singles.size / 2 / count:.2f} words/event)', count,
-        measure(lambda: Evt3Decoder().decode(singles), repeats),
-        'word-by-word Python loop', baseline_count,
-        measure(lambda: evt3_reference_decode(singles_small), max(1, repeats // 2)), 20.0))
+    streams = (('sensor-like', words, words_small), ('single events only', singles, singles_small))
+    for label, stream, reference in streams:
+        chunks = np.array_split(stream, max(1, stream.size // EVT3_PACKET_WORDS))
+        payloads = [chunk.view(np.uint8) for chunk in chunks]
+
+        def decode_stream(payloads: list[np.ndarray] = payloads) -> int:
+            decoder = Evt3Decoder()
+            return sum(decoder.decode(payload)[0].size for payload in payloads)
+
+        decoded = decode_stream()
+
+        cases.append(Case(
+            f'EVT 3.0 decode, {label} ({stream.size / decoded:.2f} words/event, 64 KiB packets)', decoded,
+            measure(decode_stream, repeats), 'word-by-word Python loop', len(evt3_reference_decode(reference)),
+            measure(lambda reference=reference: evt3_reference_decode(reference), max(1, repeats // 3)), 20.0))
 
     if RECORDING.is_dir():
         with BagReader(RECORDING) as bag:

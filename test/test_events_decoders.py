@@ -207,3 +207,17 @@ def test_evt3_matches_the_word_by_word_reference_on_any_packet_split() -> None:
         decoder = Evt3Decoder()
         decoded = np.concatenate([decoder.decode(part.view(np.uint8))[0] for part in np.split(words, cuts)])
         assert [tuple(event) for event in decoded.tolist()] == expected
+
+
+def test_libcaer_cmp_carries_column_and_vector_base_across_packets() -> None:
+    decoder = EventStreamDecoder()
+    first = words(0x0001, 0x1002, 0x2000 | 5, 0x4800 | 10, 0x5000 | 0b11, 0x3000 | 7)  # t = 4098 us
+    events = decoder.decode_serialized(packet(first, 'libcaer_cmp', time_base=STAMP), PACKET)
+    assert events.tolist() == [(STAMP + 4_098_000, 5, 10, 1), (STAMP + 4_098_000, 5, 11, 1),
+                               (STAMP + 4_098_000, 5, 7, 0)]
+    second = words(0x1001, 0x5000 | 0b100, 0x3800 | 9)  # base row 18 (10 + 8), column 5 carried
+    events = decoder.decode_serialized(packet(second, 'libcaer_cmp', time_base=STAMP + 10**7), PACKET)
+    assert events.tolist() == [(STAMP + 10**7 + 1000, 5, 20, 1), (STAMP + 10**7 + 1000, 5, 9, 1)]
+    assert decoder.decode_serialized(packet(words(0xB000), 'libcaer_cmp', time_base=STAMP + 2 * 10**7),
+                                     PACKET).size == 0
+    assert decoder.stats.unknown_words == 1

@@ -2,9 +2,10 @@
 
 Such encodings are sequences of 16-bit words where most words set a state variable
 (time, row, column, vector base) and event words emit at the current state. A per-word
-loop in Python is far too slow, so each state variable is forward-filled over word
-positions with a cumulative maximum, and multi-event "vector" words are expanded from
-their valid-bit masks in one pass.
+loop in Python is far too slow, so the state words are separated from the emitting
+words, each state variable is forward-filled over the state words only (a cumulative
+count of its words indexes a table of its values), and multi-event "vector" words are
+expanded from their valid-bit masks in one pass.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
 
-__all__ = ['expand_valid_bits', 'fill_positions', 'as_words']
+__all__ = ['StateWords', 'as_words', 'expand_valid_bits', 'state_table']
 
 
 def as_words(payload: np.ndarray, *, encoding: str) -> np.ndarray:
@@ -26,16 +27,38 @@ def as_words(payload: np.ndarray, *, encoding: str) -> np.ndarray:
     return payload.view('<u2')
 
 
-def fill_positions(mask: np.ndarray) -> np.ndarray:
-    """For each word: 1 + the rank among ``mask`` words of the last one at or before it.
+class StateWords:
+    """The non-emitting words of a packet, and for each emitting word how many precede it.
 
-    0 where no ``mask`` word precedes, so indexing ``concatenate(([carried], values))``
-    with the result gives each word the state carried over from the previous packet or
-    set by the last state word.
+    Emitting words (EVT 3.0 ADDR_X, VECT_12, VECT_8; libcaer_cmp ADDR_Y, VECT_8) never
+    change state, so the state seen by an emitting word is the state after the last state
+    word before it: counting those
+    (``rank``) replaces a forward fill over every word by one over the state words.
     """
-    positions = np.zeros(mask.size, dtype=np.intp)
-    positions[mask] = np.arange(1, np.count_nonzero(mask) + 1)
-    return np.maximum.accumulate(positions)
+
+    def __init__(self, words: np.ndarray, codes: np.ndarray, emitting: np.ndarray) -> None:
+        self.emit_index = np.flatnonzero(emitting)
+        self.index = np.flatnonzero(~emitting)
+        self.codes = codes[self.index]
+        self.data = words[self.index] & 0x0FFF
+        self.rank = self.emit_index - np.arange(self.emit_index.size)
+
+    def positions(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Table positions after each state word and as seen by each emitting word.
+
+        Position 0 is the value carried in from the previous packet, position k the value
+        set by the k-th state word selected by ``mask``.
+        """
+        if not mask.any():
+            return np.zeros(self.codes.size, dtype=np.int32), np.zeros(self.rank.size, dtype=np.int32)
+        after = np.cumsum(mask, dtype=np.int32)  # int32: half the memory traffic of intp
+        seen = np.concatenate((np.zeros(1, dtype=np.int32), after))[self.rank]
+        return after, seen
+
+
+def state_table(carried: int, values: np.ndarray) -> np.ndarray:
+    """Lookup table for :meth:`StateWords.positions`: the carried value, then ``values``."""
+    return np.concatenate((np.array([carried], dtype=np.int64), values.astype(np.int64)))
 
 
 def expand_valid_bits(valid_bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

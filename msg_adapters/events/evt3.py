@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
-from msg_adapters.events._words import as_words, expand_valid_bits
+from msg_adapters.events._words import StateWords, as_words, expand_valid_bits, state_table
 from msg_adapters.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, as_events
 
 __all__ = ['EVT3_MAX_COORDINATE', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encode_evt3']
@@ -54,39 +54,6 @@ class _Evt3State:
     y: int = 0
     base_x: int = 0
     polarity: int = 0
-
-
-class _StateWords:
-    """The non-emitting words of a packet, and for each emitting word how many precede it.
-
-    Emitting words (ADDR_X, VECT_12, VECT_8) never change state, so the state seen by an
-    emitting word is the state after the last state word before it: counting those
-    (``rank``) replaces a forward fill over every word by one over the state words.
-    """
-
-    def __init__(self, words: np.ndarray, codes: np.ndarray, emitting: np.ndarray) -> None:
-        self.emit_index = np.flatnonzero(emitting)
-        self.index = np.flatnonzero(~emitting)
-        self.codes = codes[self.index]
-        self.data = words[self.index] & 0x0FFF
-        self.rank = self.emit_index - np.arange(self.emit_index.size)
-
-    def positions(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Table positions after each state word and as seen by each emitting word.
-
-        Position 0 is the value carried in from the previous packet, position k the value
-        set by the k-th state word selected by ``mask``.
-        """
-        if not mask.any():
-            return np.zeros(self.codes.size, dtype=np.int32), np.zeros(self.rank.size, dtype=np.int32)
-        after = np.cumsum(mask, dtype=np.int32)  # int32: half the memory traffic of intp
-        seen = np.concatenate((np.zeros(1, dtype=np.int32), after))[self.rank]
-        return after, seen
-
-
-def _table(carried: int, values: np.ndarray) -> np.ndarray:
-    """Lookup table for :meth:`_StateWords.positions`: the carried value, then ``values``."""
-    return np.concatenate((np.array([carried], dtype=np.int64), values.astype(np.int64)))
 
 
 class Evt3Decoder:
@@ -143,13 +110,13 @@ class Evt3Decoder:
         has_vectors = bool(vectors.any())
         if has_vectors:
             emitting |= vectors
-        stream = _StateWords(words, codes, emitting)
+        stream = StateWords(words, codes, emitting)
         is_high = stream.codes == _TIME_HIGH
         is_low = stream.codes == _TIME_LOW
         is_row = stream.codes == _ADDR_Y
-        highs = _table(state.high, self._high_values(stream.data[is_high].astype(np.int64)))
-        lows = _table(state.low, stream.data[is_low])
-        rows = _table(state.y, stream.data[is_row] & 0x7FF)
+        highs = state_table(state.high, self._high_values(stream.data[is_high].astype(np.int64)))
+        lows = state_table(state.low, stream.data[is_low])
+        rows = state_table(state.y, stream.data[is_row] & 0x7FF)
         (high_after, high_seen), (low_after, low_seen) = stream.positions(is_high), stream.positions(is_low)
         _, row_seen = stream.positions(is_row)
         time_us = highs[high_seen] | lows[low_seen]
@@ -178,7 +145,7 @@ class Evt3Decoder:
         return events, triggers
 
     def _expand_vectors(
-        self, stream: _StateWords, emitted: np.ndarray, time_us: np.ndarray, row: np.ndarray,
+        self, stream: StateWords, emitted: np.ndarray, time_us: np.ndarray, row: np.ndarray,
     ) -> np.ndarray:
         """Events of a packet with vector words: VECT_BASE_X sets a base, each vector advances it."""
         state = self._state
@@ -189,8 +156,8 @@ class Evt3Decoder:
         is_base = stream.codes == _VECT_BASE_X
         emitted_before_base = stream.index[is_base] - np.flatnonzero(is_base)
         base_data = stream.data[is_base].astype(np.int64)
-        bases = _table(state.base_x, (base_data & 0x7FF) - advanced[emitted_before_base])
-        polarities = _table(state.polarity, (base_data >> 11) & 1)
+        bases = state_table(state.base_x, (base_data & 0x7FF) - advanced[emitted_before_base])
+        polarities = state_table(state.polarity, (base_data >> 11) & 1)
         base_after, base_seen = stream.positions(is_base)
         single = codes == _ADDR_X
         valid_bits = np.where(single, 1, np.where(codes == _VECT_12, data, data & 0xFF))

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
-from msg_adapters.events._words import as_words, expand_valid_bits, fill_positions
+from msg_adapters.events._words import StateWords, as_words, expand_valid_bits, state_table
 from msg_adapters.events.dtype import EVENT_DTYPE, as_events, empty_triggers
 
 __all__ = ['LIBCAER_ROLLOVER_NS', 'LibcaerCmpDecoder', 'LibcaerDecoder', 'encode_libcaer']
@@ -101,36 +101,38 @@ class LibcaerCmpDecoder:
         """Decode one packet's bytes to (events, no triggers) in sensor ns."""
         words = as_words(payload, encoding='libcaer_cmp')
         codes = words >> 12
-        data = (words & 0x0FFF).astype(np.int64)
         self.unknown_words += int(np.count_nonzero(codes > _VECT_8))
-        is_high, is_low = codes == _TIME_HIGH, codes == _TIME_LOW
-        high_at = np.concatenate(([0], data[is_high] << 12))  # time restarts in every packet
-        low_at = np.concatenate(([0], data[is_low]))
-        is_column = codes == _ADDR_X
-        column_at = np.concatenate(([self._column], data[is_column] & 0x7FF))
-        is_base, is_vector = codes == _VECT_BASE_Y, codes == _VECT_8
-        advance = np.where(is_vector, 8, 0)
-        advanced_before = np.cumsum(advance) - advance
-        base_at = np.concatenate(([self._base_row], (data[is_base] & 0x7FF) - advanced_before[is_base]))
-        polarity_at = np.concatenate(([self._polarity], (data[is_base] >> 11) & 1))
-        high_pos, low_pos = fill_positions(is_high), fill_positions(is_low)
-        column_pos, base_pos = fill_positions(is_column), fill_positions(is_base)
+        is_vector = codes == _VECT_8
+        stream = StateWords(words, codes, (codes == _ADDR_Y) | is_vector)
+        is_high, is_low = stream.codes == _TIME_HIGH, stream.codes == _TIME_LOW
+        is_column, is_base = stream.codes == _ADDR_X, stream.codes == _VECT_BASE_Y
+        highs = state_table(0, stream.data[is_high].astype(np.int64) << 12)  # time restarts each packet
+        lows = state_table(0, stream.data[is_low])
+        columns = state_table(self._column, stream.data[is_column] & 0x7FF)
+        emitted = words[stream.emit_index]
+        data = (emitted & 0x0FFF).astype(np.int64)
+        advance = np.where(emitted >> 12 == _VECT_8, 8, 0)
+        advanced = np.concatenate((np.zeros(1, dtype=np.int64), np.cumsum(advance)))
+        emitted_before_base = stream.index[is_base] - np.flatnonzero(is_base)
+        base_data = stream.data[is_base].astype(np.int64)
+        bases = state_table(self._base_row, (base_data & 0x7FF) - advanced[emitted_before_base])
+        polarities = state_table(self._polarity, (base_data >> 11) & 1)
+        (_, high_seen), (_, low_seen) = stream.positions(is_high), stream.positions(is_low)
+        column_after, column_seen = stream.positions(is_column)
+        base_after, base_seen = stream.positions(is_base)
 
-        is_single = codes == _ADDR_Y
-        emitting = np.flatnonzero(is_single | is_vector)
-        single = is_single[emitting]
-        word_data = data[emitting]
-        owner, bit = expand_valid_bits(np.where(single, 1, word_data & 0xFF))
-        row = np.where(single, word_data & 0x7FF, base_at[base_pos[emitting]] + advanced_before[emitting])
-        polarity = np.where(single, (word_data >> 11) & 1, polarity_at[base_pos[emitting]])
-        time_us = high_at[high_pos[emitting]] | low_at[low_pos[emitting]]
-        events = np.empty(owner.size, dtype=EVENT_DTYPE)
-        events['t'] = time_base + time_us[owner] * _NS_PER_US
-        events['x'] = column_at[column_pos[emitting]][owner]
-        events['y'] = row[owner] + bit
-        events['p'] = polarity[owner]
+        single = emitted >> 12 == _ADDR_Y
+        owner, bit = expand_valid_bits(np.where(single, 1, data & 0xFF))
+        per_word = np.empty(emitted.size, dtype=EVENT_DTYPE)
+        per_word['t'] = time_base + (highs[high_seen] | lows[low_seen]) * _NS_PER_US
+        per_word['x'] = columns[column_seen]
+        per_word['y'] = np.where(single, data & 0x7FF, bases[base_seen] + advanced[:-1])
+        per_word['p'] = np.where(single, (data >> 11) & 1, polarities[base_seen])
+        events = per_word.take(owner)
+        events['y'] += bit.astype(np.uint16)
         if words.size:
-            self._column = int(column_at[column_pos[-1]])
-            self._base_row = int(base_at[base_pos[-1]] + advanced_before[-1] + advance[-1])
-            self._polarity = int(polarity_at[base_pos[-1]])
+            self._column = int(columns[column_after[-1]]) if column_after.size else self._column
+            final = int(base_after[-1]) if base_after.size else 0
+            self._base_row = int(bases[final] + advanced[-1])
+            self._polarity = int(polarities[final])
         return events, empty_triggers()
