@@ -18,6 +18,7 @@ Targets (issue 5): optimized p50 < 40 ms and >= 1.5x eager on this machine class
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import statistics
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--size', type=int, default=256)
     parser.add_argument('--rounds', type=int, default=30, help='timed interleaved rounds')
     parser.add_argument('--warmup', type=int, default=5)
+    parser.add_argument('--batch', type=int, default=8, help='batch size of the throughput rounds')
     parser.add_argument('--compile', action='store_true', help='also time torch.compile (about a minute)')
     parser.add_argument('--output', type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -112,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 
     names = ['eager', 'fp32_frozen'] + (['bf16_frozen'] if cpu_has_bf16_units() else [])
     runners: dict[str, Callable[[], object]] = {}
+    extractors: dict[str, DescriptorExtractor] = {}
     setup: dict[str, float] = {}
     cosines: dict[str, float] = {}
     for name in names:
@@ -121,14 +124,22 @@ def main(argv: list[str] | None = None) -> int:
             extractor(frame, event)
         setup[name] = time.perf_counter() - start
         cosines[name] = float(cosine_similarity(extractor(frames[:8], events[:8]), reference).min())
-        runners[name] = lambda e=extractor: e(frame, event)
+        extractors[name] = extractor
+        runners[name] = functools.partial(extractor, frame, event)
     if args.compile:
         _add_compiled(model, frame, event, frames[:8], events[:8], reference, args.warmup, runners, setup, cosines)
 
     times = _time_interleaved(runners, args.rounds)
     results = [PathResult(name, statistics.median(t), _percentile(t, 0.9), min(t), cosines[name], setup[name])
                for name, t in times.items()]
-    report = _report(args, results, flops, parameters, load_before, os.getloadavg())
+    batch_frames, batch_events = _textured_inputs(args.batch, args.size, seed=1)
+    batch_runners = {name: functools.partial(extractor, batch_frames, batch_events)
+                     for name, extractor in extractors.items()}
+    for run in batch_runners.values():
+        run()  # trace for this batch shape, warm up
+    batch_times = _time_interleaved(batch_runners, max(3, args.rounds // 6))
+    throughput = {name: args.batch * 1000 / statistics.median(t) for name, t in batch_times.items()}
+    report = _report(args, results, throughput, flops, parameters, load_before, os.getloadavg())
     print(report)
     atomic_write_text(args.output, report)
     return 0
@@ -152,8 +163,9 @@ def _add_compiled(model: FEFusionNet, frame: torch.Tensor, event: torch.Tensor, 
         runners[name] = run
 
 
-def _report(args: argparse.Namespace, results: list[PathResult], flops: dict[str, float], parameters: int,
-            load_before: tuple[float, ...], load_after: tuple[float, ...]) -> str:
+def _report(args: argparse.Namespace, results: list[PathResult], throughput: dict[str, float],
+            flops: dict[str, float], parameters: int, load_before: tuple[float, ...],
+            load_after: tuple[float, ...]) -> str:
     eager = next(r for r in results if r.name == 'eager')
     command = 'AMENT_PREFIX_PATH=/opt/none .venv/bin/python bench/bench_network.py ' + ' '.join(sys.argv[1:])
     lines = [
@@ -179,7 +191,9 @@ def _report(args: argparse.Namespace, results: list[PathResult], flops: dict[str
     for r in results:
         lines.append(f'| {r.name} | {r.p50_ms:.1f} | {r.p90_ms:.1f} | {r.min_ms:.1f} | '
                      f'{eager.p50_ms / r.p50_ms:.2f}x | {r.cosine_min:.4f} | {r.setup_s:.1f} |')
-    lines += ['', f'Effective throughput of eager: {flops["total"] / eager.p50_ms / 1e6:.0f} GFLOP/s.', '']
+    lines += ['', f'Effective throughput of eager at batch 1: {flops["total"] / eager.p50_ms / 1e6:.0f} GFLOP/s.',
+              '', f'Batch inference (batch {args.batch}, median of interleaved rounds): '
+              + ', '.join(f'{name} {value:.1f} frames/s' for name, value in throughput.items()) + '.', '']
     return '\n'.join(lines)
 
 

@@ -58,10 +58,11 @@ def test_bf16_frozen_stays_close_to_eager_and_retrieves_the_same_places(
     extractor = DescriptorExtractor(model, optimization='bf16_frozen', device='cpu')
     optimized = extractor(*places)
     assert torch.nn.functional.cosine_similarity(optimized, reference).min() > 0.95
-    # Revisits seen from a shifted viewpoint: bf16 queries against an fp32 map find the same places.
-    queries = extractor(*textured_batch(PLACES, 128, 128, shift=6))
-    assert torch.equal((queries @ reference.T).argmax(dim=1), (_eager(
-        model, *textured_batch(PLACES, 128, 128, shift=6)) @ reference.T).argmax(dim=1))
+    # Revisits from a shifted viewpoint: bf16 queries against an fp32 map find their places,
+    # as fp32 queries do (top-1 margins here are >= 0.19, bf16 moves similarities by ~0.005).
+    revisits = textured_batch(PLACES, 128, 128, shift=6)
+    for queries in (extractor(*revisits), _eager(model, *revisits)):
+        assert torch.equal((queries @ reference.T).argmax(dim=1), torch.arange(len(PLACES)))
 
 
 def test_auto_choice_follows_the_device_and_cpu() -> None:
