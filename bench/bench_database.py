@@ -74,10 +74,11 @@ def _candidates(places: int, dimension: int) -> list[tuple[str, IndexSpec, list[
                 ('hnsw+pca512', IndexSpec('hnsw', {'m': 32, 'ef_construction': 80, 'pca_dim': 512}),
                  [{'ef_search': 64}, {'ef_search': 128}])]
     nlist = 256 if places <= 20000 else 1024
+    pq = {'nlist': nlist, 'pq_m': dimension // 8, 'nbits': 8}
     return [('hnsw', IndexSpec('hnsw', {'m': 32, 'ef_construction': 80}),
-             [{'ef_search': 32}, {'ef_search': 64}, {'ef_search': 128}]),
-            ('ivfpq', IndexSpec('ivfpq', {'nlist': nlist, 'pq_m': dimension // 8, 'nbits': 8}),
-             [{'nprobe': 16}, {'nprobe': 64}])]
+             [{'ef_search': 64}, {'ef_search': 128}, {'ef_search': 256}, {'ef_search': 512}]),
+            ('ivfpq', IndexSpec('ivfpq', pq), [{'nprobe': 16}, {'nprobe': 64}]),
+            ('ivfpq+sq8', IndexSpec('ivfpq', {**pq, 'rerank': 8}), [{'nprobe': 16}, {'nprobe': 64}])]
 
 
 def _latencies(database: PlaceDatabase, queries: np.ndarray, stamps: np.ndarray | None,

@@ -92,7 +92,7 @@ INDEX_TYPES: dict[str, IndexType] = {
     'ivfpq': IndexType(
         description='inverted lists of product-quantized codes (IndexIVFPQ); compact',
         defaults={'nlist': 1024, 'pq_m': 64, 'nbits': 8, 'nprobe': 32, 'pca_dim': 0, 'rerank': 0},
-        search_time=frozenset({'nprobe', 'rerank'}),
+        search_time=frozenset({'nprobe'}),
         factory=_ivfpq_factory,
         parameters=_ivf_parameters,
         min_training=lambda params: max(params['nlist'], 1 << params['nbits'])),
