@@ -87,7 +87,7 @@ def _to_events(records: list[np.ndarray]) -> np.ndarray:
         stop = start + part.size
         view = events[start:stop]
         times = view['t']
-        np.multiply(part['sec'], np.int64(_NS_PER_S), out=times)  # no temporaries: 2 passes
+        np.multiply(part['sec'], _NS_PER_S, out=times, dtype=np.int64)  # no temporaries: 2 passes
         np.add(times, part['nsec'], out=times)
         view['x'] = part['x']
         view['y'] = part['y']

@@ -121,7 +121,7 @@ def _points_to_events(
         )
     events = np.empty(count, dtype=EVENT_DTYPE)
     t = columns['t']
-    relative = np.rint(t * _NS_PER_S) if t.dtype.kind == 'f' else t
+    relative = np.rint(t.astype(np.float64) * _NS_PER_S) if t.dtype.kind == 'f' else t
     events['t'] = relative.astype(np.int64) + stamp_ns
     for name in ('x', 'y'):
         column = columns[name]
