@@ -137,7 +137,7 @@ def bench_size(places: int, dimension: int, n_queries: int, repeats: int, log: l
     size, save_s, load_s = _saved_index_bytes(exact)
     log.append(f'{places}x{dimension} exact: save {save_s:.2f} s, verified load {load_s:.2f} s')
     truth = exact.search(route.query_descriptors, 10)
-    latency_queries = min(n_queries, 100 if places * dimension > 2e8 else n_queries)
+    latency_queries = min(n_queries, 50 if places * dimension > 2e8 else n_queries)  # exact is slow
     baseline = _latencies(exact, route.query_descriptors[:latency_queries], None, repeats)
     excluded = _latencies(exact, route.query_descriptors[:latency_queries], query_stamps, 1)
     exact_p50 = float(np.median(baseline))
@@ -187,7 +187,27 @@ def _markdown(rows: Sequence[Row], log: Sequence[str], command: str, wall_s: flo
                      f'{r.p50_excluded_ms:.3f} | {r.speedup:.1f}x | {r.recall10:.3f} |')
     lines += ['', 'Save / verified load (SHA-256 of every file) times:', '']
     lines += [f'- {entry}' for entry in log]
+    lines += _city_scale(rows)
     return '\n'.join(lines) + '\n'
+
+
+def _city_scale(rows: Sequence[Row]) -> list[str]:
+    """Memory a city-scale map needs, from the index bytes per place measured in this run."""
+    lines = ['', '## What a city-scale map needs', '',
+             'A city: about 1,000 km of roads at one place per metre is 1M places per traverse; '
+             'several traverses or conditions make 5-10M. Index memory (RAM) = places x bytes per '
+             'place; per-place metadata in SQLite adds about 100 B. Full-dimension rows are '
+             '4 B x dimension (NetVLAD 256 x 128 = 32768-d); the others are measured above.', '',
+             '| descriptor | index | B/place | 1M places | 10M places |', '|---|---|---:|---:|---:|']
+    estimates = [(32768, 'exact (flat)', 4 * 32768), (4096, 'exact (flat)', 4 * 4096)]
+    measured: dict[tuple[int, str], float] = {}
+    for row in rows:  # the largest map of each dimension and index gives the per-place cost
+        measured[(row.dimension, row.index)] = row.bytes_per_place
+    estimates += [(dim, name, size) for (dim, name), size in sorted(measured.items()) if dim <= 4096]
+    for dimension, name, size in estimates:
+        lines.append(f'| {dimension}-d | {name} | {size:,.0f} | {size * 1e6 / 2**30:,.1f} GiB | '
+                     f'{size * 1e7 / 2**30:,.1f} GiB |')
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:
