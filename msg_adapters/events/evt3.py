@@ -3,9 +3,10 @@
 EVT 3.0 is a stream of 16-bit little-endian words whose top 4 bits name the word type;
 most words only update decoder state (time high / low, row, vector base column), and
 event words emit events at the current state. Instead of a per-word loop, the decoder
-classifies all words of a packet at once and forward-fills each state variable with a
-cumulative maximum over word positions (position 0 stands for the state that the
-previous packet left); vector words expand through ``np.unpackbits``.
+classifies all words of a packet at once, separates state words from emitting words,
+forward-fills each state variable over the state words (a cumulative count of its words
+indexes a table whose entry 0 is the state the previous packet left) and expands vector
+words through ``np.unpackbits`` (see :mod:`msg_adapters.events._words`).
 
 Time is microseconds: 12 high bits (TIME_HIGH) and 12 low bits (TIME_LOW) form a 24-bit
 counter that wraps every 2^24 us (16.8 s). A TIME_HIGH smaller than the previous one by
@@ -93,12 +94,13 @@ class Evt3Decoder:
             is_high = codes == _TIME_HIGH
             first_high = int(np.argmax(is_high)) if is_high.any() else codes.size
         is_low = codes[first_high:] == _TIME_LOW
-        start = first_high + int(np.argmax(is_low)) + 1 if is_low.any() else codes.size
+        found_low = bool(is_low.any())
+        start = first_high + int(np.argmax(is_low)) + 1 if found_low else codes.size
         prefix_highs = np.flatnonzero(codes[:start] == _TIME_HIGH)
         if prefix_highs.size:
             state.seen_high = True
             state.high = int(self._high_values((words[prefix_highs] & 0x0FFF).astype(np.int64))[-1])
-        if start < codes.size or (is_low.size and is_low[-1]):
+        if found_low:
             state.valid = True
             state.low = int(words[start - 1] & 0x0FFF)
         return start
