@@ -70,13 +70,13 @@ CONDITIONS: dict[str, Condition] = {
     ),
     'sunrise': Condition(
         name='sunrise', sun_elevation_deg=4.0, sun_azimuth_deg=5.0, sun_irradiance=0.25,
-        sky_irradiance=0.06, sky_radiance=0.35, sun_glare=2.0, glare_width_deg=9.0,
+        sky_irradiance=0.06, sky_radiance=0.35, sun_glare=10.0, glare_width_deg=5.0,
         artificial_light=0.0, frame_exposure_max_s=0.02, frame_gain_max=4.0,
         dvs_noise_rate_hz=0.15, start_hour_utc=19.6,
     ),
     'sunset': Condition(
         name='sunset', sun_elevation_deg=3.0, sun_azimuth_deg=185.0, sun_irradiance=0.3,
-        sky_irradiance=0.07, sky_radiance=0.4, sun_glare=3.0, glare_width_deg=10.0,
+        sky_irradiance=0.07, sky_radiance=0.4, sun_glare=20.0, glare_width_deg=6.0,
         artificial_light=0.0, frame_exposure_max_s=0.02, frame_gain_max=4.0,
         dvs_noise_rate_hz=0.15, start_hour_utc=7.4,
     ),

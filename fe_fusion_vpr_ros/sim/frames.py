@@ -84,8 +84,10 @@ class FrameSensor:
         exposure, gain = self._split(self._exposure_gain)
         cfg = self.config
         electrons = np.minimum(radiance * np.float32(cfg.sensitivity * exposure), np.float32(4 * cfg.full_well_e))
-        noisy = electrons + np.sqrt(electrons) * self._rng.standard_normal(self.shape, dtype=np.float32)
-        noisy += np.float32(cfg.read_noise_e) * self._rng.standard_normal(self.shape, dtype=np.float32)
+        # Shot noise (Poisson, Gaussian at these counts) and read noise are independent: one
+        # draw with the summed variance.
+        sigma = np.sqrt(electrons + np.float32(cfg.read_noise_e ** 2))
+        noisy = electrons + sigma * self._rng.standard_normal(self.shape, dtype=np.float32)
         level = np.clip(noisy * self._fixed_pattern * np.float32(gain / cfg.full_well_e), 0.0, 1.0)
         image = np.round(255.0 * level ** np.float32(cfg.gamma)).astype(np.uint8)
         step = cfg.adaptation * (np.log(self._desired(radiance)) - np.log(self._exposure_gain))

@@ -28,7 +28,7 @@ __all__ = ['Renderer']
 _LOD_DISTANCES_M = (22.0, 90.0)
 _FAR_M = 400.0
 _GROUND_REACH_M = 150.0
-_PROP_RANGE_M = 90.0
+_PROP_RANGE_M = 70.0
 _SUN_RADIUS_RAD = np.deg2rad(0.27)
 _HEADLIGHT_INTENSITY = 0.6
 

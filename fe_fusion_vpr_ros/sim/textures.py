@@ -97,14 +97,14 @@ def _facade_block(rng: np.random.Generator, kind: str, length_m: float, height_m
     if kind == 'park':
         hedge = 0.09 * (1 + 0.06 * _value_noise(rng, (rows, cols), 0.6))
         return np.where(z_m[:, None] < height_m, hedge, 0.0).astype(np.float32), emission
-    grain = 0.06 * _value_noise(rng, (rows, cols), 0.15) + 0.08 * _value_noise(rng, (rows, cols), 2.5)
+    grain = 0.03 * _value_noise(rng, (rows, cols), 0.15) + 0.08 * _value_noise(rng, (rows, cols), 2.5)
     albedo = base * (1 + grain)
     window, framed, ids = _window_grid(u_m, z_m, rng, first_floor=3.0, top=height_m)
-    glass_table = rng.uniform(0.04, 0.22, size=4096).astype(np.float32)
+    glass_table = base * rng.uniform(0.25, 0.6, size=4096).astype(np.float32)
     lit_table = rng.random(4096) < 0.3
     window_index = (ids.astype(np.int64) % 4096)[window]
     albedo[window] = glass_table[window_index]
-    albedo[framed] = min(base * 1.4, 0.9)
+    albedo[framed] = min(base * 1.2, 0.9)
     emission[window] = np.where(lit_table[window_index], 0.03, 0.0)
     cornice = (z_m > height_m - 0.4) & (z_m < height_m)
     albedo[cornice] = base * 1.25
@@ -144,7 +144,7 @@ def _ground(world: World, cols: int) -> np.ndarray:
     for crossing in world.intersections:
         near_crossing |= np.abs(s_m - crossing) < 6.0
     road = road | near_crossing[None, :]
-    asphalt = 0.11 * (1 + 0.05 * _value_noise(rng, (rows, cols), 0.15) + 0.1 * _value_noise(rng, (rows, cols), 3.0))
+    asphalt = 0.11 * (1 + 0.03 * _value_noise(rng, (rows, cols), 0.15) + 0.08 * _value_noise(rng, (rows, cols), 3.0))
     tiles = 0.3 * (1 + 0.05 * _value_noise(rng, (rows, cols), 0.2))
     joints = (np.mod(y_m, 0.6) < 0.1)[:, None] | (np.mod(s_m, 0.6) < 0.1)[None, :]
     tiles = np.where(joints, 0.26, tiles)
@@ -187,7 +187,7 @@ def _prop(rng: np.random.Generator, kind: str, width: float, height: float) -> P
         crown = ((zz - (trunk_top + height) / 2) / ((height - trunk_top) / 2)) ** 2 + (2 * uu) ** 2 < 1
         leaves = _value_noise(rng, (rows, cols), 0.25) > -0.6
         alpha = (crown & leaves) | ((zz < trunk_top + 0.3) & (np.abs(uu) < 0.04 + 0.1 / width))
-        albedo = np.where(crown, 0.1 * (1 + 0.2 * _value_noise(rng, (rows, cols), 0.15)), 0.2 * shade)
+        albedo = np.where(crown, 0.1 * (1 + 0.12 * _value_noise(rng, (rows, cols), 0.15)), 0.2 * shade)
     else:
         zz, uu = np.meshgrid(z_m, u, indexing='ij')
         panel = zz > height - 0.8

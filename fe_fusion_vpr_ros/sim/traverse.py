@@ -39,7 +39,7 @@ class SimulationConfig:
     """Sensor rates, time stepping and the component models of a traverse."""
 
     frame_rate_hz: float = 25.0
-    max_flow_px: float = 4.0          # largest image motion between two event time steps
+    max_flow_px: float = 6.0          # largest image motion between two event time steps
     max_substeps: int = 12
     duration_s: float | None = None   # stop early (tests); None drives the whole loop
     camera: CameraModel = field(default_factory=CameraModel)

@@ -202,7 +202,7 @@ def _props(rng: np.random.Generator, length: float, blocks: np.ndarray, crossing
     for start, end, setback, _height, kind, side in blocks:
         if BLOCK_KINDS[int(kind)] == 'gap':
             continue
-        density = 1 / 10.0 if BLOCK_KINDS[int(kind)] == 'park' else 1 / 40.0
+        density = 1 / 14.0 if BLOCK_KINDS[int(kind)] == 'park' else 1 / 40.0
         for s in rng.uniform(start, end, size=rng.poisson((end - start) * density)):
             lateral = side * float(rng.uniform(kerb + 0.5, max(kerb + 0.6, setback - 1.5)))
             rows.append((PROP_KINDS.index('tree'), s, lateral, float(rng.uniform(2.5, 5.0)),
