@@ -39,26 +39,32 @@ class StateWords:
     def __init__(self, words: np.ndarray, codes: np.ndarray, emitting: np.ndarray) -> None:
         self.emit_index = np.flatnonzero(emitting)
         self.index = np.flatnonzero(~emitting)
-        self.codes = codes[self.index]
-        self.data = words[self.index] & 0x0FFF
+        self.codes = codes.take(self.index)
+        self.data = words.take(self.index) & 0x0FFF
         self.rank = self.emit_index - np.arange(self.emit_index.size)
 
-    def positions(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Table positions after each state word and as seen by each emitting word.
+    def positions(self, *masks: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """For each mask: table positions after each state word and as seen by each emitting word.
 
         Position 0 is the value carried in from the previous packet, position k the value
-        set by the k-th state word selected by ``mask``.
+        set by the k-th state word selected by the mask. (One int32 cumulative sum per
+        mask: packing several counters into one int64 sum measured slower.)
         """
-        if not mask.any():
-            return np.zeros(self.codes.size, dtype=np.int32), np.zeros(self.rank.size, dtype=np.int32)
-        after = np.cumsum(mask, dtype=np.int32)  # int32: half the memory traffic of intp
-        seen = np.concatenate((np.zeros(1, dtype=np.int32), after))[self.rank]
-        return after, seen
+        results = []
+        for mask in masks:
+            counts = np.empty(self.codes.size + 1, dtype=np.int32)
+            counts[0] = 0
+            np.cumsum(mask, dtype=np.int32, out=counts[1:])
+            results.append((counts[1:], counts.take(self.rank)))
+        return results
 
 
 def state_table(carried: int, values: np.ndarray) -> np.ndarray:
     """Lookup table for :meth:`StateWords.positions`: the carried value, then ``values``."""
-    return np.concatenate((np.array([carried], dtype=np.int64), values.astype(np.int64)))
+    table = np.empty(values.size + 1, dtype=np.int64)
+    table[0] = carried
+    table[1:] = values
+    return table
 
 
 def expand_valid_bits(valid_bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -116,21 +116,20 @@ class Evt3Decoder:
         is_high = stream.codes == _TIME_HIGH
         is_low = stream.codes == _TIME_LOW
         is_row = stream.codes == _ADDR_Y
-        highs = state_table(state.high, self._high_values(stream.data[is_high].astype(np.int64)))
-        lows = state_table(state.low, stream.data[is_low])
-        rows = state_table(state.y, stream.data[is_row] & 0x7FF)
-        (high_after, high_seen), (low_after, low_seen) = stream.positions(is_high), stream.positions(is_low)
-        _, row_seen = stream.positions(is_row)
+        highs = state_table(state.high, self._high_values(np.compress(is_high, stream.data).astype(np.int64)))
+        lows = state_table(state.low, np.compress(is_low, stream.data))
+        rows = state_table(state.y, np.compress(is_row, stream.data) & 0x7FF)
+        (high_after, high_seen), (low_after, low_seen), (_, row_seen) = stream.positions(is_high, is_low, is_row)
         time_us = highs[high_seen] | lows[low_seen]
 
         is_trigger = stream.codes == _EXT_TRIGGER
         triggers = np.empty(int(np.count_nonzero(is_trigger)), dtype=TRIGGER_DTYPE)
         if triggers.size:
             triggers['t'] = (highs[high_after[is_trigger]] | lows[low_after[is_trigger]]) * _NS_PER_US
-            triggers['edge'] = stream.data[is_trigger] & 1
-            triggers['id'] = (stream.data[is_trigger] >> 8) & 0xF
+            triggers['edge'] = np.compress(is_trigger, stream.data) & 1
+            triggers['id'] = (np.compress(is_trigger, stream.data) >> 8) & 0xF
 
-        emitted = words[stream.emit_index]
+        emitted = words.take(stream.emit_index)
         if has_vectors:
             events = self._expand_vectors(stream, emitted, time_us, rows[row_seen])
         else:
@@ -141,7 +140,7 @@ class Evt3Decoder:
             events['p'] = (emitted >> 11) & 1
             is_base = stream.codes == _VECT_BASE_X
             if is_base.any():
-                last_base = int(stream.data[is_base][-1])
+                last_base = int(np.compress(is_base, stream.data)[-1])
                 state.base_x, state.polarity = last_base & 0x7FF, (last_base >> 11) & 1
         state.high, state.low, state.y = int(highs[-1]), int(lows[-1]), int(rows[-1])
         return events, triggers
@@ -156,11 +155,11 @@ class Evt3Decoder:
         advance = _VECTOR_ADVANCE[codes]
         advanced = np.concatenate((np.zeros(1, dtype=np.int64), np.cumsum(advance)))
         is_base = stream.codes == _VECT_BASE_X
-        emitted_before_base = stream.index[is_base] - np.flatnonzero(is_base)
-        base_data = stream.data[is_base].astype(np.int64)
+        emitted_before_base = np.compress(is_base, stream.index) - np.flatnonzero(is_base)
+        base_data = np.compress(is_base, stream.data).astype(np.int64)
         bases = state_table(state.base_x, (base_data & 0x7FF) - advanced[emitted_before_base])
         polarities = state_table(state.polarity, (base_data >> 11) & 1)
-        base_after, base_seen = stream.positions(is_base)
+        ((base_after, base_seen),) = stream.positions(is_base)
         single = codes == _ADDR_X
         valid_bits = np.where(single, 1, np.where(codes == _VECT_12, data, data & 0xFF))
         owner, bit = expand_valid_bits(valid_bits)

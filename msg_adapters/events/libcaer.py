@@ -106,20 +106,19 @@ class LibcaerCmpDecoder:
         stream = StateWords(words, codes, (codes == _ADDR_Y) | is_vector)
         is_high, is_low = stream.codes == _TIME_HIGH, stream.codes == _TIME_LOW
         is_column, is_base = stream.codes == _ADDR_X, stream.codes == _VECT_BASE_Y
-        highs = state_table(0, stream.data[is_high].astype(np.int64) << 12)  # time restarts each packet
-        lows = state_table(0, stream.data[is_low])
-        columns = state_table(self._column, stream.data[is_column] & 0x7FF)
-        emitted = words[stream.emit_index]
+        highs = state_table(0, np.compress(is_high, stream.data).astype(np.int64) << 12)  # time restarts each packet
+        lows = state_table(0, np.compress(is_low, stream.data))
+        columns = state_table(self._column, np.compress(is_column, stream.data) & 0x7FF)
+        emitted = words.take(stream.emit_index)
         data = (emitted & 0x0FFF).astype(np.int64)
         advance = np.where(emitted >> 12 == _VECT_8, 8, 0)
         advanced = np.concatenate((np.zeros(1, dtype=np.int64), np.cumsum(advance)))
-        emitted_before_base = stream.index[is_base] - np.flatnonzero(is_base)
-        base_data = stream.data[is_base].astype(np.int64)
+        emitted_before_base = np.compress(is_base, stream.index) - np.flatnonzero(is_base)
+        base_data = np.compress(is_base, stream.data).astype(np.int64)
         bases = state_table(self._base_row, (base_data & 0x7FF) - advanced[emitted_before_base])
         polarities = state_table(self._polarity, (base_data >> 11) & 1)
-        (_, high_seen), (_, low_seen) = stream.positions(is_high), stream.positions(is_low)
-        column_after, column_seen = stream.positions(is_column)
-        base_after, base_seen = stream.positions(is_base)
+        (_, high_seen), (_, low_seen), (column_after, column_seen), (base_after, base_seen) = stream.positions(
+            is_high, is_low, is_column, is_base)
 
         single = emitted >> 12 == _ADDR_Y
         owner, bit = expand_valid_bits(np.where(single, 1, data & 0xFF))
