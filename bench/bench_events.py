@@ -17,6 +17,7 @@ events/s for EVT 3.0, on one core.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -169,8 +170,9 @@ def report(cases: list[Case], command: str) -> str:
         '',
         f'Command: `{command}`',
         '',
-        f'Machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; '
-        'rates from thread CPU time (best of repeats, warm), wall time in brackets.',
+        f'Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end '
+        f'(a shared machine: wall time suffers, CPU time much less); Python {platform.python_version()}, '
+        f'numpy {np.__version__}. Rates from thread CPU time (best of repeats, warm), wall time in brackets.',
         '',
         '| case | events | ours M ev/s | baseline | baseline M ev/s | ratio | target | met |',
         '|---|---|---|---|---|---|---|---|',
