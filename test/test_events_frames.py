@@ -166,3 +166,14 @@ def test_real_recording_frames_account_for_every_event(event_packets_dir: Path) 
     in_windows = (times > first_stamp - 25 * MS) & (times <= frames[-1].stamp_ns)
     assert sum(frame.event_count for frame in frames) == int(np.count_nonzero(in_windows))
     assert frames_builder.stats.late_events == 0
+
+
+def test_reorder_margin_waits_for_packets_that_arrive_out_of_order() -> None:
+    frames_builder = builder(reorder_margin_ns=5 * MS)
+    frames_builder.add_image(T0 + 20 * MS, now_ns=0)
+    frames_builder.add_events(stream(10, T0 + 21 * MS, T0 + 22 * MS))  # newer packet first
+    assert frames_builder.poll(now_ns=1) == []
+    frames_builder.add_events(stream(10, T0 + 10 * MS, T0 + 20 * MS, seed=1))  # the older one
+    frames_builder.add_events(make_events(np.array([T0 + 26 * MS]), [0], [0], [1]))
+    frame, = frames_builder.poll(now_ns=2)
+    assert frame.complete and frame.event_count == 10

@@ -3,12 +3,14 @@
 Feed decoded events (ROS time) with :meth:`EventFrameBuilder.add_events` and image
 stamps with :meth:`EventFrameBuilder.add_image`; :meth:`EventFrameBuilder.poll` returns
 the frames that are ready, in stamp order. A frame for stamp t_i is ready as soon as an
-event newer than t_i has arrived (streams are time-ordered, so its window is complete),
-or when ``max_latency_ns`` has passed on the caller's clock since the image arrived
-(then it is built from what is there and flagged incomplete). Events that arrive after
-their window was emitted are counted as late and dropped. Time stepping back by more
-than ``clock_jump_ns`` (a bag played again) resets buffer and queue. The builder never
-imports ROS: the node passes its clock's ``now``, the bag tools the bag's log time.
+event newer than t_i + ``reorder_margin_ns`` has arrived (streams are time-ordered up to
+that margin, so its window is complete), or when ``max_latency_ns`` has passed on the
+caller's clock since the image arrived (then it is built from what is there and flagged
+incomplete). Events that arrive after their window was emitted are counted as late and
+dropped. Time stepping back by more than ``clock_jump_ns`` (a bag played again) resets
+buffer and queue. The builder never imports ROS: the node passes its clock's ``now``,
+the bag tools the bag's log time. Frames are at sensor size; preprocessing to the
+network input is :mod:`fe_fusion_vpr_ros.preprocess`.
 """
 
 from __future__ import annotations
@@ -95,8 +97,7 @@ class EventFrameBuilder:
         frames = []
         while self._pending:
             stamp, deadline = self._pending[0]
-            newest = self._buffer.newest_ns
-            complete = newest is not None and newest > stamp
+            complete = self._complete(stamp)
             if not (complete or now_ns >= deadline or len(self._pending) > _MAX_PENDING_IMAGES):
                 break
             self._pending.pop(0)
@@ -108,14 +109,16 @@ class EventFrameBuilder:
         frames = []
         while self._pending:
             stamp, _ = self._pending.pop(0)
-            newest = self._buffer.newest_ns
-            frames.append(self._build(stamp, complete=newest is not None and newest > stamp))
+            frames.append(self._build(stamp, complete=self._complete(stamp)))
         return frames
 
     def frame_at(self, stamp_ns: int) -> EventFrame:
         """Build the frame for ``stamp_ns`` from the events buffered now (offline use)."""
+        return self._build(stamp_ns, complete=self._complete(stamp_ns))
+
+    def _complete(self, stamp: int) -> bool:
         newest = self._buffer.newest_ns
-        return self._build(stamp_ns, complete=newest is not None and newest > stamp_ns)
+        return newest is not None and newest > stamp + self.config.reorder_margin_ns
 
     def _newest_known(self) -> int | None:
         candidates = [value for value in (self._buffer.newest_ns, self._last_stamp_ns) if value is not None]

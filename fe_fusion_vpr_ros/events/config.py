@@ -35,6 +35,7 @@ class FrameBuilderConfig:
     fixed_window_ns: int = 25 * _MS  # fixed mode, and the first frame of interval mode
     max_window_ns: int = 1000 * _MS  # an interval window never reaches further back
     max_latency_ns: int = 50 * _MS  # wait this long after an image for its late events
+    reorder_margin_ns: int = 0  # packets may arrive this much out of order: wait for newer events
     max_buffered_events: int = 20_000_000  # about 300 MB; oldest events go first
     clock_jump_ns: int = 1000 * _MS  # time stepping back this far means a restart: reset
 
@@ -47,9 +48,11 @@ class FrameBuilderConfig:
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value <= 0:
                 msg = f'{name} must be a positive integer, got {value!r}'
                 raise EventFrameError(msg)
-        if not isinstance(self.max_latency_ns, (int, np.integer)) or self.max_latency_ns < 0:
-            msg = f'max_latency_ns must be a non-negative integer, got {self.max_latency_ns!r}'
-            raise EventFrameError(msg)
+        for name in ('max_latency_ns', 'reorder_margin_ns'):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
+                msg = f'{name} must be a non-negative integer, got {value!r}'
+                raise EventFrameError(msg)
         if self.max_window_ns < self.fixed_window_ns:
             msg = f'max_window_ns ({self.max_window_ns}) must be >= fixed_window_ns ({self.fixed_window_ns})'
             raise EventFrameError(msg)
@@ -61,8 +64,8 @@ class EventFrame:
 
     ``counts`` is (2, height, width) int32, channel 0 = ON, 1 = OFF, over events with
     ``start_ns < t <= stamp_ns``. ``empty``: no event in the window (a gap; counts are
-    zero). ``complete``: events past the stamp had arrived, so no event of the window can
-    still come; False when the latency bound ran out first. ``clipped``: the window was
+    zero). ``complete``: events past the stamp (plus ``reorder_margin_ns``) had arrived,
+    so no event of the window can still come; False when the latency bound ran out first. ``clipped``: the window was
     cut short by ``max_window_ns`` or by events dropped to bound memory.
     """
 
