@@ -221,3 +221,41 @@ def test_libcaer_cmp_carries_column_and_vector_base_across_packets() -> None:
     assert decoder.decode_serialized(packet(words(0xB000), 'libcaer_cmp', time_base=STAMP + 2 * 10**7),
                                      PACKET).size == 0
     assert decoder.stats.unknown_words == 1
+
+
+def test_pointcloud_from_a_ros1_bag_serialization() -> None:
+    typestore = make_typestore(Stores.ROS1_NOETIC)
+    events = events_at([STAMP + 1000, STAMP + 2000], [3, 4], [5, 6], [1, 0])
+    message = make_typestore().deserialize_cdr(
+        encode_event_pointcloud_cdr(events, stamp_ns=STAMP, frame_id='c'), 'sensor_msgs/msg/PointCloud2')
+    fields = {name: getattr(message, name) for name in message.__dataclass_fields__ if name != '__msgtype__'}
+    header = typestore.types['std_msgs/msg/Header'](
+        seq=0, stamp=typestore.types['builtin_interfaces/msg/Time'](sec=STAMP // 10**9, nanosec=0), frame_id='c')
+    point_field = typestore.types['sensor_msgs/msg/PointField']
+    fields['fields'] = [point_field(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count)
+                        for f in message.fields]
+    ros1 = typestore.types['sensor_msgs/msg/PointCloud2'](**{**fields, 'header': header})
+    raw = typestore.serialize_ros1(ros1, 'sensor_msgs/msg/PointCloud2')
+    decoded = EventStreamDecoder(width=640, height=480).decode_serialized(
+        raw, 'sensor_msgs/msg/PointCloud2', serialization='ros1')
+    np.testing.assert_array_equal(decoded, events)
+
+
+def test_rclpy_messages_decode_as_objects_and_as_raw_bytes() -> None:
+    sensor_msgs = pytest.importorskip('sensor_msgs.msg', reason='rclpy message packages are not installed')
+    serialization = pytest.importorskip('rclpy.serialization')
+    from msg_adapters import event_pointcloud_fields
+
+    events = events_at([STAMP + 10, STAMP + 20], [1, 2], [3, 4], [1, 0])
+    fields = event_pointcloud_fields(events, stamp_ns=STAMP)
+    message = sensor_msgs.PointCloud2()
+    message.header.stamp.sec, message.header.frame_id = STAMP // 10**9, 'cam'
+    message.fields = [sensor_msgs.PointField(name=name, offset=offset, datatype=kind, count=count)
+                      for name, offset, kind, count in fields['fields']]
+    for name in ('height', 'width', 'is_bigendian', 'point_step', 'row_step', 'is_dense'):
+        setattr(message, name, fields[name])
+    message.data = fields['data'].tobytes()
+    np.testing.assert_array_equal(EventStreamDecoder(width=640, height=480).decode(message), events)
+    raw = serialization.serialize_message(message)
+    np.testing.assert_array_equal(
+        EventStreamDecoder(width=640, height=480).decode_serialized(raw, 'sensor_msgs/msg/PointCloud2'), events)

@@ -19,7 +19,7 @@ from msg_adapters import (
     decode_dvs_event_array_cdr,
     decode_dvs_event_array_ros1,
     decode_event_packet,
-    decode_event_pointcloud_cdr,
+    decode_event_pointcloud,
     encode_dvs_event_array_cdr,
     encode_dvs_event_array_ros1,
     encode_event_packet_cdr,
@@ -132,7 +132,7 @@ def test_pointcloud_encoder_matches_rosbags(count: int, frame_id: str) -> None:
     message = typestore.deserialize_cdr(raw, 'sensor_msgs/msg/PointCloud2')
     assert bytes(typestore.serialize_cdr(message, 'sensor_msgs/msg/PointCloud2')) == raw
     assert [field.name for field in message.fields] == ['x', 'y', 'p', 't']
-    np.testing.assert_array_equal(decode_event_pointcloud_cdr(raw).events, events)
+    np.testing.assert_array_equal(decode_event_pointcloud(raw).events, events)
 
 
 def test_encoded_messages_go_into_real_bags(tmp_path: Path) -> None:

@@ -28,7 +28,7 @@ from msg_adapters.events.libcaer import LibcaerCmpDecoder, LibcaerDecoder, encod
 from msg_adapters.events.mono import MonoDecoder, TriggerDecoder, encode_mono
 from msg_adapters.events.packet import EventPacketContent, decode_event_packet, encode_event_packet_cdr
 from msg_adapters.events.pointcloud import (
-    decode_event_pointcloud_cdr,
+    decode_event_pointcloud,
     encode_event_pointcloud_cdr,
     event_pointcloud_fields,
 )
@@ -53,7 +53,7 @@ __all__ = [
     'decode_dvs_event_array_cdr',
     'decode_dvs_event_array_ros1',
     'decode_event_packet',
-    'decode_event_pointcloud_cdr',
+    'decode_event_pointcloud',
     'empty_events',
     'encode_dvs_event_array_cdr',
     'encode_dvs_event_array_ros1',

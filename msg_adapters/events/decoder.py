@@ -40,7 +40,7 @@ from msg_adapters.events.packet import (
 )
 from msg_adapters.events.pointcloud import (
     POINTCLOUD_TYPE,
-    decode_event_pointcloud_cdr,
+    decode_event_pointcloud,
     event_pointcloud_to_content,
 )
 
@@ -86,7 +86,8 @@ _RAW_PARSERS: dict[tuple[str, str], Callable[[Any], _Content]] = {
     **{(name, 'ros1'): partial(decode_event_packet, cdr=False, msgtype=name) for name in EVENT_PACKET_TYPES},
     **{(name, 'cdr'): partial(decode_dvs_event_array_cdr, msgtype=name) for name in DVS_ARRAY_TYPES},
     **{(name, 'ros1'): partial(decode_dvs_event_array_ros1, msgtype=name) for name in DVS_ARRAY_TYPES},
-    (POINTCLOUD_TYPE, 'cdr'): decode_event_pointcloud_cdr,
+    (POINTCLOUD_TYPE, 'cdr'): decode_event_pointcloud,
+    (POINTCLOUD_TYPE, 'ros1'): partial(decode_event_pointcloud, cdr=False),
 }
 
 #: Every message type the decoder accepts.

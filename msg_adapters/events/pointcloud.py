@@ -25,7 +25,7 @@ from msg_adapters.events.dvs import EventArrayContent, _stamp_ns
 __all__ = [
     'EVENT_POINT_FIELDS',
     'POINTCLOUD_TYPE',
-    'decode_event_pointcloud_cdr',
+    'decode_event_pointcloud',
     'encode_event_pointcloud_cdr',
     'event_pointcloud_fields',
     'event_pointcloud_to_content',
@@ -145,9 +145,13 @@ def event_pointcloud_to_content(msg: Any) -> EventArrayContent:
     return EventArrayContent(stamp_ns, str(msg.header.frame_id), 0, 0, events)
 
 
-def decode_event_pointcloud_cdr(data: object) -> EventArrayContent:
-    """Parse CDR serialized ``sensor_msgs/msg/PointCloud2`` bytes of events with numpy."""
-    cursor = WireCursor(data, cdr=True, what=f'{POINTCLOUD_TYPE} (CDR)')
+def decode_event_pointcloud(data: object, *, cdr: bool = True) -> EventArrayContent:
+    """Parse serialized ``sensor_msgs/msg/PointCloud2`` bytes of events with numpy.
+
+    CDR (ROS 2) by default; ``cdr=False`` reads ROS 1 serialization.
+    """
+    what = f'{POINTCLOUD_TYPE} ({"CDR" if cdr else "ROS 1"})'
+    cursor = WireCursor(data, cdr=cdr, what=what)
     stamp_ns, frame_id = cursor.header()
     height = cursor.scalar('I', 'height')
     width = cursor.scalar('I', 'width')
@@ -164,6 +168,6 @@ def decode_event_pointcloud_cdr(data: object) -> EventArrayContent:
     points = cursor.take(size, f'data ({size} bytes)')
     events = _points_to_events(
         fields, points, count=width * height, point_step=point_step, is_bigendian=is_bigendian,
-        stamp_ns=stamp_ns, what=f'{POINTCLOUD_TYPE} (CDR)',
+        stamp_ns=stamp_ns, what=what,
     )
     return EventArrayContent(stamp_ns, frame_id, 0, 0, events)
