@@ -90,6 +90,7 @@ def test_batches_match_single_calls_with_a_remainder_batch(
 
 def test_traced_paths_handle_several_input_shapes(model: FEFusionNet) -> None:
     extractor = DescriptorExtractor(model, optimization='fp32_frozen', device='cpu')
+    extractor.warm_up()  # the configured 256x256, batch 1
     for height, width, batch in ((64, 64, 1), (64, 96, 2), (64, 64, 1)):
         frames, events = textured_batch(PLACES[:batch], height, width)
         torch.testing.assert_close(extractor(frames, events), _eager(model, frames, events), atol=1e-4, rtol=0)

@@ -39,6 +39,7 @@ from torch import nn
 from tqdm import tqdm
 
 from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint
+from fe_fusion_vpr_ros.network.config import ModelConfig
 from fe_fusion_vpr_ros.network.errors import NetworkError
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
@@ -171,6 +172,16 @@ class DescriptorExtractor:
         loaded = load_checkpoint(Path(path), device=target, expected_fingerprint=expected_fingerprint)
         return cls(loaded.model, pca=loaded.pca, device=target, optimization=optimization,
                    fingerprint=loaded.fingerprint)
+
+    @property
+    def config(self) -> ModelConfig:
+        """The model's config: input size and the normalization preprocessing must apply."""
+        return self.model.config
+
+    def warm_up(self, batch_size: int = 1) -> None:
+        """Trace and run once at the configured input size, so the first real frame is fast."""
+        height, width = self.config.input.height, self.config.input.width
+        self(torch.zeros(batch_size, 1, height, width), torch.zeros(batch_size, 2, height, width))
 
     @property
     def descriptor_dim(self) -> int:
