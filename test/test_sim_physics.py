@@ -12,6 +12,7 @@ from fe_fusion_vpr_ros.sim.dvs import DvsSimulator
 from fe_fusion_vpr_ros.sim.lighting import bake, sun_direction
 from fe_fusion_vpr_ros.sim.render import Renderer
 from fe_fusion_vpr_ros.sim.traverse import _world_assets
+from fe_fusion_vpr_ros.sim.world import BLOCK_KINDS
 from msg_adapters import EVENT_DTYPE
 
 PIXELS = 346 * 260
@@ -44,14 +45,20 @@ def test_event_rate_rises_with_speed() -> None:
     assert counts[0] > 20 * get_condition('daytime').dvs_noise_rate_hz * PIXELS * 0.4
 
 
+def _kind_at(world, s: float, side: int) -> str:
+    mine = world.block_side == side
+    index = np.searchsorted(world.block_start[mine], s % world.route_length, side='right') - 1
+    return BLOCK_KINDS[world.block_kind[mine][index]]
+
+
 def test_event_rate_rises_with_texture() -> None:
     world, _ = _world_assets(5, 300.0)
-    start, end = world.low_texture_stretches[0]
-    textured = start - 45.0 if start > 60 else end + 10.0
-    assert not world.is_low_texture(textured) and not world.is_low_texture(textured + 30.0)
+    start, _ = world.low_texture_stretches[0]
+    textured = next(s for s in np.arange(0.0, 300.0, 2.0) if all(
+        _kind_at(world, s + ahead, side) in {'building', 'shops'} for ahead in range(0, 40, 5) for side in (1, -1)))
     low = _event_count(_drive(5, 'daytime', start + 2.0, 8.0, route_length=300.0))
-    high = _event_count(_drive(5, 'daytime', textured, 8.0, route_length=300.0))
-    assert high > 1.2 * low, (low, high)
+    high = _event_count(_drive(5, 'daytime', float(textured), 8.0, route_length=300.0))
+    assert high > 1.3 * low, (low, high)
 
 
 def _sun_ahead(world_seed: int, route_length: float) -> float:

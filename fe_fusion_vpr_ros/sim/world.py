@@ -44,6 +44,7 @@ MIN_ROUTE_LENGTH_M = 40.0
 _CORNER_RADIUS_M = 15.0
 _ROUTE_TABLE_STEP_M = 0.25
 _LOW_TEXTURE_SHARE = 0.15
+_LOW_TEXTURE_SPAN_M = (60.0, 110.0)
 
 
 def seed_sequence(*key: int) -> np.random.SeedSequence:
@@ -132,32 +133,36 @@ def _rounded_rectangle(length: float, aspect: float) -> tuple[np.ndarray, np.nda
     return np.stack([x, y], axis=1), heading
 
 
-def _intersections(rng: np.random.Generator, length: float) -> np.ndarray:
-    """Arc lengths of cross streets: every 70-140 m, at least one on a short loop."""
+def _low_texture_stretches(rng: np.random.Generator, length: float) -> np.ndarray:
+    """A few 60-110 m stretches with blank walls or hedges on both sides (none on loops
+    too short to hold one next to a cross street)."""
+    stretches: list[tuple[float, float]] = []
+    wanted = max(1, round(length * _LOW_TEXTURE_SHARE / np.mean(_LOW_TEXTURE_SPAN_M)))
+    for _ in range(20 * wanted):
+        if len(stretches) == wanted or length < 2.5 * _LOW_TEXTURE_SPAN_M[0]:
+            break
+        span = float(rng.uniform(*_LOW_TEXTURE_SPAN_M))
+        start = float(rng.uniform(20.0, max(length - span - 20.0, 21.0)))
+        end = start + span
+        if all(end + 40 < a or start - 40 > b for a, b in stretches):
+            stretches.append((start, end))
+    return np.asarray(sorted(stretches), dtype=np.float64).reshape(-1, 2)
+
+
+def _intersections(rng: np.random.Generator, length: float, stretches: np.ndarray) -> np.ndarray:
+    """Arc lengths of cross streets: every 70-140 m outside the low-texture stretches, at
+    least one on any loop."""
     positions, s = [], float(rng.uniform(30.0, 60.0))
     while s < length - 30.0:
+        inside = [(a, b) for a, b in stretches if a - 10 < s < b + 10]
+        if inside:
+            s = inside[0][1] + 10 + float(rng.uniform(5.0, 30.0))
+            continue
         positions.append(s)
         s += float(rng.uniform(70.0, 140.0))
     if not positions:
-        positions.append(length / 2)
+        positions.append(length / 2 if not len(stretches) else (stretches[0][1] + 10 + length) / 2)
     return np.asarray(positions)
-
-
-def _low_texture_stretches(rng: np.random.Generator, length: float, crossings: np.ndarray) -> np.ndarray:
-    """A few 30-60 m stretches with blank walls or parks on both sides, clear of crossings."""
-    stretches: list[tuple[float, float]] = []
-    wanted = max(1, round(length * _LOW_TEXTURE_SHARE / 45.0))
-    for _ in range(20 * wanted):
-        if len(stretches) == wanted:
-            break
-        span = float(rng.uniform(30.0, 60.0))
-        start = float(rng.uniform(0.0, max(length - span, 1.0)))
-        end = start + span
-        clear = all(end + 15 < a or start - 15 > b for a, b in stretches)
-        clear &= not np.any((crossings > start - 10) & (crossings < end + 10))
-        if clear:
-            stretches.append((start, end))
-    return np.asarray(sorted(stretches), dtype=np.float64).reshape(-1, 2)
 
 
 def _blocks_for_side(rng: np.random.Generator, length: float, side: int, crossings: np.ndarray,
@@ -191,8 +196,10 @@ def _blocks_for_side(rng: np.random.Generator, length: float, side: int, crossin
     return blocks
 
 
-def _props(rng: np.random.Generator, length: float, blocks: np.ndarray, crossings: np.ndarray) -> np.ndarray:
-    """Lamps on alternating sides every ~30 m, trees by parks and sidewalks, signs at crossings."""
+def _props(rng: np.random.Generator, length: float, blocks: np.ndarray, crossings: np.ndarray,
+           stretches: np.ndarray) -> np.ndarray:
+    """Lamps on alternating sides every ~30 m, trees by parks and sidewalks (not in low-texture
+    stretches), signs at crossings."""
     rows: list[tuple[float, ...]] = []
     kerb = ROAD_HALF_WIDTH_M + 0.6
     lamp_spacing = float(rng.uniform(26.0, 34.0))
@@ -200,7 +207,8 @@ def _props(rng: np.random.Generator, length: float, blocks: np.ndarray, crossing
         side = 1.0 if index % 2 == 0 else -1.0
         rows.append((PROP_KINDS.index('lamp'), s, side * kerb, 0.25, 7.0))
     for start, end, setback, _height, kind, side in blocks:
-        if BLOCK_KINDS[int(kind)] == 'gap':
+        low_texture = any(a <= (start + end) / 2 < b for a, b in stretches)
+        if BLOCK_KINDS[int(kind)] == 'gap' or low_texture:  # low-texture stretches have no trees
             continue
         density = 1 / 14.0 if BLOCK_KINDS[int(kind)] == 'park' else 1 / 40.0
         for s in rng.uniform(start, end, size=rng.poisson((end - start) * density)):
@@ -224,14 +232,14 @@ def make_world(seed: int, route_length: float = 1000.0) -> World:
     route_length = float(route_length)
     rng = _rng(seed, 1)
     route_xy, route_heading = _rounded_rectangle(route_length, float(rng.uniform(0.35, 0.65)))
-    crossings = _intersections(rng, route_length)
-    stretches = _low_texture_stretches(rng, route_length, crossings)
+    stretches = _low_texture_stretches(rng, route_length)
+    crossings = _intersections(rng, route_length, stretches)
     rows = []
     for side in (1, -1):
         for block in _blocks_for_side(_rng(seed, 2, side + 1), route_length, side, crossings, stretches):
             rows.append((*block, float(side)))
     blocks = np.asarray(rows, dtype=np.float64)
-    props = _props(_rng(seed, 3), route_length, blocks, crossings)
+    props = _props(_rng(seed, 3), route_length, blocks, crossings, stretches)
     arrays = {
         'block_start': blocks[:, 0], 'block_end': blocks[:, 1], 'block_setback': blocks[:, 2],
         'block_height': blocks[:, 3], 'block_kind': blocks[:, 4].astype(np.int8),
