@@ -89,6 +89,8 @@ def test_an_unknown_variant_name_lists_the_shipped_ones() -> None:
 @pytest.mark.parametrize(('settings', 'words'), [
     ({'scales': [8, 12]}, 'scales'),
     ({'scales': []}, 'scales'),
+    ({'scales': 8}, 'scales: expected a list'),
+    ({'description': 3}, 'description'),
     ({'modalities': ['frame', 'frame']}, 'modalities'),
     ({'modalities': ['depth']}, 'modalities'),
     ({'aggregation': 'sum'}, r"aggregation: unknown 'sum'; expected one of \['concat', 'drw'\]"),

@@ -110,10 +110,14 @@ class ModelConfig:
     normalization: Normalization = field(default_factory=Normalization)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, 'modalities', tuple(self.modalities))
-        object.__setattr__(self, 'scales', tuple(self.scales))
-        if not isinstance(self.name, str) or not self.name:
-            msg = f'name: expected a non-empty string, got {self.name!r}'
+        for name in ('modalities', 'scales'):
+            value = getattr(self, name)
+            if not isinstance(value, (list, tuple)):
+                msg = f'{name}: expected a list, got {value!r}'
+                raise ModelConfigError(msg)
+            object.__setattr__(self, name, tuple(value))
+        if not isinstance(self.name, str) or not self.name or not isinstance(self.description, str):
+            msg = f'name, description: expected a non-empty name and a text, got {self.name!r}, {self.description!r}'
             raise ModelConfigError(msg)
         _check_choices('modalities', self.modalities, tuple(MODALITY_CHANNELS))
         _check_choices('scales', self.scales, SCALES)
