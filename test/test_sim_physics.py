@@ -6,12 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from fe_fusion_vpr_ros.sim import SimulationConfig, SimulationError, Trajectory, TraverseSimulation
+from fe_fusion_vpr_ros.sim import SimulationConfig, SimulationError, Trajectory, TraverseSimulation, load_world
 from fe_fusion_vpr_ros.sim.conditions import get_condition
 from fe_fusion_vpr_ros.sim.dvs import DvsSimulator
 from fe_fusion_vpr_ros.sim.lighting import bake, sun_direction
 from fe_fusion_vpr_ros.sim.render import Renderer
-from fe_fusion_vpr_ros.sim.traverse import _world_assets
 from fe_fusion_vpr_ros.sim.world import BLOCK_KINDS
 from msg_adapters import EVENT_DTYPE
 
@@ -52,7 +51,7 @@ def _kind_at(world, s: float, side: int) -> str:
 
 
 def test_event_rate_rises_with_texture() -> None:
-    world, _ = _world_assets(5, 300.0)
+    world, _ = load_world(5, 300.0)
     start, _ = world.low_texture_stretches[0]
     textured = next(s for s in np.arange(0.0, 300.0, 2.0) if all(
         _kind_at(world, s + ahead, side) in {'building', 'shops'} for ahead in range(0, 40, 5) for side in (1, -1)))
@@ -63,7 +62,7 @@ def test_event_rate_rises_with_texture() -> None:
 
 def _sun_ahead(world_seed: int, route_length: float) -> float:
     condition = get_condition('sunset')
-    world, textures = _world_assets(world_seed, route_length)
+    world, textures = load_world(world_seed, route_length)
     renderer = Renderer(world, bake(world, textures, condition))
     sun = sun_direction(condition)
     for s in np.arange(0.0, route_length, 1.0):

@@ -10,7 +10,13 @@ from __future__ import annotations
 
 from fe_fusion_vpr_ros.sim.camera import CameraModel, Trajectory, TrajectoryConfig, make_trajectory
 from fe_fusion_vpr_ros.sim.conditions import CONDITIONS, Condition, SimulationError, get_condition
-from fe_fusion_vpr_ros.sim.traverse import SimulatedFrame, SimulationConfig, TraverseSimulation, simulate_traverse
+from fe_fusion_vpr_ros.sim.traverse import (
+    SimulatedFrame,
+    SimulationConfig,
+    TraverseSimulation,
+    load_world,
+    simulate_traverse,
+)
 from fe_fusion_vpr_ros.sim.world import World, make_world
 from fe_fusion_vpr_ros.sim.writer import EVENT_ENCODINGS, TOPICS, TraverseRecord, write_traverse_bag
 
@@ -29,6 +35,7 @@ __all__ = [
     'TraverseSimulation',
     'World',
     'get_condition',
+    'load_world',
     'make_trajectory',
     'make_world',
     'simulate_traverse',

@@ -84,7 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--event-encoding', default='dvs', choices=sorted(EVENT_ENCODINGS),
                         help='dvs_msgs/EventArray (dvs) or event_camera_msgs/EventPacket (evt3)')
     parser.add_argument('--duration', type=float, default=None, help='stop each traverse after this many seconds')
-    parser.add_argument('--jobs', type=int, default=min(2, os.cpu_count() or 1), help='parallel processes')
+    parser.add_argument('--jobs', type=int, default=None,
+                        help='parallel processes (default: every traverse at once, up to twice the cores)')
     parser.add_argument('--overwrite', action='store_true', help='replace bags that exist')
     return parser
 
@@ -97,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.route_length >= MIN_ROUTE_LENGTH_M:
         msg = f'--route-length must be at least {MIN_ROUTE_LENGTH_M:g} m, got {args.route_length:g}'
         raise SimulationError(msg)
-    if args.jobs < 1 or (args.duration is not None and args.duration <= 0):
+    if (args.jobs is not None and args.jobs < 1) or (args.duration is not None and args.duration <= 0):
         msg = f'--jobs must be >= 1 and --duration > 0; got {args.jobs} and {args.duration}'
         raise SimulationError(msg)
     bag_format(args.format)
@@ -116,7 +117,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     totals = [len(TraverseSimulation(args.seed, job['condition'], job['traverse_seed'],
                                      route_length=args.route_length,
                                      config=SimulationConfig(duration_s=args.duration))) for job in jobs]
-    records = _run_all(jobs, sum(totals), args.jobs)
+    # All traverses at once by default: with an odd count, one more process than cores
+    # keeps every core busy until the end instead of leaving the last traverse alone.
+    workers = args.jobs or min(len(jobs), 2 * (os.cpu_count() or 1))
+    records = _run_all(jobs, sum(totals), workers)
     index = {'world_seed': args.seed, 'route_length_m': args.route_length, 'format': args.format,
              'event_encoding': args.event_encoding,
              'traverses': [{'bag': r.bag.name, 'manifest': r.manifest.name, 'condition': job['condition'],

@@ -28,9 +28,14 @@ from fe_fusion_vpr_ros.sim.render import Renderer
 from fe_fusion_vpr_ros.sim.textures import WorldTextures, make_textures
 from fe_fusion_vpr_ros.sim.world import World, make_world
 
-__all__ = ['SimulatedFrame', 'SimulationConfig', 'TraverseSimulation', 'simulate_traverse', 'traverse_start_ns']
+__all__ = ['GPS_FIX_DTYPE', 'SimulatedFrame', 'SimulationConfig', 'TraverseSimulation', 'load_world',
+           'simulate_traverse', 'traverse_start_ns']
 
 _EPOCH_S = 1588291200  # 2020-05-01T00:00:00Z
+
+#: One GNSS fix: stamp (int64 ns), latitude and longitude (deg), altitude (m).
+GPS_FIX_DTYPE = np.dtype([('stamp_ns', '<i8'), ('latitude', '<f8'), ('longitude', '<f8'),
+                          ('altitude', '<f8')])
 _NEAREST_SURFACE_M = 5.0  # fastest image motion: ground below the bumper, nearest facade
 
 
@@ -55,7 +60,7 @@ class SimulatedFrame:
 
     Pose: route frame (``s`` arc length, ``lateral``, ``yaw`` to the route) and metric
     ``map`` frame (``x`` east, ``y`` north, ``z`` up, ``heading`` rad from east).
-    ``gps`` holds the fixes of the interval as (stamp ns, lat, lon, alt) rows.
+    ``gps`` holds the fixes of the interval as a :data:`GPS_FIX_DTYPE` array.
     """
 
     index: int
@@ -76,7 +81,8 @@ class SimulatedFrame:
 
 
 @functools.lru_cache(maxsize=2)
-def _world_assets(world_seed: int, route_length: float) -> tuple[World, WorldTextures]:
+def load_world(world_seed: int, route_length: float) -> tuple[World, WorldTextures]:
+    """The world of ``world_seed`` and its textures, cached: traverses of one world share them."""
     world = make_world(world_seed, route_length)
     return world, make_textures(world)
 
@@ -100,7 +106,7 @@ class TraverseSimulation:
             raise SimulationError(msg)
         self.condition = get_condition(condition) if isinstance(condition, str) else condition
         self.world_seed, self.traverse_seed = int(world_seed), int(traverse_seed)
-        self.world, self.textures = _world_assets(self.world_seed, float(route_length))
+        self.world, self.textures = load_world(self.world_seed, float(route_length))
         self.trajectory = trajectory or make_trajectory(self.world, self.traverse_seed, self.config.trajectory)
         self.start_ns = traverse_start_ns(self.condition, self.traverse_seed)
         duration = self.trajectory.duration_s
@@ -140,9 +146,11 @@ class TraverseSimulation:
                            config=cfg.dvs)
         aps = FrameSensor(cam.width, cam.height, self.condition, seed=seed, config=cfg.frame)
         period = 1.0 / cfg.frame_rate_hz
-        gps_stamps = np.array([self._stamp(t) for t in self.gps_fixes.t], dtype=np.int64)
-        gps_rows = np.stack([gps_stamps.astype(np.float64), self.gps_fixes.latitude, self.gps_fixes.longitude,
-                             self.gps_fixes.altitude], axis=1)
+        gps_rows = np.empty(len(self.gps_fixes.t), dtype=GPS_FIX_DTYPE)
+        gps_rows['stamp_ns'] = [self._stamp(t) for t in self.gps_fixes.t]
+        gps_rows['latitude'], gps_rows['longitude'] = self.gps_fixes.latitude, self.gps_fixes.longitude
+        gps_rows['altitude'] = self.gps_fixes.altitude
+        gps_stamps = gps_rows['stamp_ns']
         for index in range(self.frame_count):
             t_frame = index * period
             if index == 0:

@@ -189,12 +189,12 @@ def write_traverse_bag(simulation: TraverseSimulation, out_dir: str | os.PathLik
                     bag.write(conns['/dvs/events'], stamp, serialize_events(chunk, stamp))
                     counts['event_packets'] += 1
                 counts['events'] += len(events)
-            for stamp_f, latitude, longitude, altitude in frame.gps:
-                stamp = int(stamp_f)
+            for row in frame.gps:
+                stamp = int(row['stamp_ns'])
                 fix = types['sensor_msgs/msg/NavSatFix'](
-                    header=_header(types, stamp, 'gps'), status=status, latitude=float(latitude),
-                    longitude=float(longitude), altitude=float(altitude), position_covariance=covariance,
-                    position_covariance_type=2)  # COVARIANCE_TYPE_DIAGONAL_KNOWN
+                    header=_header(types, stamp, 'gps'), status=status, latitude=float(row['latitude']),
+                    longitude=float(row['longitude']), altitude=float(row['altitude']),
+                    position_covariance=covariance, position_covariance_type=2)  # COVARIANCE_TYPE_DIAGONAL_KNOWN
                 bag.write_message(conns['/gps/fix'], stamp, fix)
                 counts['gps_fixes'] += 1
             image = types['sensor_msgs/msg/Image'](
