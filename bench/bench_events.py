@@ -5,7 +5,7 @@ raw ROS 1 / CDR ``dvs_msgs/EventArray`` parsing (vs rosbags' generic deserialize
 EVT 3.0 decoding of a sensor-like vector-rich stream and of a single-event stream, in
 64 KiB packets through one stream decoder as a driver delivers them (vs a word-by-word
 Python loop), the real libcaer_cmp recording, and ON/OFF count
-accumulation (vs a per-event loop and ``np.add.at``). Timing is the best of
+accumulation, alone and inside the frame builder (vs a per-event loop and ``np.add.at``). Timing is the best of
 ``--repeats`` runs after a warm-up, in thread CPU time (robust on a shared machine) with
 wall time alongside; numpy runs these on one core. Results and the exact command go to
 ``bench/results/bench_events.md``.
@@ -30,7 +30,7 @@ from rosbags.typesys import Stores
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.bag import BagReader, make_typestore
-from fe_fusion_vpr_ros.events import accumulate_counts
+from fe_fusion_vpr_ros.events import EventFrameBuilder, FrameBuilderConfig, accumulate_counts
 from msg_adapters import (
     EventStreamDecoder,
     decode_dvs_event_array_cdr,
@@ -161,6 +161,23 @@ def run(count: int, baseline_count: int, repeats: int) -> list[Case]:
         f'accumulate ON/OFF counts ({WIDTH}x{HEIGHT})', count,
         measure(lambda: accumulate_counts(events, width=WIDTH, height=HEIGHT), repeats),
         'np.add.at', count, measure(lambda: add_at_accumulate(events), repeats), 50.0))
+    packets = np.array_split(events, max(1, count // 20_000))
+
+    def build_frames() -> int:
+        builder = EventFrameBuilder(FrameBuilderConfig(width=WIDTH, height=HEIGHT))
+        next_stamp, frames = int(events['t'][0]) + 33_000_000, 0
+        for packet in packets:
+            builder.add_events(packet)
+            while next_stamp < int(packet['t'][-1]):
+                builder.add_image(next_stamp, now_ns=0)
+                next_stamp += 33_000_000
+            frames += len(builder.poll(now_ns=0))
+        return frames + len(builder.flush())
+
+    cases.append(Case(
+        f'frame builder, 20k-event packets, 30 Hz (t_(i-1), t_i] frames ({WIDTH}x{HEIGHT})', count,
+        measure(build_frames, repeats), 'per-event Python loop', baseline_count,
+        cases[-2].baseline, 50.0))
     return cases
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from msg_adapters import EVENT_DTYPE
+from msg_adapters.events.dtype import concatenate_events, empty_events
 
 __all__ = ['EventBuffer']
 
@@ -39,16 +39,21 @@ class EventBuffer:
         self.newest_ns = None
         self.dropped_until_ns = None
 
-    def add(self, events: np.ndarray) -> None:
-        """Append events (any order); the oldest go when the buffer is full."""
+    def add(self, events: np.ndarray, *, sorted_times: bool | None = None) -> None:
+        """Append events (any order); the oldest go when the buffer is full.
+
+        ``sorted_times`` says whether the chunk is time-sorted when the caller knows.
+        """
         if events.size == 0:
             return
         times = events['t']
+        if sorted_times is None:
+            sorted_times = not np.any(times[1:] < times[:-1])
         in_order = self.newest_ns is None or int(times[0]) >= self.newest_ns
-        self._ordered = self._ordered and in_order and not np.any(times[1:] < times[:-1])
+        self._ordered = self._ordered and in_order and sorted_times
         self._chunks.append(events)
         self._size += events.size
-        newest = int(times.max())
+        newest = int(times[-1]) if sorted_times else int(times.max())
         self.newest_ns = newest if self.newest_ns is None else max(self.newest_ns, newest)
         if self._size > self.max_events:
             merged = self._merged()
@@ -68,6 +73,15 @@ class EventBuffer:
         """Forget events with ``t <= time_ns``: no future window needs them."""
         if self._size == 0:
             return
+        if self._ordered:  # whole chunks first, then a cut in the first one: no merge needed
+            while self._chunks and int(self._chunks[0]['t'][-1]) <= time_ns:
+                self._size -= self._chunks.pop(0).size
+            if self._chunks and int(self._chunks[0]['t'][0]) <= time_ns:
+                first = self._chunks[0]
+                cut = int(np.searchsorted(first['t'], time_ns, side='right'))
+                self._chunks[0] = first[cut:]
+                self._size -= cut
+            return
         merged = self._merged()
         cut = int(np.searchsorted(merged['t'], time_ns, side='right'))
         self._chunks = [merged[cut:]] if cut < merged.size else []
@@ -80,13 +94,13 @@ class EventBuffer:
 
     def _merged(self) -> np.ndarray:
         if not self._chunks:
-            return np.zeros(0, dtype=EVENT_DTYPE)
+            return empty_events()
         if len(self._chunks) > 1:
-            merged = np.concatenate(self._chunks)
+            merged = concatenate_events(self._chunks)
             self._chunks = [merged]
         merged = self._chunks[0]
         if not self._ordered:
-            merged = merged[np.argsort(merged['t'], kind='stable')]
+            merged = merged.take(np.argsort(merged['t'], kind='stable'))
             self._chunks = [merged]
             self._ordered = True
         return merged

@@ -68,16 +68,23 @@ class EventFrameBuilder:
         """Buffer decoded events (EVENT_DTYPE, ROS time); any packet order."""
         if events.size == 0:
             return
+        times = events['t']
+        sorted_times = not np.any(times[1:] < times[:-1])
+        oldest = int(times[0]) if sorted_times else int(times.min())
         newest = self._newest_known()
-        if newest is not None and int(events['t'].min()) < newest - self.config.clock_jump_ns:
+        if newest is not None and oldest < newest - self.config.clock_jump_ns:
             self.reset()
         horizon = self._discard_horizon()
-        if horizon is not None:
-            late = events['t'] <= horizon
-            if late.any():
-                self._counts['late_events'] += int(np.count_nonzero(late))
-                events = events[~late]
-        self._buffer.add(events)
+        if horizon is not None and oldest <= horizon:
+            if sorted_times:
+                late_count = int(np.searchsorted(times, horizon, side='right'))
+                events = events[late_count:]
+            else:
+                late = times <= horizon
+                late_count = int(np.count_nonzero(late))
+                events = np.compress(~late, events)
+            self._counts['late_events'] += late_count
+        self._buffer.add(events, sorted_times=sorted_times)
         if not self._pending and self._buffer.newest_ns is not None:
             # No image waits: keep only what a window of a future image can reach.
             self._buffer.discard_until(self._buffer.newest_ns - 2 * self.config.max_window_ns)

@@ -246,4 +246,4 @@ class EventStreamDecoder:
         self._counts['time_backwards'] += int(np.count_nonzero(keep & ~in_order))
         keep &= in_order
         self._latest_ns = int(newest_before[-1])
-        return events if keep.all() else events[keep]
+        return events if keep.all() else np.compress(keep, events)

@@ -13,13 +13,27 @@ import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
 
-__all__ = ['EVENT_DTYPE', 'TRIGGER_DTYPE', 'as_events', 'empty_events', 'empty_triggers', 'make_events']
+__all__ = [
+    'EVENT_DTYPE',
+    'TRIGGER_DTYPE',
+    'as_events',
+    'concatenate_events',
+    'copy_events',
+    'empty_events',
+    'empty_triggers',
+    'make_events',
+]
 
 #: Change-detection event: ``t`` int64 ns, ``x``/``y`` uint16 pixel, ``p`` uint8 (1 = ON).
 EVENT_DTYPE = np.dtype([('t', '<i8'), ('x', '<u2'), ('y', '<u2'), ('p', 'u1')])
 
 #: External trigger event: ``t`` int64 ns, ``edge`` uint8 (1 = rising), ``id`` uint8 channel.
 TRIGGER_DTYPE = np.dtype([('t', '<i8'), ('edge', 'u1'), ('id', 'u1')])
+
+# numpy copies structured arrays field by field (about 13x slower than memcpy for
+# EVENT_DTYPE); viewed as opaque records of the same size they copy at memory speed.
+# Boolean and fancy indexing are slow for the same reason: use np.compress / take.
+_EVENT_RECORD = np.dtype((np.void, EVENT_DTYPE.itemsize))
 
 
 def empty_events(count: int = 0) -> np.ndarray:
@@ -30,6 +44,18 @@ def empty_events(count: int = 0) -> np.ndarray:
 def empty_triggers(count: int = 0) -> np.ndarray:
     """Return a zero-filled trigger array of ``count`` records."""
     return np.zeros(count, dtype=TRIGGER_DTYPE)
+
+
+def copy_events(events: np.ndarray) -> np.ndarray:
+    """A copy of an :data:`EVENT_DTYPE` array, at memory speed."""
+    return events.view(_EVENT_RECORD).copy().view(EVENT_DTYPE)
+
+
+def concatenate_events(chunks: list[np.ndarray]) -> np.ndarray:
+    """Concatenate :data:`EVENT_DTYPE` arrays, at memory speed."""
+    if not chunks:
+        return empty_events()
+    return np.concatenate([chunk.view(_EVENT_RECORD) for chunk in chunks]).view(EVENT_DTYPE)
 
 
 def make_events(t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray) -> np.ndarray:

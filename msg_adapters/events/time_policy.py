@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from msg_adapters.events.decoder import MessageHeader
+from msg_adapters.events.dtype import copy_events
 
 __all__ = ['SensorToRosTime']
 
@@ -47,6 +48,6 @@ class SensorToRosTime:
         elif abs(first + self.offset_ns - header.stamp_ns) > self.reanchor_threshold_ns:
             self.offset_ns = header.stamp_ns - first
             self.reanchors += 1
-        mapped = events.copy()
+        mapped = copy_events(events)
         mapped['t'] += self.offset_ns
         return mapped
