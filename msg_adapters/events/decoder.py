@@ -239,11 +239,15 @@ class EventStreamDecoder:
         if self._latest_ns is not None and times[0] < self._latest_ns - self.restart_threshold_ns:
             self._counts['restarts'] += 1
             self._latest_ns = None
-        newest_before = np.maximum.accumulate(times)
-        if self._latest_ns is not None:
-            np.maximum(newest_before, self._latest_ns, out=newest_before)
-        in_order = times >= newest_before - self.reorder_tolerance_ns
-        self._counts['time_backwards'] += int(np.count_nonzero(keep & ~in_order))
-        keep &= in_order
-        self._latest_ns = int(newest_before[-1])
+        latest = self._latest_ns
+        if (latest is None or times[0] >= latest) and not np.any(times[1:] < times[:-1]):
+            self._latest_ns = int(times[-1])  # the common case: in order, no running maximum needed
+        else:
+            newest_before = np.maximum.accumulate(times)
+            if latest is not None:
+                np.maximum(newest_before, latest, out=newest_before)
+            in_order = times >= newest_before - self.reorder_tolerance_ns
+            self._counts['time_backwards'] += int(np.count_nonzero(keep & ~in_order))
+            keep &= in_order
+            self._latest_ns = int(newest_before[-1])
         return events if keep.all() else np.compress(keep, events)
