@@ -23,6 +23,7 @@ import numpy as np
 from fe_fusion_vpr_ros.events.accumulate import accumulate_counts
 from fe_fusion_vpr_ros.events.buffer import EventBuffer
 from fe_fusion_vpr_ros.events.config import EventFrame, FrameBuilderConfig
+from msg_adapters.events.dtype import as_events
 
 __all__ = ['BuilderStats', 'EventFrameBuilder']
 
@@ -66,6 +67,7 @@ class EventFrameBuilder:
 
     def add_events(self, events: np.ndarray) -> None:
         """Buffer decoded events (EVENT_DTYPE, ROS time); any packet order."""
+        events = as_events(events, what='EventFrameBuilder.add_events events')
         if events.size == 0:
             return
         times = events['t']
