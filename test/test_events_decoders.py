@@ -259,3 +259,25 @@ def test_rclpy_messages_decode_as_objects_and_as_raw_bytes() -> None:
     raw = serialization.serialize_message(message)
     np.testing.assert_array_equal(
         EventStreamDecoder(width=640, height=480).decode_serialized(raw, 'sensor_msgs/msg/PointCloud2'), events)
+
+
+def test_pointcloud_from_other_tools_layouts_and_bad_fields() -> None:
+    typestore = make_typestore()
+    point_field = typestore.types['sensor_msgs/msg/PointField']
+    header = typestore.types['std_msgs/msg/Header'](
+        stamp=typestore.types['builtin_interfaces/msg/Time'](sec=STAMP // 10**9, nanosec=0), frame_id='c')
+    points = np.zeros(2, dtype=[('x', '<f4'), ('y', '<f4'), ('t', '<f8'), ('polarity', 'i1')])
+    points['x'], points['y'], points['t'], points['polarity'] = [3, 4], [5, 6], [0.5e-6, 1e-3], [1, -1]
+    layout = (('x', 0, 7), ('y', 4, 7), ('t', 8, 8), ('polarity', 16, 1))  # FLOAT32, FLOAT64, INT8
+    fields = [point_field(name=name, offset=offset, datatype=kind, count=1) for name, offset, kind in layout]
+    cloud = typestore.types['sensor_msgs/msg/PointCloud2'](
+        header=header, height=1, width=2, fields=fields, is_bigendian=False, point_step=points.itemsize,
+        row_step=points.nbytes, data=points.view(np.uint8), is_dense=True)
+    decoded = EventStreamDecoder(width=640, height=480).decode(cloud)
+    assert decoded.tolist() == [(STAMP + 500, 3, 5, 1), (STAMP + 1_000_000, 4, 6, 0)]
+    cloud.fields = fields[:3]
+    with pytest.raises(MessageAdapterError, match=r"lack \['p'\]"):
+        EventStreamDecoder().decode(cloud)
+    cloud.fields, cloud.width = fields, 3
+    with pytest.raises(MessageAdapterError, match='expected 3 points'):
+        EventStreamDecoder().decode(cloud)
