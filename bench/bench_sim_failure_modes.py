@@ -84,7 +84,8 @@ def _categories(query: dict[str, np.ndarray], frames: np.ndarray, route_length: 
     sun_glare = get_condition(condition).sun_glare > 0
     speed = np.gradient(query['s'], query['stamp'] * 1e-9)[frames]
     stopped = speed < 0.2
-    low = world.is_low_texture(query['s'][frames] + 10.0) & ~stopped
+    # Low texture: the stretch fills the view (camera inside it, 30 m of it ahead).
+    low = world.is_low_texture(query['s'][frames]) & world.is_low_texture(query['s'][frames] + 30.0) & ~stopped
     glare = sun_glare & (query['glare'][frames] > 0.05) & ~stopped & ~low
     other = ~(stopped | low | glare)
     return {'all': np.ones(len(frames), bool), 'stopped': stopped, 'low texture': low, 'glare': glare,

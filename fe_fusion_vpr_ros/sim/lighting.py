@@ -20,7 +20,7 @@ from fe_fusion_vpr_ros.sim.conditions import Condition
 from fe_fusion_vpr_ros.sim.textures import GROUND_HALF_WIDTH_M, TEXEL_M, WorldTextures
 from fe_fusion_vpr_ros.sim.world import PROP_KINDS, World
 
-__all__ = ['LOD_FACTORS', 'LAMP_INTENSITY', 'BakedWorld', 'bake', 'sun_direction']
+__all__ = ['LAMP_INTENSITY', 'LOD_FACTORS', 'BakedWorld', 'bake', 'sun_direction']
 
 #: Downsampling factor of each level of detail relative to the 5 cm texels.
 LOD_FACTORS: tuple[int, ...] = (1, 4, 16)

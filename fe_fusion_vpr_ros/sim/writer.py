@@ -37,7 +37,8 @@ from msg_adapters import (
     image_fields,
 )
 
-__all__ = ['EVENT_ENCODINGS', 'MANIFEST_SUFFIX', 'TOPICS', 'TraverseRecord', 'bag_name', 'write_traverse_bag']
+__all__ = ['EVENT_ENCODINGS', 'MANIFEST_SUFFIX', 'TOPICS', 'EventEncoding', 'TraverseRecord', 'bag_name',
+           'write_traverse_bag']
 
 MANIFEST_SUFFIX = '.manifest.json'
 _PACKET_NS = 1_000_000
@@ -65,42 +66,55 @@ class TraverseRecord:
     duration_s: float
 
 
-class _EventSerializer:
-    """Turns one 1 ms packet of events into message bytes for one encoding and format."""
+class _EventStream:
+    """Per-bag state of the ``/dvs/events`` stream: sensor geometry, start time, sequence."""
 
-    def __init__(self, encoding: str, bag: BagWriter, *, frame_id: str, width: int, height: int,
-                 start_ns: int) -> None:
-        self.encoding, self.bag, self.frame_id = encoding, bag, frame_id
-        self.width, self.height, self.start_ns = width, height, start_ns
+    def __init__(self, bag: BagWriter, *, frame_id: str, width: int, height: int, start_ns: int) -> None:
+        self.bag, self.frame_id, self.width, self.height, self.start_ns = bag, frame_id, width, height, start_ns
         self.seq = 0
 
-    def __call__(self, events: np.ndarray, stamp_ns: int) -> bytes:
-        self.seq += 1
-        size = {'frame_id': self.frame_id, 'width': self.width, 'height': self.height}
-        if self.encoding == 'dvs':
-            if self.bag.serialization == 'cdr':
-                return encode_dvs_event_array_cdr(events, stamp_ns=stamp_ns, **size)
-            return encode_dvs_event_array_ros1(events, stamp_ns=stamp_ns, seq=self.seq, **size)
-        # EVT 3.0 carries sensor time (us since the camera started); header.stamp is the
-        # host time of the packet's first event, so sensor -> ROS offset = start_ns.
-        sensor = events.copy()
-        sensor['t'] -= self.start_ns
-        payload = encode_evt3(sensor)
-        header_stamp = int(events['t'][0]) if len(events) else stamp_ns
-        if self.bag.serialization == 'cdr':
-            return encode_event_packet_cdr(payload, encoding='evt3', stamp_ns=header_stamp, seq=self.seq, **size)
-        types = self.bag.typestore.types
-        message = types['event_camera_msgs/msg/EventPacket'](
-            header=_header(types, header_stamp, self.frame_id, self.seq), height=self.height, width=self.width,
-            seq=self.seq, time_base=0, encoding='evt3', is_bigendian=False,
-            events=np.frombuffer(payload, dtype=np.uint8))
-        return self.bag.serialize(message, 'event_camera_msgs/msg/EventPacket')
+    def size(self) -> dict[str, Any]:
+        return {'frame_id': self.frame_id, 'width': self.width, 'height': self.height}
 
 
-#: Event encoding -> message type on ``/dvs/events``.
-EVENT_ENCODINGS: dict[str, str] = {
-    'dvs': 'dvs_msgs/msg/EventArray',
-    'evt3': 'event_camera_msgs/msg/EventPacket',
+def _dvs_array(events: np.ndarray, stamp_ns: int, stream: _EventStream) -> bytes:
+    """dvs_msgs/EventArray: per-event ROS times, stamped at the end of the packet window."""
+    if stream.bag.serialization == 'cdr':
+        return encode_dvs_event_array_cdr(events, stamp_ns=stamp_ns, **stream.size())
+    return encode_dvs_event_array_ros1(events, stamp_ns=stamp_ns, seq=stream.seq, **stream.size())
+
+
+def _evt3_packet(events: np.ndarray, stamp_ns: int, stream: _EventStream) -> bytes:
+    """event_camera_msgs/EventPacket with EVT 3.0: events carry sensor time (us since the
+    camera started) and header.stamp is the host time of the packet's first event, so the
+    decoders' sensor -> ROS offset is the traverse start."""
+    sensor = events.copy()
+    sensor['t'] -= stream.start_ns
+    payload = encode_evt3(sensor)
+    header_stamp = int(events['t'][0]) if len(events) else stamp_ns
+    if stream.bag.serialization == 'cdr':
+        return encode_event_packet_cdr(payload, encoding='evt3', stamp_ns=header_stamp, seq=stream.seq,
+                                       **stream.size())
+    types = stream.bag.typestore.types  # ROS 1: no numpy encoder for the packet frame; the blob is a memcpy
+    message = types['event_camera_msgs/msg/EventPacket'](
+        header=_header(types, header_stamp, stream.frame_id, stream.seq), height=stream.height,
+        width=stream.width, seq=stream.seq, time_base=0, encoding='evt3', is_bigendian=False,
+        events=np.frombuffer(payload, dtype=np.uint8))
+    return stream.bag.serialize(message, 'event_camera_msgs/msg/EventPacket')
+
+
+@dataclass(frozen=True)
+class EventEncoding:
+    """How ``/dvs/events`` is written for one ``--event-encoding``."""
+
+    msgtype: str
+    serialize: Callable[[np.ndarray, int, _EventStream], bytes]
+
+
+#: Event encoding name -> message type and serializer of ``/dvs/events``.
+EVENT_ENCODINGS: dict[str, EventEncoding] = {
+    'dvs': EventEncoding('dvs_msgs/msg/EventArray', _dvs_array),
+    'evt3': EventEncoding('event_camera_msgs/msg/EventPacket', _evt3_packet),
 }
 
 
@@ -128,7 +142,7 @@ def _manifest_path(bag: Path) -> Path:
 
 def _manifest(sim: TraverseSimulation, bag: Path, fmt: str, encoding: str, counts: dict[str, Any]) -> dict:
     cfg, origin = sim.config, sim.config.gps.origin
-    topics = dict(TOPICS) | {'/dvs/events': EVENT_ENCODINGS[encoding]}
+    topics = dict(TOPICS) | {'/dvs/events': EVENT_ENCODINGS[encoding].msgtype}
     return {
         'format_version': _MANIFEST_VERSION,
         'generator': 'fe_fusion_vpr_ros.sim',
@@ -162,18 +176,19 @@ def write_traverse_bag(simulation: TraverseSimulation, out_dir: str | os.PathLik
                        event_encoding: str = 'dvs', overwrite: bool = False,
                        on_frame: Callable[[SimulatedFrame], None] | None = None) -> TraverseRecord:
     """Simulate ``simulation`` and write it as a bag (plus manifest) into ``out_dir``."""
-    if event_encoding not in EVENT_ENCODINGS:
+    try:
+        encoding = EVENT_ENCODINGS[event_encoding]
+    except KeyError as err:
         msg = f'unknown event encoding {event_encoding!r}; expected one of {", ".join(sorted(EVENT_ENCODINGS))}'
-        raise SimulationError(msg)
+        raise SimulationError(msg) from err
     sim, cam = simulation, simulation.config.camera
     path = Path(out_dir) / bag_name(sim.world_seed, sim.condition.name, sim.traverse_seed, fmt)
     counts = {'frames': 0, 'events': 0, 'event_packets': 0, 'gps_fixes': 0}
     with BagWriter(path, fmt, overwrite=overwrite) as bag:
         types = bag.typestore.types
-        topics = dict(TOPICS) | {'/dvs/events': EVENT_ENCODINGS[event_encoding]}
+        topics = dict(TOPICS) | {'/dvs/events': encoding.msgtype}
         conns = {topic: bag.add_topic(topic, msgtype) for topic, msgtype in topics.items()}
-        serialize_events = _EventSerializer(event_encoding, bag, frame_id=cam.frame_id, width=cam.width,
-                                            height=cam.height, start_ns=sim.start_ns)
+        stream = _EventStream(bag, frame_id=cam.frame_id, width=cam.width, height=cam.height, start_ns=sim.start_ns)
         status = types['sensor_msgs/msg/NavSatStatus'](status=0, service=1)  # STATUS_FIX, SERVICE_GPS
         variance = [sim.gps_fixes.horizontal_std_m ** 2, sim.gps_fixes.horizontal_std_m ** 2,
                     sim.gps_fixes.vertical_std_m ** 2]
@@ -186,7 +201,8 @@ def write_traverse_bag(simulation: TraverseSimulation, out_dir: str | os.PathLik
                 for chunk in np.split(events, cuts):
                     stamp = int((chunk['t'][-1] // _PACKET_NS + 1) * _PACKET_NS)
                     stamp = min(stamp, frame.stamp_ns)
-                    bag.write(conns['/dvs/events'], stamp, serialize_events(chunk, stamp))
+                    stream.seq += 1
+                    bag.write(conns['/dvs/events'], stamp, encoding.serialize(chunk, stamp, stream))
                     counts['event_packets'] += 1
                 counts['events'] += len(events)
             for row in frame.gps:
