@@ -12,6 +12,13 @@ readers-writer lock (:mod:`.locking`); FAISS searches run in parallel with the G
 released, an add waits for running searches and blocks new ones while it runs. ``save``
 is a reader, so queries go on while a map is written.
 
+OpenMP: FAISS parallelizes a search over its queries, so one query gains nothing from a
+thread team, but still pays for starting one; on a loaded robot computer, where a team
+member waits for a core, that costs tens of milliseconds (measured: 40 ms instead of
+1.8 ms for one exact query over 10k x 512-d on 2 busy cores). Batches of fewer than
+``_TEAM_MIN_QUERIES`` queries therefore run on the calling thread alone
+(``omp_set_num_threads`` is per calling thread, so other threads are unaffected).
+
 Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.versioned_directory`)::
 
     MAP/CURRENT                      name of the complete version, replaced atomically
@@ -23,10 +30,11 @@ Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.version
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +65,21 @@ from fe_fusion_vpr_ros.database.validation import as_descriptors
 __all__ = ['PlaceDatabase', 'SearchResult']
 
 _LOAD_ATTEMPTS = 3
+_TEAM_MIN_QUERIES = 16
+
+
+@contextlib.contextmanager
+def _openmp_threads_for(queries: int) -> Iterator[None]:
+    """Search a small batch on the calling thread only (see the module docstring)."""
+    if queries >= _TEAM_MIN_QUERIES:
+        yield
+        return
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(previous)
 
 
 @dataclass(frozen=True)
@@ -259,7 +282,8 @@ class PlaceDatabase:
             if selector is None:
                 return [empty] * len(vectors)
         params = search_parameters(self._spec, self._index, selector)
-        similarities, ids = self._index.search(vectors, k, params=params)
+        with _openmp_threads_for(len(vectors)):
+            similarities, ids = self._index.search(vectors, k, params=params)
         all_stamps = self._stamps.view()
         results = []
         for row_ids, row_similarities in zip(ids, similarities, strict=True):
