@@ -21,6 +21,7 @@ import os
 import queue
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,11 +54,28 @@ def parse_traverse_seeds(text: str | None, count: int) -> tuple[int, ...]:
     return seeds
 
 
-def _run_one(job: dict[str, Any], progress: Any) -> TraverseRecord:
+@dataclass(frozen=True)
+class _Job:
+    """One traverse to simulate and write (picklable for worker processes)."""
+
+    world_seed: int
+    condition: str
+    traverse_seed: int
+    route_length: float
+    duration_s: float | None
+    out: str
+    format: str
+    event_encoding: str
+    overwrite: bool
+
+    def simulation(self) -> TraverseSimulation:
+        return TraverseSimulation(self.world_seed, self.condition, self.traverse_seed, route_length=self.route_length,
+                                  config=SimulationConfig(duration_s=self.duration_s))
+
+
+def _run_one(job: _Job, progress: Any) -> TraverseRecord:
     """Simulate and write one traverse (runs in a worker process)."""
-    config = SimulationConfig(duration_s=job['duration_s'])
-    simulation = TraverseSimulation(job['world_seed'], job['condition'], job['traverse_seed'],
-                                    route_length=job['route_length'], config=config)
+    simulation = job.simulation()
     done = [0]
 
     def tick(frame: Any) -> None:
@@ -65,8 +83,8 @@ def _run_one(job: dict[str, Any], progress: Any) -> TraverseRecord:
         if done[0] % _PROGRESS_EVERY == 0:
             progress.put(_PROGRESS_EVERY)
 
-    record = write_traverse_bag(simulation, job['out'], fmt=job['format'], event_encoding=job['event_encoding'],
-                                overwrite=job['overwrite'], on_frame=tick)
+    record = write_traverse_bag(simulation, job.out, fmt=job.format, event_encoding=job.event_encoding,
+                                overwrite=job.overwrite, on_frame=tick)
     progress.put(done[0] % _PROGRESS_EVERY)
     return record
 
@@ -102,11 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = f'--jobs must be >= 1 and --duration > 0; got {args.jobs} and {args.duration}'
         raise SimulationError(msg)
     bag_format(args.format)
-    jobs = [{'world_seed': args.seed, 'condition': condition.name, 'traverse_seed': seed,
-             'route_length': args.route_length, 'duration_s': args.duration, 'out': str(args.out),
-             'format': args.format, 'event_encoding': args.event_encoding, 'overwrite': args.overwrite}
-            for condition, seed in zip(conditions, seeds, strict=True)]
-    names = [bag_name(args.seed, job['condition'], job['traverse_seed'], args.format) for job in jobs]
+    jobs = [_Job(args.seed, condition.name, seed, args.route_length, args.duration, str(args.out), args.format,
+                 args.event_encoding, args.overwrite) for condition, seed in zip(conditions, seeds, strict=True)]
+    names = [bag_name(args.seed, job.condition, job.traverse_seed, args.format) for job in jobs]
     if len(set(names)) != len(names):
         msg = f'two traverses would write the same bag ({", ".join(names)}); give distinct --traverse-seeds'
         raise SimulationError(msg)
@@ -114,17 +130,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if existing and not args.overwrite:
         msg = f'bags exist in {args.out}: {", ".join(existing)}; pass --overwrite to replace them'
         raise SimulationError(msg)
-    totals = [len(TraverseSimulation(args.seed, job['condition'], job['traverse_seed'],
-                                     route_length=args.route_length,
-                                     config=SimulationConfig(duration_s=args.duration))) for job in jobs]
+    totals = [len(job.simulation()) for job in jobs]
     # All traverses at once by default: with an odd count, one more process than cores
     # keeps every core busy until the end instead of leaving the last traverse alone.
     workers = args.jobs or min(len(jobs), 2 * (os.cpu_count() or 1))
     records = _run_all(jobs, sum(totals), workers)
     index = {'world_seed': args.seed, 'route_length_m': args.route_length, 'format': args.format,
              'event_encoding': args.event_encoding,
-             'traverses': [{'bag': r.bag.name, 'manifest': r.manifest.name, 'condition': job['condition'],
-                            'traverse_seed': job['traverse_seed'], 'frames': r.frames, 'events': r.events,
+             'traverses': [{'bag': r.bag.name, 'manifest': r.manifest.name, 'condition': job.condition,
+                            'traverse_seed': job.traverse_seed, 'frames': r.frames, 'events': r.events,
                             'duration_s': r.duration_s} for r, job in zip(records, jobs, strict=True)]}
     atomic_write_text(args.out / 'simulation.json', json.dumps(index, indent=2) + '\n')
     for record in records:
@@ -133,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _run_all(jobs: list[dict[str, Any]], total_frames: int, workers: int) -> list[TraverseRecord]:
+def _run_all(jobs: list[_Job], total_frames: int, workers: int) -> list[TraverseRecord]:
     with tqdm(total=total_frames, unit='frame', desc='simulate') as bar:
         if workers == 1 or len(jobs) == 1:
             records = []
