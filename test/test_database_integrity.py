@@ -144,3 +144,12 @@ def test_resave_keeps_one_version_and_manifest_api(saved: Path) -> None:
     shutil.rmtree(version)
     with pytest.raises(CorruptDatabaseError):
         _load(saved)
+
+
+def test_directory_names_with_uri_characters(tmp_path: Path) -> None:
+    """SQLite opens the table read-only through a URI: '#', '?' and spaces must not break it."""
+    target = tmp_path / 'maps #2 ?rw'
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT)
+    database.add(np.ones((2, DIMENSION), np.float32), [Place(stamp_ns=1), Place(stamp_ns=2)])
+    database.save(target)
+    assert _load(target).places([1]) == [Place(stamp_ns=2)]

@@ -178,7 +178,7 @@ class PlaceTable:
         """Copy a saved table into memory, checking schema and contiguous ids."""
         memory = _memory_connection()
         try:
-            source = sqlite3.connect(f'file:{path}?mode=ro', uri=True)
+            source = sqlite3.connect(f'{path.resolve().as_uri()}?mode=ro', uri=True)  # never writes
             try:
                 source.backup(memory)
             finally:
