@@ -100,3 +100,35 @@ def test_read_write_lock_excludes_writer_and_shares_readers() -> None:
     for thread in [*readers, writer]:
         thread.join(timeout=10)
     assert inside.index('writer') > max(inside.index('a out'), inside.index('b out'))
+
+
+def test_load_while_saves_replace_versions(tmp_path: Path) -> None:
+    """A loader racing a saver (which deletes retired versions) always gets a complete map."""
+    rng = np.random.default_rng(9)
+    database = PlaceDatabase.create(16, FINGERPRINT)
+    database.add(rng.standard_normal((200, 16)).astype(np.float32), [Place(stamp_ns=i) for i in range(200)])
+    target = tmp_path / 'map'
+    database.save(target)
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def save_repeatedly() -> None:
+        try:
+            for i in range(40):
+                database.add(rng.standard_normal((1, 16)).astype(np.float32), [Place(stamp_ns=200 + i)])
+                database.save(target)
+        except BaseException as err:  # re-raised by the main thread
+            errors.append(err)
+        finally:
+            done.set()
+
+    saver = threading.Thread(target=save_repeatedly)
+    saver.start()
+    loads = 0
+    while not done.is_set():
+        loaded = PlaceDatabase.load(target, model_fingerprint=FINGERPRINT, dimension=16)
+        np.testing.assert_array_equal(loaded.stamps_ns, np.arange(len(loaded)))
+        loads += 1
+    saver.join(timeout=60)
+    assert not errors, errors[0]
+    assert loads > 0 and len(PlaceDatabase.load(target, model_fingerprint=FINGERPRINT, dimension=16)) == 240

@@ -42,7 +42,7 @@ import faiss
 import numpy as np
 
 from fe_fusion_vpr_ros import __version__
-from fe_fusion_vpr_ros.atomic import AtomicWriteError, versioned_directory
+from fe_fusion_vpr_ros.atomic import CURRENT_POINTER, AtomicWriteError, versioned_directory
 from fe_fusion_vpr_ros.database.errors import (
     CorruptDatabaseError,
     DatabaseError,
@@ -64,8 +64,15 @@ from fe_fusion_vpr_ros.database.validation import as_descriptors
 
 __all__ = ['PlaceDatabase', 'SearchResult']
 
-_LOAD_ATTEMPTS = 3
+_LOAD_ATTEMPTS = 5  # versions a load may see retired under it before giving up
 _TEAM_MIN_QUERIES = 16
+
+
+def _read_pointer(root: Path) -> str | None:
+    try:
+        return (root / CURRENT_POINTER).read_text(encoding='utf-8')
+    except (OSError, UnicodeDecodeError):
+        return None
 
 
 @contextlib.contextmanager
@@ -325,12 +332,13 @@ class PlaceDatabase:
         if model_fingerprint is not None:
             validate_fingerprint(model_fingerprint, what='load: model_fingerprint')
         for attempt in range(_LOAD_ATTEMPTS):
-            version = resolve_version(root)
+            pointer = _read_pointer(root)
             try:
-                stored = read_version(version, model_fingerprint, dimension)
-            except (CorruptDatabaseError, FileNotFoundError):
-                # A concurrent save may have retired this version while it was read.
-                if attempt + 1 < _LOAD_ATTEMPTS and resolve_version(root) != version:
+                stored = read_version(resolve_version(root), model_fingerprint, dimension)
+            except CorruptDatabaseError:
+                # A concurrent save (another process) may have published a new version and
+                # deleted this one while it was read: then the pointer has moved; retry.
+                if attempt + 1 < _LOAD_ATTEMPTS and _read_pointer(root) != pointer:
                     continue
                 raise
             manifest = stored.manifest

@@ -123,7 +123,7 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
         index = faiss.read_index(str(index_path))
         trained = (version / TRAINED_NAME).read_bytes()
         faiss.deserialize_index(np.frombuffer(trained, dtype=np.uint8))
-    except RuntimeError as err:
+    except (RuntimeError, OSError) as err:
         msg = f'{version}: FAISS cannot read the index files ({err})'
         raise CorruptDatabaseError(msg) from err
     table = PlaceTable.read(version / TABLE_NAME)
