@@ -167,7 +167,7 @@ def _report(args: argparse.Namespace, results: list[PathResult], throughput: dic
             flops: dict[str, float], parameters: int, load_before: tuple[float, ...],
             load_after: tuple[float, ...]) -> str:
     eager = next(r for r in results if r.name == 'eager')
-    command = 'AMENT_PREFIX_PATH=/opt/none .venv/bin/python bench/bench_network.py ' + ' '.join(sys.argv[1:])
+    command = '.venv/bin/python bench/bench_network.py ' + ' '.join(sys.argv[1:])
     lines = [
         '# bench_network: FE-Fusion network latency, batch 1',
         '',
