@@ -109,11 +109,11 @@ def _plot(curves: dict[str, object], path: Path, radius: float) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(figsize=(5, 4))
+    figure, axes = plt.subplots(figsize=(6, 4.5))
     for name, curve in curves.items():
         axes.plot(curve.recall, curve.precision, label=f'{name} (F1-max {curve.f1_max:.2f})')
     axes.set(xlabel='recall', ylabel='precision', xlim=(0, 1), ylim=(0, 1.02),
-             title=f'daytime map, correct within {radius:g} m (untrained network)')
+             title=f'{REFERENCE} map, correct within {radius:g} m\n(untrained network: k-means NetVLAD init)')
     axes.legend(loc='lower left')
     figure.tight_layout()
     temporary = path.with_name(f'.{path.name}.tmp.png')
