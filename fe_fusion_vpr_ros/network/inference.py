@@ -152,7 +152,12 @@ OPTIMIZATIONS: dict[str, Callable[[FEFusionNet], Runner]] = {
 
 
 class DescriptorExtractor:
-    """Descriptors from normalized (frame, events) tensors, optionally PCA-whitened."""
+    """Descriptors from normalized (frame, events) tensors, optionally PCA-whitened.
+
+    The model is moved to the device and put in eval mode. Traced paths capture the
+    weights when they first see an input shape (``bf16_frozen`` copies them at
+    construction): after further training, make a new extractor.
+    """
 
     def __init__(self, model: FEFusionNet, *, pca: PCAWhitening | None = None,
                  device: str | torch.device | None = None, optimization: str = 'auto',
