@@ -198,12 +198,14 @@ def _blocks_for_side(rng: np.random.Generator, length: float, side: int, crossin
 
 def _props(rng: np.random.Generator, length: float, blocks: np.ndarray, crossings: np.ndarray,
            stretches: np.ndarray) -> np.ndarray:
-    """Lamps on alternating sides every ~30 m, trees by parks and sidewalks (not in low-texture
-    stretches), signs at crossings."""
+    """Lamps on alternating sides every ~30 m and trees by parks and sidewalks, both outside
+    the low-texture stretches; signs at crossings."""
     rows: list[tuple[float, ...]] = []
     kerb = ROAD_HALF_WIDTH_M + 0.6
     lamp_spacing = float(rng.uniform(26.0, 34.0))
     for index, s in enumerate(np.arange(rng.uniform(0, lamp_spacing), length, lamp_spacing)):
+        if any(a <= s < b for a, b in stretches):
+            continue  # an unlit stretch: nothing but walls, hedges and road markings
         side = 1.0 if index % 2 == 0 else -1.0
         rows.append((PROP_KINDS.index('lamp'), s, side * kerb, 0.25, 7.0))
     for start, end, setback, _height, kind, side in blocks:
