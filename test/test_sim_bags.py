@@ -13,9 +13,16 @@ from fe_fusion_vpr_ros.bag.reader import BagReader
 from fe_fusion_vpr_ros.bag.writer import BagWriter
 from fe_fusion_vpr_ros.cli import main as cli_main
 from fe_fusion_vpr_ros.errors import BagError
-from fe_fusion_vpr_ros.sim import SimulationConfig, SimulationError, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.sim import (
+    SimulationConfig,
+    SimulationError,
+    TraverseSimulation,
+    simulate_traverse,
+    write_traverse_bag,
+)
 from fe_fusion_vpr_ros.sim.gps import BRISBANE_ORIGIN, geodetic_to_local, local_to_geodetic
-from msg_adapters import EventStreamDecoder, SensorToRosTime, image_to_array
+from fe_fusion_vpr_ros.sim.traverse import GPS_FIX_DTYPE
+from msg_adapters import EVENT_DTYPE, EventStreamDecoder, SensorToRosTime, image_to_array
 
 WORLD, CONDITION, TRAVERSE, LENGTH = 3, 'sunset', 2, 80.0
 
@@ -56,6 +63,11 @@ def test_bags_read_back_through_the_package_reader_and_decoders(tmp_path: Path, 
                                                                 encoding: str) -> None:
     record = write_traverse_bag(_simulation(), tmp_path, fmt=fmt, event_encoding=encoding)
     assert record.bag.exists() and not any(p.name.startswith('.') for p in tmp_path.iterdir())
+    storage = {'mcap': '.mcap', 'sqlite3': '.db3'}.get(fmt)
+    if storage:
+        assert (record.bag / f'{record.bag.name}{storage}').is_file()
+    else:
+        assert record.bag.suffix == '.bag' and record.bag.is_file()
     manifest = json.loads(record.manifest.read_text())
     assert manifest['world_seed'] == WORLD and manifest['traverse_seed'] == TRAVERSE
     assert manifest['condition'] == CONDITION and manifest['route_length_m'] == LENGTH
@@ -79,6 +91,19 @@ def test_bags_read_back_through_the_package_reader_and_decoders(tmp_path: Path, 
         np.testing.assert_array_equal(image, frame.image)
     assert poses[-1].pose.position.x == pytest.approx(reference[-1].x)
     assert poses[-1].header.frame_id == 'map'
+
+
+def test_python_api_yields_frames_with_poses_events_and_fixes() -> None:
+    frames = list(simulate_traverse(WORLD, 'night', 9, route_length=LENGTH, config=SimulationConfig(duration_s=0.3)))
+    assert [frame.index for frame in frames] == list(range(8))
+    assert frames[0].events.size == 0 and all(frame.events.dtype == EVENT_DTYPE for frame in frames)
+    assert all(frame.image.shape == (260, 346) and frame.image.dtype == np.uint8 for frame in frames)
+    stamps = np.array([frame.stamp_ns for frame in frames])
+    np.testing.assert_array_equal(np.diff(stamps), 40_000_000)
+    fixes = np.concatenate([frame.gps for frame in frames])
+    assert fixes.dtype == GPS_FIX_DTYPE and len(fixes) == 3  # 10 Hz over 0.28 s
+    moved = np.hypot(frames[-1].x - frames[0].x, frames[-1].y - frames[0].y)
+    assert 0 < moved < 0.3 * 20  # metres in 0.28 s at under 20 m/s
 
 
 def test_bag_bytes_are_deterministic(tmp_path: Path) -> None:
