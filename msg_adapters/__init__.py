@@ -6,6 +6,13 @@ live node and the offline bag tools.
 
 from __future__ import annotations
 
+from msg_adapters.candidates import (
+    CANDIDATE_DTYPE,
+    candidate_pointcloud_fields,
+    decode_candidate_pointcloud,
+    fill_candidate_pointcloud,
+    make_candidates,
+)
 from msg_adapters.errors import MessageAdapterError
 from msg_adapters.events import (
     EVENT_DTYPE,
@@ -37,6 +44,7 @@ from msg_adapters.image import (
 )
 
 __all__ = [
+    'CANDIDATE_DTYPE',
     'EVENT_DTYPE',
     'SUPPORTED_COMPRESSED_FORMATS',
     'SUPPORTED_ENCODINGS',
@@ -45,7 +53,9 @@ __all__ = [
     'EventStreamDecoder',
     'MessageAdapterError',
     'SensorToRosTime',
+    'candidate_pointcloud_fields',
     'compressed_image_to_array',
+    'decode_candidate_pointcloud',
     'decode_dvs_event_array_cdr',
     'decode_dvs_event_array_ros1',
     'decode_event_packet',
@@ -56,9 +66,11 @@ __all__ = [
     'encode_event_pointcloud_cdr',
     'encode_evt3',
     'event_pointcloud_fields',
+    'fill_candidate_pointcloud',
     'fill_image',
     'image_fields',
     'image_to_array',
+    'make_candidates',
     'make_events',
     'message_to_gray',
     'to_gray_float',
