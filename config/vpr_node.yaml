@@ -1,5 +1,38 @@
-# Parameters of vpr_node (ros2 run fe_fusion_vpr_ros vpr_node --ros-args --params-file ...)
+# Parameters of vpr_node:
+#   ros2 run fe_fusion_vpr_ros vpr_node --ros-args --params-file config/vpr_node.yaml
+# Every parameter is listed with its default; `ros2 param describe /vpr_node <name>` explains it.
+# Dynamic ones (k, min_similarity, exclude_recent_s, keyframe_interval_s, min_travel_m) may be
+# changed with `ros2 param set`; all others are read-only once the node runs.
 vpr_node:
   ros__parameters:
-    image_topic: /dvs/image_raw
+    # wiring
+    image_topic: /dvs/image_raw          # sensor_msgs/Image (CompressedImage if it ends with /compressed)
+    compressed: false
     event_topic: /dvs/events
+    event_msg_type: sensor_msgs/msg/PointCloud2  # or event_camera_msgs/msg/EventPacket, dvs_msgs/msg/EventArray,
+                                                 # prophesee_event_msgs/msg/EventArray (if installed)
+    odom_topic: ''                       # nav_msgs/Odometry for place positions; '' = none
+    map_frame: map
+    diagnostics_period_s: 1.0
+    # network
+    checkpoint: ''                       # trained .pt; '' = the model below with random weights (UNTRAINED)
+    model: fe_fusion
+    seed: 0
+    optimization: auto                   # auto, eager, fp32_frozen, bf16_frozen
+    torch_threads: 0                     # 0 = torch default
+    # map
+    map_mode: slam                       # localize (fixed map_path) or slam (add every keyframe)
+    map_path: ''
+    save_map_path: ''                    # slam: saved on shutdown and by the ~/save_map service
+    index_type: exact                    # exact or hnsw for a map built live
+    # keyframes and queries
+    keyframe_interval_s: 1.0
+    min_travel_m: 0.0                    # needs odom_topic
+    max_pose_gap_s: 0.2
+    k: 5
+    min_similarity: 0.0
+    exclude_recent_s: 30.0
+    # event frames
+    window_mode: interval                # interval (since previous image) or fixed
+    fixed_window_s: 0.025
+    max_latency_s: 0.05

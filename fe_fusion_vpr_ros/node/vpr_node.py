@@ -1,74 +1,269 @@
-"""``vpr_node``: subscribes to camera frames (and later events), answers loop closures.
+"""``vpr_node``: live loop-closure candidates from a frame + event camera.
 
-The node only wires ROS to the core: every conversion and decision happens in functions a
-test can call without DDS. A bad message is logged, counted and skipped; the node keeps
-running.
+The node only wires ROS to :class:`fe_fusion_vpr_ros.pipeline.LoopClosurePipeline`: it
+declares one typed parameter per :class:`PipelineConfig` / :class:`NodeConfig` field,
+feeds the pipeline from sensor-data-QoS subscriptions with the node clock, hands
+keyframes to a :class:`NewestKeyframeWorker` (so the network never blocks a
+subscription) and publishes what comes back. A bad message is logged (throttled),
+counted and skipped; the node keeps running. A map that does not fit the network, or an
+invalid parameter, is fatal at start-up (exit code 1).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import importlib.util
+import math
+import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
 
-from fe_fusion_vpr_ros.errors import RECOVERABLE_ERRORS
-from msg_adapters import message_to_gray
+from fe_fusion_vpr_ros.errors import RECOVERABLE_ERRORS, ConfigError
+from fe_fusion_vpr_ros.pipeline import (
+    LoopClosurePipeline,
+    LoopClosureResult,
+    NewestKeyframeWorker,
+    PipelineConfig,
+)
+from msg_adapters import fill_candidate_pointcloud, make_candidates
 
-__all__ = ['VprNode', 'main']
+__all__ = ['EVENT_MESSAGE_TYPES', 'NodeConfig', 'VprNode', 'event_message_class', 'main']
+
+#: ``event_msg_type`` parameter -> (Python module, class). Only PointCloud2 is always installed.
+EVENT_MESSAGE_TYPES: dict[str, tuple[str, str]] = {
+    'dvs_msgs/msg/EventArray': ('dvs_msgs.msg', 'EventArray'),
+    'event_camera_msgs/msg/EventPacket': ('event_camera_msgs.msg', 'EventPacket'),
+    'prophesee_event_msgs/msg/EventArray': ('prophesee_event_msgs.msg', 'EventArray'),
+    'sensor_msgs/msg/PointCloud2': ('sensor_msgs.msg', 'PointCloud2'),
+}
+_POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least this often
+_LOG_THROTTLE_S = 5.0
+
+
+def event_message_class(name: str) -> type:
+    """The message class of ``event_msg_type``, imported now (its package may be absent)."""
+    if name not in EVENT_MESSAGE_TYPES:
+        msg = f'event_msg_type {name!r} is not supported; expected one of {", ".join(sorted(EVENT_MESSAGE_TYPES))}'
+        raise ConfigError(msg)
+    module, cls = EVENT_MESSAGE_TYPES[name]
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except ImportError as err:
+        installed = [key for key, (mod, _) in sorted(EVENT_MESSAGE_TYPES.items())
+                     if importlib.util.find_spec(mod.split('.')[0]) is not None]
+        msg = (f'event_msg_type {name}: the Python package {module.split(".")[0]!r} is not installed '
+               f'(install it or source its workspace); installed here: {", ".join(installed)}')
+        raise ConfigError(msg) from err
+
+
+def _setting(description: str) -> dict[str, Any]:
+    return {'description': description, 'dynamic': False}
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """The node's wiring (all read-only); the pipeline's settings are :class:`PipelineConfig`."""
+
+    image_topic: str = field(default='/dvs/image_raw', metadata=_setting(
+        'sensor_msgs/Image topic (CompressedImage when it ends with /compressed or compressed is true)'))
+    compressed: bool = field(default=False, metadata=_setting('image_topic carries sensor_msgs/CompressedImage'))
+    event_topic: str = field(default='/dvs/events', metadata=_setting('event topic'))
+    event_msg_type: str = field(default='sensor_msgs/msg/PointCloud2', metadata=_setting(
+        f'event message type: {", ".join(sorted(EVENT_MESSAGE_TYPES))}'))
+    odom_topic: str = field(default='', metadata=_setting(
+        'nav_msgs/Odometry topic giving place positions (and min_travel_m); empty = none'))
+    map_frame: str = field(default='map', metadata=_setting('frame_id of ~/candidates and ~/candidate_poses'))
+    diagnostics_period_s: float = field(default=1.0, metadata=_setting('period of /diagnostics messages'))
+
+    def __post_init__(self) -> None:
+        if not self.image_topic or not self.event_topic:
+            raise ConfigError('image_topic and event_topic must not be empty')
+        if not self.diagnostics_period_s > 0:
+            msg = f'diagnostics_period_s: expected a positive number, got {self.diagnostics_period_s}'
+            raise ConfigError(msg)
+
+    @property
+    def image_class(self) -> type:
+        return CompressedImage if self.compressed or self.image_topic.endswith('/compressed') else Image
 
 
 class VprNode(Node):
-    """Place-recognition node; see the package README for topics and parameters."""
+    """Loop-closure node; see the package README for topics and parameters."""
 
-    def __init__(self) -> None:
-        super().__init__('vpr_node')
-        self.declare_parameter('image_topic', '/dvs/image_raw')
-        self.declare_parameter('event_topic', '/dvs/events')
-        self.add_on_set_parameters_callback(self._refuse_topic_changes)
-        self.frames_received = 0
-        self.frames_rejected = 0
-        image_topic = self.get_parameter('image_topic').get_parameter_value().string_value
-        self._image_subscription = self.create_subscription(
-            Image, image_topic, self._on_image, qos_profile_sensor_data)
-        self.get_logger().info(f'vpr_node ready: frames on {image_topic}')
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('vpr_node', **kwargs)
+        self.settings = self._read_config(NodeConfig)
+        event_class = event_message_class(self.settings.event_msg_type)
+        self.pipeline = LoopClosurePipeline(self._read_config(PipelineConfig))
+        if self.pipeline.untrained:
+            self.get_logger().warning(
+                f'UNTRAINED network: {self.pipeline.config.model!r} with random weights (seed '
+                f'{self.pipeline.config.seed}); pass a trained checkpoint for real loop closures')
+        self.pipeline.extractor.warm_up()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._rejected = {'images': 0, 'events': 0, 'odometry': 0}
+        self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)
+        self._poses = self.create_publisher(PoseArray, '~/candidate_poses', 10)
+        self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_service(Trigger, '~/save_map', self._on_save_map)
+        self._worker = NewestKeyframeWorker(self.pipeline.process, self._publish, self._on_query_error)
+        settings = self.settings
+        self.create_subscription(settings.image_class, settings.image_topic, self._on_image, qos_profile_sensor_data)
+        self.create_subscription(event_class, settings.event_topic, self._on_events, qos_profile_sensor_data)
+        if settings.odom_topic:
+            self.create_subscription(Odometry, settings.odom_topic, self._on_odometry, qos_profile_sensor_data)
+        self.create_timer(_POLL_PERIOD_S, self._poll)
+        self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
+        config = self.pipeline.config
+        self.get_logger().info(
+            f'vpr_node ready: frames on {settings.image_topic}, events ({settings.event_msg_type}) on '
+            f'{settings.event_topic}; {config.map_mode} mode, {len(self.pipeline.database)} places, '
+            f'{self.pipeline.extractor.optimization} inference')
 
-    def _refuse_topic_changes(self, parameters: Sequence) -> SetParametersResult:
-        # Topics are wired once in __init__; changing them later would silently do nothing.
-        for parameter in parameters:
-            if parameter.name in {'image_topic', 'event_topic'}:
-                return SetParametersResult(successful=False, reason=f'{parameter.name} is read-only')
+    def _read_config(self, cls: type) -> Any:
+        values = {}
+        for item in dataclasses.fields(cls):
+            dynamic = item.metadata['dynamic']
+            descriptor = ParameterDescriptor(description=item.metadata['description'], read_only=not dynamic)
+            values[item.name] = self.declare_parameter(item.name, item.default, descriptor).value
+        return cls(**values)
+
+    def _on_set_parameters(self, parameters: Sequence[Any]) -> SetParametersResult:
+        changes = {parameter.name: parameter.value for parameter in parameters}
+        fixed = sorted(set(changes) - PipelineConfig.dynamic_fields())
+        if fixed:
+            return SetParametersResult(successful=False, reason=f'{", ".join(fixed)}: read-only while running')
+        try:
+            self.pipeline.reconfigure(**changes)
+        except RECOVERABLE_ERRORS as err:
+            return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
-    def _on_image(self, msg: Image) -> None:
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _ingest(self, role: str, topic: str, call: Any, *args: Any) -> None:
         try:
-            message_to_gray(msg)
+            call(*args)
         except RECOVERABLE_ERRORS as err:
-            self.frames_rejected += 1
-            self.get_logger().warning(f'skipped frame {self.frames_rejected} rejected so far: {err}')
+            self._rejected[role] += 1
+            self.get_logger().warning(f'skipped a message on {topic} ({self._rejected[role]} so far): {err}',
+                                      throttle_duration_sec=_LOG_THROTTLE_S)
             return
-        self.frames_received += 1
+        self._poll()
+
+    def _on_image(self, msg: Any) -> None:
+        self._ingest('images', self.settings.image_topic, self.pipeline.add_image, msg, self._now_ns())
+
+    def _on_events(self, msg: Any) -> None:
+        self._ingest('events', self.settings.event_topic, self.pipeline.add_events, msg)
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        self._ingest('odometry', self.settings.odom_topic, self.pipeline.add_odometry, msg)
+
+    def _poll(self) -> None:
+        for keyframe in self.pipeline.poll(self._now_ns()):
+            self._worker.submit(keyframe)
+
+    def _publish(self, result: LoopClosureResult) -> None:
+        """Worker thread: one candidates cloud and one pose array per keyframe."""
+        if not self.context.ok():
+            return  # shutting down: publishers are gone
+        candidates = result.candidates
+        positions = [c.position if c.position is not None else (math.nan,) * 3 for c in candidates]
+        rows = make_candidates([c.place_id for c in candidates], [c.similarity for c in candidates],
+                               [c.stamp_ns for c in candidates], positions if candidates else None)
+        cloud = fill_candidate_pointcloud(PointCloud2(), rows, PointField)
+        cloud.header.stamp = rclpy.time.Time(nanoseconds=result.stamp_ns).to_msg()
+        cloud.header.frame_id = self.settings.map_frame
+        poses = PoseArray(header=cloud.header)
+        for candidate in candidates:
+            if candidate.position is None:
+                continue  # no odometry when the place was added: nothing to draw
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = candidate.position
+            if candidate.orientation is not None:
+                orientation = pose.orientation
+                orientation.x, orientation.y, orientation.z, orientation.w = candidate.orientation
+            poses.poses.append(pose)
+        self._candidates.publish(cloud)
+        self._poses.publish(poses)
+
+    def _on_query_error(self, err: Exception) -> None:
+        self.get_logger().warning(f'keyframe skipped: {err}', throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _publish_diagnostics(self) -> None:
+        stats = self.pipeline.stats
+        settings = self.settings
+        values = {**dataclasses.asdict(stats), 'dropped_keyframes': self._worker.dropped,
+                  f'rejected on {settings.image_topic}': self._rejected['images'],
+                  f'rejected on {settings.event_topic}': self._rejected['events'],
+                  'map_mode': self.pipeline.config.map_mode, 'untrained_network': self.pipeline.untrained}
+        if settings.odom_topic:
+            values[f'rejected on {settings.odom_topic}'] = self._rejected['odometry']
+        rejected = sum(self._rejected.values())
+        level = DiagnosticStatus.WARN if self.pipeline.untrained or rejected else DiagnosticStatus.OK
+        summary = (f'{stats.map_size} places, {stats.queries} queries, last {stats.last_latency_s * 1e3:.0f} ms, '
+                   f'{rejected} messages rejected' + (', untrained network' if self.pipeline.untrained else ''))
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: loop closure', message=summary,
+                                  hardware_id=settings.image_topic,
+                                  values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])
+        header = Header(stamp=self.get_clock().now().to_msg())
+        self._diagnostics.publish(DiagnosticArray(header=header, status=[status]))
+
+    def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            response.message = str(self.pipeline.save_map())
+            response.success = True
+        except RECOVERABLE_ERRORS as err:
+            response.success, response.message = False, str(err)
+        return response
+
+    def close(self) -> None:
+        """Stop the worker; save the map when save_map_path is set (slam mode)."""
+        self._worker.stop()
+        if self.pipeline.config.save_map_path:
+            try:
+                path = self.pipeline.save_map()
+                self.get_logger().info(f'saved {len(self.pipeline.database)} places to {path}')
+            except RECOVERABLE_ERRORS as err:
+                self.get_logger().error(f'could not save the map on shutdown: {err}')
 
 
-def main(args: Sequence[str] | None = None) -> None:
-    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``."""
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``; returns the exit code."""
     # Jazzy's rclpy.init() is not a context manager yet (it is from Kilted on).
     rclpy.init(args=args)
+    node = None
     try:
         node = VprNode()
-        try:
-            rclpy.spin(node)
-        finally:
-            node.destroy_node()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C / SIGTERM is the normal way to stop a node
+    except RECOVERABLE_ERRORS as err:
+        rclpy.logging.get_logger('vpr_node').fatal(f'cannot start: {err}')
+        return 1
     finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
