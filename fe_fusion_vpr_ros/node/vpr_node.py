@@ -25,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -139,7 +140,11 @@ class VprNode(Node):
         for item in dataclasses.fields(cls):
             dynamic = item.metadata['dynamic']
             descriptor = ParameterDescriptor(description=item.metadata['description'], read_only=not dynamic)
-            values[item.name] = self.declare_parameter(item.name, item.default, descriptor).value
+            try:
+                values[item.name] = self.declare_parameter(item.name, item.default, descriptor).value
+            except InvalidParameterTypeException as err:
+                msg = f'parameter {item.name}: expected {type(item.default).__name__} (e.g. {item.default!r}): {err}'
+                raise ConfigError(msg) from err
         return cls(**values)
 
     def _on_set_parameters(self, parameters: Sequence[Any]) -> SetParametersResult:

@@ -1,0 +1,158 @@
+"""vpr_node over real DDS: the node runs as its own process, this test is camera and consumer.
+
+Simulated frames, PointCloud2 events and odometry of one stretch of road are published
+twice (the second pass 20 s of image time later); the node must answer every keyframe on
+``~/candidates`` and ``~/candidate_poses``, find the first pass on the second, report its
+counters on ``/diagnostics``, count a broken image, save its map on request and on SIGINT
+and exit 0. A 64x64 network keeps it fast; every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseArray  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+from test_pipeline_loop_closure import TINY_MODEL, events_msg, image_msg, odometry_msg  # noqa: E402
+
+from fe_fusion_vpr_ros.database import PlaceDatabase  # noqa: E402
+from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
+from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation  # noqa: E402
+from msg_adapters import decode_candidate_pointcloud  # noqa: E402
+
+PASS_OFFSET_NS = 20_000_000_000
+_NS = 1_000_000_000
+
+
+class NodeProcess:
+    """``python -m fe_fusion_vpr_ros.node.vpr_node`` with its output collected by a thread."""
+
+    def __init__(self, parameters: dict[str, object]) -> None:
+        args = [item for name, value in parameters.items() for item in ('-p', f'{name}:={value}')]
+        self.process = subprocess.Popen([sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.node.vpr_node',
+                                         '--ros-args', *args], stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(self.process.stdout), daemon=True)
+        self._reader.start()
+
+    @property
+    def output(self) -> str:
+        return ''.join(self.lines)
+
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while text not in self.output and time.monotonic() < deadline and self.process.poll() is None:
+            time.sleep(0.05)
+        assert text in self.output, f'node did not log {text!r}:\n{self.output}'
+
+    def stop(self) -> int:
+        self.process.send_signal(signal.SIGINT)
+        try:
+            return self.process.wait(timeout=30)
+        finally:
+            self.process.kill()
+            self._reader.join(5)
+
+
+def _spin(executor: rclpy.executors.Executor, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+
+
+def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_domain: int) -> None:
+    checkpoint = tmp_path / 'tiny.pt'
+    fingerprint = save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))
+    frames = list(TraverseSimulation(3, 'daytime', 1, route_length=60.0,
+                                     config=SimulationConfig(frame_rate_hz=5.0, duration_s=6.0)))
+    map_path = tmp_path / 'map'
+    node = NodeProcess({'checkpoint': checkpoint, 'optimization': 'eager', 'torch_threads': 1,
+                        'image_topic': '/test/image', 'event_topic': '/test/events', 'odom_topic': '/test/odom',
+                        'keyframe_interval_s': 0.5, 'exclude_recent_s': 5.0, 'k': 3,
+                        'diagnostics_period_s': 0.5, 'save_map_path': map_path})
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    candidates: list[PointCloud2] = []
+    poses: list[PoseArray] = []
+    diagnostics: list[DiagnosticArray] = []
+    try:
+        node.wait_for('vpr_node ready', timeout_s=60)
+        client = rclpy.create_node('vpr_node_test', context=context)
+        publishers = {topic: client.create_publisher(kind, topic, qos_profile_sensor_data)
+                      for topic, kind in (('/test/image', Image), ('/test/events', PointCloud2),
+                                          ('/test/odom', Odometry))}
+        client.create_subscription(PointCloud2, '/vpr_node/candidates', candidates.append, 50)
+        client.create_subscription(PoseArray, '/vpr_node/candidate_poses', poses.append, 50)
+        client.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 50)
+        save = client.create_client(Trigger, '/vpr_node/save_map')
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(client)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (
+                all(p.get_subscription_count() for p in publishers.values()) and client.count_publishers(
+                    '/vpr_node/candidates') and save.service_is_ready()):
+            _spin(executor, 0.1)
+        assert all(p.get_subscription_count() for p in publishers.values()), 'node subscriptions not discovered'
+
+        broken = image_msg(frames[0].image, frames[0].stamp_ns)
+        broken.encoding = 'no_such_encoding'
+        for _ in range(3):
+            publishers['/test/image'].publish(broken)
+        published: list[int] = []
+        for offset in (0, PASS_OFFSET_NS):
+            for frame in frames:
+                stamp = frame.stamp_ns + offset
+                events = frame.events.copy()
+                events['t'] += offset
+                publishers['/test/events'].publish(events_msg(events, stamp))
+                publishers['/test/odom'].publish(odometry_msg(frame.x, frame.y, stamp))
+                publishers['/test/image'].publish(image_msg(frame.image, stamp))
+                published.append(stamp)
+                _spin(executor, 0.08)
+        _spin(executor, 2.0)
+        assert save.service_is_ready()
+        future = save.call_async(Trigger.Request())
+        executor.spin_until_future_complete(future, timeout_sec=20)
+        client.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        returncode = node.stop()
+
+    assert returncode == 0, node.output
+    assert future.done() and future.result().success, node.output
+    assert len(candidates) >= 10 and len(poses) >= 10, node.output
+    second_pass = matched = 0
+    for msg in candidates:
+        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        assert stamp in published and msg.header.frame_id == 'map'
+        rows = decode_candidate_pointcloud(msg)
+        assert len(rows) <= 3 and (np.diff(rows['similarity']) <= 0).all()
+        assert (np.abs(rows['stamp_ns'] - stamp) > 5 * _NS).all()  # the exclusion window
+        if stamp - frames[0].stamp_ns >= PASS_OFFSET_NS:
+            second_pass += 1
+            matched += bool(len(rows)) and rows['stamp_ns'][0] == stamp - PASS_OFFSET_NS
+    assert second_pass >= 5 and matched >= 0.7 * second_pass, f'{matched} of {second_pass} revisits found'
+    assert any(len(msg.poses) for msg in poses)
+    status = [s for msg in diagnostics for s in msg.status if s.name == 'vpr_node: loop closure']
+    assert status, 'no vpr_node status on /diagnostics'
+    values = {kv.key: kv.value for kv in status[-1].values}
+    assert int(values['queries']) >= len(candidates) - 1 and int(values['map_size']) >= 10
+    assert int(values['rejected on /test/image']) >= 1 and int(values['rejected on /test/events']) == 0
+    assert 'dropped_keyframes' in values and float(values['last_latency_s']) > 0
+    saved = PlaceDatabase.load(map_path, model_fingerprint=fingerprint, dimension=None)
+    assert len(saved) >= int(values['map_size'])
+    assert 'saved' in node.output
