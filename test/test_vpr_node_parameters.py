@@ -1,0 +1,90 @@
+"""vpr_node parameters: typed declarations, runtime changes, fatal start-up errors.
+
+The node is built in this process on its own rclpy context (no traffic is needed to
+check parameters); the fatal cases run ``python -m fe_fusion_vpr_ros.node.vpr_node`` and
+check its exit code and message, as a user would see them.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.parameter import Parameter  # noqa: E402
+from test_pipeline_loop_closure import TINY_MODEL  # noqa: E402
+
+from fe_fusion_vpr_ros.database import PlaceDatabase  # noqa: E402
+from fe_fusion_vpr_ros.errors import ConfigError  # noqa: E402
+from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
+from fe_fusion_vpr_ros.node.vpr_node import NodeConfig, VprNode, event_message_class  # noqa: E402
+from fe_fusion_vpr_ros.pipeline import PipelineConfig  # noqa: E402
+
+
+@pytest.fixture(scope='module')
+def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
+    folder = tmp_path_factory.mktemp('node_checkpoints')
+    first, second = folder / 'a.pt', folder / 'b.pt'
+    fingerprint = save_checkpoint(first, build_model(TINY_MODEL, seed=0))
+    save_checkpoint(second, build_model(TINY_MODEL, seed=1))
+    return first, second, fingerprint
+
+
+def _run_node(*parameters: str) -> subprocess.CompletedProcess:
+    args = [item for parameter in parameters for item in ('-p', parameter)]
+    return subprocess.run([sys.executable, '-m', 'fe_fusion_vpr_ros.node.vpr_node', '--ros-args', *args],
+                          capture_output=True, text=True, timeout=120, check=False)
+
+
+def test_every_setting_is_a_described_parameter_and_only_dynamic_ones_change(checkpoints: tuple,
+                                                                            ros_domain: int) -> None:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        overrides = [Parameter('checkpoint', value=str(checkpoints[0])), Parameter('optimization', value='eager')]
+        node = VprNode(context=context, parameter_overrides=overrides)
+        try:
+            names = {f for cls in (PipelineConfig, NodeConfig) for f in cls.__dataclass_fields__}
+            descriptors = node.describe_parameters(sorted(names))
+            assert all(d.description for d in descriptors)
+            assert {d.name for d in descriptors if not d.read_only} == PipelineConfig.dynamic_fields()
+            assert node.set_parameters([Parameter('k', value=9)])[0].successful
+            assert node.pipeline.config.k == 9
+            refused = node.set_parameters([Parameter('min_similarity', value=3.0)])[0]
+            assert not refused.successful and 'min_similarity' in refused.reason
+            assert not node.set_parameters([Parameter('map_mode', value='localize')])[0].successful
+            assert not node.set_parameters([Parameter('k', value='many')])[0].successful  # typed
+            assert node.pipeline.config.k == 9 and node.pipeline.config.map_mode == 'slam'
+        finally:
+            node.close()
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_event_message_types_are_a_registry_with_clear_errors() -> None:
+    from sensor_msgs.msg import PointCloud2
+
+    assert event_message_class('sensor_msgs/msg/PointCloud2') is PointCloud2
+    with pytest.raises(ConfigError, match=r'expected one of .*dvs_msgs/msg/EventArray'):
+        event_message_class('sensor_msgs/msg/Image')
+    if importlib.util.find_spec('dvs_msgs') is None:
+        with pytest.raises(ConfigError, match=r"'dvs_msgs' is not installed.*sensor_msgs/msg/PointCloud2"):
+            event_message_class('dvs_msgs/msg/EventArray')
+
+
+def test_a_map_of_another_network_or_a_bad_parameter_is_fatal_at_start(checkpoints: tuple, tmp_path: Path,
+                                                                      ros_domain: int) -> None:
+    first, second, fingerprint = checkpoints
+    map_path = tmp_path / 'map'
+    PlaceDatabase.create(TINY_MODEL['netvlad_clusters'] * TINY_MODEL['fusion_channels'], fingerprint).save(map_path)
+    result = _run_node(f'checkpoint:={second}', 'optimization:=eager', 'map_mode:=localize',
+                       f'map_path:={map_path}')
+    assert result.returncode == 1
+    assert 'cannot start' in result.stderr + result.stdout and fingerprint in result.stderr + result.stdout
+    result = _run_node(f'checkpoint:={first}', 'optimization:=eager', 'keyframe_interval_s:=1')
+    assert result.returncode == 1 and 'keyframe_interval_s: expected float' in result.stderr + result.stdout
