@@ -212,3 +212,22 @@ def test_worker_keeps_the_newest_keyframe_and_counts_the_dropped(lap: list, chec
     assert len(keyframes) >= 5 and not errors
     assert worker.dropped + len(results) == len(keyframes) and worker.dropped >= len(keyframes) - 2
     assert results[-1].stamp_ns == keyframes[-1].stamp_ns  # the newest one is never dropped
+
+
+def test_compressed_images_feed_the_same_keyframes(lap: list, checkpoints: tuple) -> None:
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    pipeline = make_pipeline(checkpoints[0], keyframe_interval_s=0.4)
+    keyframes = []
+    for frame in lap[:10]:
+        pipeline.add_events(events_msg(frame.events, frame.stamp_ns))
+        _, png = cv2.imencode('.png', frame.image)
+        msg = CompressedImage(format='mono8; png compressed', data=array.array('B', png.tobytes()))
+        msg.header.stamp = _time(frame.stamp_ns)
+        pipeline.add_image(msg, now_ns=frame.stamp_ns)
+        keyframes += pipeline.poll(frame.stamp_ns)
+    assert len(keyframes) >= 3 and pipeline.stats.rejected_images == 0
+    by_stamp = {frame.stamp_ns: frame for frame in lap}
+    for keyframe in keyframes:  # png is lossless: the very pixels of the raw image
+        np.testing.assert_allclose(keyframe.gray, by_stamp[keyframe.stamp_ns].image / 255.0, atol=1e-6)

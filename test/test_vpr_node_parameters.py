@@ -88,3 +88,13 @@ def test_a_map_of_another_network_or_a_bad_parameter_is_fatal_at_start(checkpoin
     assert 'cannot start' in result.stderr + result.stdout and fingerprint in result.stderr + result.stdout
     result = _run_node(f'checkpoint:={first}', 'optimization:=eager', 'keyframe_interval_s:=1')
     assert result.returncode == 1 and 'keyframe_interval_s: expected float' in result.stderr + result.stdout
+
+
+def test_compressed_images_are_chosen_by_topic_name_or_parameter() -> None:
+    from sensor_msgs.msg import CompressedImage, Image
+
+    assert NodeConfig().image_class is Image
+    assert NodeConfig(image_topic='/dvs/image_raw/compressed').image_class is CompressedImage
+    assert NodeConfig(image_topic='/camera/jpeg', compressed=True).image_class is CompressedImage
+    with pytest.raises(ConfigError, match='diagnostics_period_s'):
+        NodeConfig(diagnostics_period_s=0.0)

@@ -114,6 +114,8 @@ class VprNode(Node):
             self.get_logger().warning(
                 f'UNTRAINED network: {self.pipeline.config.model!r} with random weights (seed '
                 f'{self.pipeline.config.seed}); pass a trained checkpoint for real loop closures')
+        if self.pipeline.config.min_travel_m > 0 and not self.settings.odom_topic:
+            self.get_logger().warning('min_travel_m has no effect without odom_topic: keyframes follow time only')
         self.pipeline.extractor.warm_up()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._rejected = {'images': 0, 'events': 0, 'odometry': 0}
