@@ -199,6 +199,9 @@ class LoopClosurePipeline:
             torch.set_num_threads(config.torch_threads)
         self.untrained = extractor is None and not config.checkpoint
         self.extractor = extractor or _build_extractor(config)
+        if self.extractor.fingerprint is None:  # a caller's extractor: maps must still name their model
+            self.extractor.fingerprint = model_fingerprint(self.extractor.config, self.extractor.model.state_dict(),
+                                                           self.extractor.pca)
         self.database = _open_map(config, self.extractor)
         self._decoder, self._to_ros = EventStreamDecoder(), SensorToRosTime()
         self._builder: EventFrameBuilder | None = None
@@ -366,9 +369,7 @@ class LoopClosurePipeline:
 def _build_extractor(config: PipelineConfig) -> DescriptorExtractor:
     if config.checkpoint:
         return DescriptorExtractor.from_checkpoint(config.checkpoint, optimization=config.optimization)
-    model = build_model(config.model, seed=config.seed)
-    fingerprint = model_fingerprint(model.config, model.state_dict())
-    return DescriptorExtractor(model, optimization=config.optimization, fingerprint=fingerprint)
+    return DescriptorExtractor(build_model(config.model, seed=config.seed), optimization=config.optimization)
 
 
 def _open_map(config: PipelineConfig, extractor: DescriptorExtractor) -> PlaceDatabase:
