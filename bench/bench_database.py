@@ -66,19 +66,29 @@ def _rss_bytes() -> int:
         return int(stream.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
 
 
-def _candidates(places: int, dimension: int) -> list[tuple[str, IndexSpec, list[dict[str, int]]]]:
+@dataclass(frozen=True)
+class Choices:
+    """Which approximate indexes to build and how (command-line flags)."""
+
+    indexes: frozenset[str]
+    hnsw_m: int = 32
+    ef_construction: int = 80
+    ef_search: tuple[int, ...] = (64, 128, 256, 512)
+
+
+def _candidates(places: int, dimension: int, choices: Choices) -> list[tuple[str, IndexSpec, list[dict[str, int]]]]:
     """Approximate indexes to compare, with the search-time settings to sweep."""
-    if dimension > 4096:  # full NetVLAD size: graph over a PCA projection trained on 2k samples
-        return [('hnsw', IndexSpec('hnsw', {'m': 32, 'ef_construction': 80}),
-                 [{'ef_search': 64}, {'ef_search': 128}]),
-                ('hnsw+pca512', IndexSpec('hnsw', {'m': 32, 'ef_construction': 80, 'pca_dim': 512}),
-                 [{'ef_search': 64}, {'ef_search': 128}])]
-    nlist = 256 if places <= 20000 else 1024
-    pq = {'nlist': nlist, 'pq_m': dimension // 8, 'nbits': 8}
-    return [('hnsw', IndexSpec('hnsw', {'m': 32, 'ef_construction': 80}),
-             [{'ef_search': 64}, {'ef_search': 128}, {'ef_search': 256}, {'ef_search': 512}]),
-            ('ivfpq', IndexSpec('ivfpq', pq), [{'nprobe': 16}, {'nprobe': 64}]),
-            ('ivfpq+sq8', IndexSpec('ivfpq', {**pq, 'rerank': 8}), [{'nprobe': 16}, {'nprobe': 64}])]
+    graph = {'m': choices.hnsw_m, 'ef_construction': choices.ef_construction}
+    sweep = [{'ef_search': ef} for ef in choices.ef_search]
+    if dimension > 4096:  # full NetVLAD size: also a graph over a PCA projection trained on 2k samples
+        candidates = [('hnsw', IndexSpec('hnsw', graph), sweep[:2]),
+                      ('hnsw+pca512', IndexSpec('hnsw', {**graph, 'pca_dim': 512}), sweep[:2])]
+    else:
+        pq = {'nlist': 256 if places <= 20000 else 1024, 'pq_m': dimension // 8, 'nbits': 8}
+        candidates = [('hnsw', IndexSpec('hnsw', graph), sweep),
+                      ('ivfpq', IndexSpec('ivfpq', pq), [{'nprobe': 16}, {'nprobe': 64}]),
+                      ('ivfpq+sq8', IndexSpec('ivfpq', {**pq, 'rerank': 8}), [{'nprobe': 16}, {'nprobe': 64}])]
+    return [c for c in candidates if c[0].split('+')[0] in choices.indexes or c[0] in choices.indexes]
 
 
 def _latencies(database: PlaceDatabase, queries: np.ndarray, stamps: np.ndarray | None,
@@ -126,7 +136,8 @@ def _recall(truth: list, found: list) -> float:
     return float(np.mean([len(set(t.ids) & set(f.ids)) / 10 for t, f in zip(truth, found, strict=True)]))
 
 
-def bench_size(places: int, dimension: int, n_queries: int, repeats: int, log: list[str]) -> list[Row]:
+def bench_size(places: int, dimension: int, n_queries: int, repeats: int, choices: Choices,
+               log: list[str]) -> list[Row]:
     """Measure every index type on one map size; exact first, as the baseline."""
     print(f'\n== {places} places x {dimension}-d ==', flush=True)
     route = synthetic_route(places, dimension, n_queries, seed=1)
@@ -144,7 +155,7 @@ def bench_size(places: int, dimension: int, n_queries: int, repeats: int, log: l
     rows.append(Row(places, dimension, 'exact', '-', build_s, size / places, rss / places, exact_p50,
                     float(np.percentile(baseline, 95)), float(np.median(excluded)), 1.0, 1.0))
     print(rows[-1], flush=True)
-    for name, spec, settings in _candidates(places, dimension):
+    for name, spec, settings in _candidates(places, dimension, choices):
         training_rows = min(places, 2000 if spec.params.get('pca_dim') and dimension > 4096 else 40_000)
         database, build_s, rss = _build(spec, route.map_descriptors, metadata, training_rows)
         size, save_s, load_s = _saved_index_bytes(database)
@@ -219,7 +230,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--repeats', type=int, default=3, help='latency passes over the queries')
     parser.add_argument('--threads', type=int, default=2, help='FAISS OpenMP threads')
     parser.add_argument('--out', type=Path, default=RESULTS, help='results Markdown file')
+    parser.add_argument('--indexes', default='hnsw,ivfpq',
+                        help='approximate index types to build (exact always runs as the baseline)')
+    parser.add_argument('--hnsw', default='32:80', help='HNSW build parameters M:EF_CONSTRUCTION')
+    parser.add_argument('--ef-search', default='64,128,256,512', help='HNSW ef_search values to sweep')
     args = parser.parse_args(argv)
+    hnsw_m, ef_construction = (int(v) for v in args.hnsw.split(':'))
+    choices = Choices(indexes=frozenset(args.indexes.split(',')), hnsw_m=hnsw_m,
+                      ef_construction=ef_construction,
+                      ef_search=tuple(int(v) for v in args.ef_search.split(',')))
     faiss.omp_set_num_threads(args.threads)
     sizes = [tuple(int(v) for v in item.split(':')) for item in args.sizes.split(',')]
     for places, dimension in sizes:
@@ -231,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[Row] = []
     log: list[str] = []
     for places, dimension in sizes:
-        rows += bench_size(places, dimension, args.queries, args.repeats, log)
+        rows += bench_size(places, dimension, args.queries, args.repeats, choices, log)
         gc.collect()
     text = _markdown(rows, log, command, time.perf_counter() - start)
     atomic_write_text(args.out, text)
