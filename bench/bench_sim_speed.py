@@ -2,9 +2,9 @@
 
 End to end, this runs the real command for the demo set (three traverses of a 600 m loop:
 daytime, sunset, night; mcap, dvs events) into a temporary directory and times it against
-the two-minute target; a same-run baseline runs the same three traverses shortened to
-``--slice`` seconds once serially (``--jobs 1``) and once with the default parallelism,
-giving the parallel speed-up. Per component (after warm-up, median of repeats): one
+the two-minute target, with the default parallelism (one process per traverse) and, as
+the same-run baseline, serially (``--jobs 1``; ``--slice S`` shortens both to S seconds
+per traverse). Per component (after warm-up, median of repeats): one
 render, one DVS step and one APS frame at cruise speed in a textured street, and the
 real-time factor of a whole frame (simulated seconds per CPU second).
 
@@ -121,14 +121,17 @@ def _timed_command(arguments: list[str]) -> tuple[float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--slice', type=float, default=8.0, help='seconds per traverse for the serial baseline')
+    parser.add_argument('--slice', type=float, default=None,
+                        help='seconds per traverse for the serial/parallel comparison (default: whole traverses)')
     parser.add_argument('--repeats', type=int, default=40)
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]
     parts = components(args.repeats)
-    serial, serial_cpu = _timed_command([*DEMO, '--duration', str(args.slice), '--jobs', '1'])
-    parallel, _ = _timed_command([*DEMO, '--duration', str(args.slice)])
-    demo, demo_cpu = _timed_command(DEMO)
+    sliced = [] if args.slice is None else ['--duration', str(args.slice)]
+    serial, serial_cpu = _timed_command([*DEMO, *sliced, '--jobs', '1'])
+    parallel, parallel_cpu = _timed_command([*DEMO, *sliced])
+    demo, demo_cpu = (parallel, parallel_cpu) if args.slice is None else _timed_command(DEMO)
+    scope = 'whole traverses' if args.slice is None else f'{args.slice:g} s slices of the 3 traverses'
     cores = os.cpu_count() or 1
     command = shlex.join([sys.executable.replace(str(Path.cwd()) + '/', ''), *sys.argv])
     lines = [
@@ -142,9 +145,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'(target {TARGET_S:.0f} s: x{demo / TARGET_S:.2f} of target) |',
         f'| demo set, CPU seconds (all processes) / {cores} cores = wall on an idle machine | '
         f'{demo_cpu:.1f} s / {cores} = {demo_cpu / cores:.1f} s (x{demo_cpu / cores / TARGET_S:.2f} of target) |',
-        f'| {args.slice:g} s slices of the 3 traverses, serial (`--jobs 1`), baseline | {serial:.1f} s wall, '
-        f'{serial_cpu:.1f} s CPU |',
-        f'| same slices, default jobs | {parallel:.1f} s wall (x{serial / parallel:.2f} faster than serial) |',
+        f'| {scope}, serial (`--jobs 1`), same-run baseline | {serial:.1f} s wall, {serial_cpu:.1f} s CPU |',
+        f'| {scope}, default jobs (one process per traverse) | {parallel:.1f} s wall, {parallel_cpu:.1f} s CPU '
+        f'(x{serial / parallel:.2f} faster than serial) |',
         f'| render, one 346x260 radiance image (median CPU of {args.repeats}) | {parts["render_ms"]:.2f} ms |',
         f'| DVS step, one time step at 10 m/s (median CPU) | {parts["dvs_step_ms"]:.2f} ms |',
         f'| APS frame: exposure, noise, gamma (median CPU) | {parts["frame_ms"]:.2f} ms |',
