@@ -94,7 +94,7 @@ class SearchResult:
     """Matches of one query, best first; fewer than k when fewer places qualify."""
 
     ids: np.ndarray  # int64 place ids
-    similarities: np.ndarray  # float32 cosine similarities
+    similarities: np.ndarray  # float32 cosine similarities (PQ estimates for ivfpq without rerank)
     stamps_ns: np.ndarray  # int64 stamps of the matched places
 
 
