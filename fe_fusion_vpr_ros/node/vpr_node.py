@@ -135,7 +135,7 @@ class VprNode(Node):
         self.get_logger().info(
             f'vpr_node ready: frames on {settings.image_topic}, events ({settings.event_msg_type}) on '
             f'{settings.event_topic}; {config.map_mode} mode, {len(self.pipeline.database)} places, '
-            f'{self.pipeline.extractor.optimization} inference')
+            f'network {self.pipeline.extractor.fingerprint[:12]} ({self.pipeline.extractor.optimization})')
 
     def _read_config(self, cls: type) -> Any:
         values = {}
