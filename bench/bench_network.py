@@ -191,7 +191,13 @@ def _report(args: argparse.Namespace, results: list[PathResult], throughput: dic
     for r in results:
         lines.append(f'| {r.name} | {r.p50_ms:.1f} | {r.p90_ms:.1f} | {r.min_ms:.1f} | '
                      f'{eager.p50_ms / r.p50_ms:.2f}x | {r.cosine_min:.4f} | {r.setup_s:.1f} |')
-    lines += ['', f'Effective throughput of eager at batch 1: {flops["total"] / eager.p50_ms / 1e6:.0f} GFLOP/s.',
+    best = min(results, key=lambda r: r.p50_ms)
+    lines += ['', f'Effective throughput at batch 1 (p50): eager {flops["total"] / eager.p50_ms / 1e6:.0f} GFLOP/s, '
+              f'{best.name} {flops["total"] / best.p50_ms / 1e6:.0f} GFLOP/s; 40 ms needs '
+              f'{flops["total"] / 40e-3 / 1e9:.0f} GFLOP/s sustained on {args.threads} threads. '
+              f'Target (p50 < 40 ms and >= 1.5x eager): '
+              f'{"met" if best.p50_ms < 40 and eager.p50_ms / best.p50_ms >= 1.5 else "not met"} by {best.name} '
+              'in this run.',
               '', f'Batch inference (batch {args.batch}, median of interleaved rounds): '
               + ', '.join(f'{name} {value:.1f} frames/s' for name, value in throughput.items()) + '.', '']
     return '\n'.join(lines)
