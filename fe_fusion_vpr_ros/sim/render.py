@@ -90,27 +90,37 @@ class Renderer:
         Ground levels carry ``_GROUND_REACH_M`` of wrapped columns past the route's end,
         so ground lookups never need a modulo per pixel.
         """
-        parts, offset = [], 0
+        layout, offset = [], 0  # (offset, 2-D source, columns to copy from its start again)
         self._facade_levels = []
         for atlas in self.baked.facade:
             _, rows, cols = atlas.shape
             self._facade_levels.append((offset, rows, cols))
-            parts.append(atlas.ravel())
+            layout.append((offset, atlas.reshape(-1, cols), 0))
             offset += atlas.size
         self._ground_levels = []
         for radiance, albedo in zip(self.baked.ground, self.baked.ground_albedo, strict=True):
             rows, cols = radiance.shape
             pad = int(np.ceil(_GROUND_REACH_M * 1.1 * cols / self.world.route_length)) + 1
-            for atlas in (radiance, albedo):
-                parts.append(np.concatenate([atlas, np.tile(atlas, (1, pad // cols + 1))[:, :pad]], axis=1).ravel())
             self._ground_levels.append((offset, rows, cols, cols + pad))
-            offset += 2 * rows * (cols + pad)
+            for atlas in (radiance, albedo):
+                layout.append((offset, atlas, pad))
+                offset += rows * (cols + pad)
+        sky = self._sky_radiance()
         self._sky_offset = offset
-        parts.append(self._sky_radiance().ravel())
-        self._texels = np.concatenate(parts).astype(np.float32)
-        if self._texels.size >= 2 ** 31:
-            msg = f'world textures need {self._texels.size} texels, more than 32-bit indexing allows'
+        layout.append((offset, sky, 0))
+        offset += sky.size
+        if offset >= 2 ** 31:
+            msg = f'world textures need {offset} texels, more than 32-bit indexing allows'
             raise SimulationError(msg)
+        # Copy every part once into its place (no intermediate concatenations).
+        self._texels = np.empty(offset, dtype=np.float32)
+        for start, source, pad in layout:
+            rows, cols = source.shape
+            target = self._texels[start:start + rows * (cols + pad)].reshape(rows, cols + pad)
+            target[:, :cols] = source
+            for first in range(cols, cols + pad, cols):  # wrap around as many loops as the pad spans
+                width = min(cols, cols + pad - first)
+                target[:, first:first + width] = source[:, :width]
 
     def _sky_radiance(self) -> np.ndarray:
         elevation = np.arctan(self._tan_elevation)
