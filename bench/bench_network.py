@@ -167,7 +167,9 @@ def _report(args: argparse.Namespace, results: list[PathResult], throughput: dic
             flops: dict[str, float], parameters: int, load_before: tuple[float, ...],
             load_after: tuple[float, ...]) -> str:
     eager = next(r for r in results if r.name == 'eager')
-    command = '.venv/bin/python bench/bench_network.py ' + ' '.join(sys.argv[1:])
+    cache = os.environ.get('TORCHINDUCTOR_CACHE_DIR')
+    command = (f'TORCHINDUCTOR_CACHE_DIR={cache} ' if cache else '') + '.venv/bin/python bench/bench_network.py '
+    command += ' '.join(sys.argv[1:])
     lines = [
         '# bench_network: FE-Fusion network latency, batch 1',
         '',
@@ -191,6 +193,8 @@ def _report(args: argparse.Namespace, results: list[PathResult], throughput: dic
     for r in results:
         lines.append(f'| {r.name} | {r.p50_ms:.1f} | {r.p90_ms:.1f} | {r.min_ms:.1f} | '
                      f'{eager.p50_ms / r.p50_ms:.2f}x | {r.cosine_min:.4f} | {r.setup_s:.1f} |')
+    lines += ['', 'setup s: building the path plus the warm-up calls (tracing, or torch.compile, which '
+              'reuses its on-disk cache: set TORCHINDUCTOR_CACHE_DIR to an empty directory for a cold compile).']
     best = min(results, key=lambda r: r.p50_ms)
     lines += ['', f'Effective throughput at batch 1 (p50): eager {flops["total"] / eager.p50_ms / 1e6:.0f} GFLOP/s, '
               f'{best.name} {flops["total"] / best.p50_ms / 1e6:.0f} GFLOP/s; 40 ms needs '

@@ -16,13 +16,18 @@ available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`:
 
 ``auto`` picks ``bf16_frozen`` on CPUs with bf16 units, ``fp32_frozen`` on other CPUs and
 ``eager`` on CUDA (not measured here: the project machines have no GPU). Measured on the
-2-core development machine (``bench/results/bench_network.md``): bf16_frozen is about 2x
-faster than eager fp32, fp32_frozen about 1.1x; fp32_frozen matches eager to ~1e-6, while
+2-core development machine (``bench/results/bench_network.md``, 256x256, batch 1):
+bf16_frozen 38 ms p50 against 83 ms eager (2.2x), fp32_frozen 1.1x; fp32_frozen matches
+eager to ~1e-6, while
 bf16_frozen descriptors have a cosine similarity of about 0.98 to eager ones (random
 weights, NetVLAD fitted by k-means) and retrieve the same places in the tests. A map and
 its queries should come from the same path (:attr:`DescriptorExtractor.optimization`)
 when the last percent of similarity matters; pass ``optimization='fp32_frozen'`` for
 results reproducible across CPUs.
+
+``torch.compile`` (measured by the benchmark, not offered here) is a little faster still
+(bf16 autocast about 35 ms) but compiles for 30-40 s on first use and needs a C++ compiler
+at run time; it is the way forward once ``torch.jit``, deprecated in torch 2.13, goes.
 
 Traced graphs are specialized to an input shape, so each path keeps a small cache keyed
 by (batch, height, width); batch inference should use one batch size.
