@@ -30,8 +30,8 @@ import faiss
 
 from fe_fusion_vpr_ros.database.errors import DatabaseError, IncompatibleDatabaseError
 
-__all__ = ['INDEX_TYPES', 'IndexSpec', 'IndexType', 'build_index', 'index_type', 'merge_index',
-           'search_parameters']
+__all__ = ['INDEX_TYPES', 'IndexSpec', 'IndexType', 'build_index', 'drop_training_state', 'index_type',
+           'merge_index', 'search_parameters']
 
 _RECONSTRUCT_ROWS = 65536
 
@@ -174,6 +174,22 @@ def build_index(spec: IndexSpec, dimension: int) -> faiss.Index:
         leaf.hnsw.efConstruction = spec.params['ef_construction']
         leaf.hnsw.efSearch = spec.params['ef_search']
     return index
+
+
+def drop_training_state(index: faiss.Index) -> None:
+    """Free what training leaves behind that searching never reads.
+
+    A FAISS ``PCAMatrix`` keeps the full eigenvector basis it was trained from next to the
+    projection it applies: for 32768-d descriptors trained on 2,000 samples that is 262 MB
+    on top of the 64 MB projection, in memory and in every saved file.
+    """
+    index = faiss.downcast_index(index)
+    if isinstance(index, faiss.IndexPreTransform):
+        for position in range(index.chain.size()):
+            transform = faiss.downcast_VectorTransform(index.chain.at(position))
+            if isinstance(transform, faiss.PCAMatrix):
+                transform.PCAMat.clear()
+        drop_training_state(index.index)
 
 
 def _leaf(index: faiss.Index) -> faiss.Index:

@@ -52,6 +52,7 @@ from fe_fusion_vpr_ros.database.exclusion import TemporalExclusion, eligible_sel
 from fe_fusion_vpr_ros.database.index_types import (
     IndexSpec,
     build_index,
+    drop_training_state,
     merge_index,
     search_parameters,
 )
@@ -141,6 +142,7 @@ class PlaceDatabase:
                        f'needs at least {spec.min_training}, got {len(training)}')
                 raise DatabaseError(msg)
             faiss_index.train(training)
+            drop_training_state(faiss_index)
         trained = faiss.serialize_index(faiss_index).tobytes()
         # Use the index as FAISS reads it back (index_factory's IndexFlat with an IP metric
         # reads back as IndexFlatIP), so built, loaded and create_like maps merge alike.
