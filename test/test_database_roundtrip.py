@@ -187,3 +187,13 @@ def test_db_info_command(route, tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert 'verified' in out
     assert cli_main(['db-info', str(tmp_path / 'missing')]) == 2
     assert 'no place database' in capsys.readouterr().err
+
+
+def test_pca_keeps_only_the_projection(route) -> None:
+    """FAISS's PCA training basis is dropped: only the 32 x 64 projection is kept and saved."""
+    import faiss
+
+    database = _build(route, SPECS['hnsw-pca'])
+    pca = faiss.downcast_VectorTransform(faiss.downcast_index(database._index).chain.at(0))
+    assert isinstance(pca, faiss.PCAMatrix)
+    assert pca.PCAMat.size() == 0 and pca.A.size() == 32 * DIMENSION
