@@ -29,6 +29,7 @@ from rosbags.typesys import Stores
 from fe_fusion_vpr_ros.atomic import fsync_directory
 from fe_fusion_vpr_ros.bag.msg_types import make_typestore
 from fe_fusion_vpr_ros.errors import BagError
+from fe_fusion_vpr_ros.registry import lookup
 
 __all__ = ['BAG_FORMATS', 'BagFormat', 'BagWriter', 'bag_format']
 
@@ -54,11 +55,7 @@ BAG_FORMATS: dict[str, BagFormat] = {
 
 def bag_format(name: str) -> BagFormat:
     """Return the registered format ``name``; raises :class:`BagError` listing valid names."""
-    try:
-        return BAG_FORMATS[name]
-    except KeyError as err:
-        msg = f'unknown bag format {name!r}; expected one of {", ".join(sorted(BAG_FORMATS))}'
-        raise BagError(msg) from err
+    return lookup(BAG_FORMATS, name, what='bag format', error=BagError)
 
 
 def _fsync_tree(path: Path) -> None:

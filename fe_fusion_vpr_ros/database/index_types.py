@@ -29,6 +29,7 @@ from typing import Any
 import faiss
 
 from fe_fusion_vpr_ros.database.errors import DatabaseError, IncompatibleDatabaseError
+from fe_fusion_vpr_ros.registry import lookup
 
 __all__ = ['INDEX_TYPES', 'IndexSpec', 'IndexType', 'build_index', 'drop_training_state', 'index_type',
            'merge_index', 'search_parameters']
@@ -101,11 +102,7 @@ INDEX_TYPES: dict[str, IndexType] = {
 
 def index_type(kind: str) -> IndexType:
     """Look up an index type; an unknown name raises DatabaseError listing the valid ones."""
-    try:
-        return INDEX_TYPES[kind]
-    except KeyError:
-        msg = f'unknown index type {kind!r}; valid index types: {", ".join(sorted(INDEX_TYPES))}'
-        raise DatabaseError(msg) from None
+    return lookup(INDEX_TYPES, kind, what='index type', error=DatabaseError)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from fe_fusion_vpr_ros.errors import FeFusionVprError
+from fe_fusion_vpr_ros.registry import lookup
 
 __all__ = ['CONDITIONS', 'Condition', 'SimulationError', 'get_condition', 'parse_conditions']
 
@@ -91,11 +92,7 @@ CONDITIONS: dict[str, Condition] = {
 
 def get_condition(name: str) -> Condition:
     """Return the preset called ``name``; raises :class:`SimulationError` listing valid names."""
-    try:
-        return CONDITIONS[name]
-    except KeyError as err:
-        msg = f'unknown condition {name!r}; expected one of {", ".join(sorted(CONDITIONS))}'
-        raise SimulationError(msg) from err
+    return lookup(CONDITIONS, name, what='condition', error=SimulationError)
 
 
 def parse_conditions(text: str) -> tuple[Condition, ...]:

@@ -27,6 +27,7 @@ import numpy as np
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.bag.writer import BagWriter, bag_format
+from fe_fusion_vpr_ros.registry import lookup
 from fe_fusion_vpr_ros.sim.conditions import SimulationError
 from fe_fusion_vpr_ros.sim.traverse import SimulatedFrame, TraverseSimulation
 from msg_adapters import (
@@ -176,11 +177,7 @@ def write_traverse_bag(simulation: TraverseSimulation, out_dir: str | os.PathLik
                        event_encoding: str = 'dvs', overwrite: bool = False,
                        on_frame: Callable[[SimulatedFrame], None] | None = None) -> TraverseRecord:
     """Simulate ``simulation`` and write it as a bag (plus manifest) into ``out_dir``."""
-    try:
-        encoding = EVENT_ENCODINGS[event_encoding]
-    except KeyError as err:
-        msg = f'unknown event encoding {event_encoding!r}; expected one of {", ".join(sorted(EVENT_ENCODINGS))}'
-        raise SimulationError(msg) from err
+    encoding = lookup(EVENT_ENCODINGS, event_encoding, what='event encoding', error=SimulationError)
     sim, cam = simulation, simulation.config.camera
     path = Path(out_dir) / bag_name(sim.world_seed, sim.condition.name, sim.traverse_seed, fmt)
     counts = {'frames': 0, 'events': 0, 'event_packets': 0, 'gps_fixes': 0}
