@@ -136,6 +136,7 @@ def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_d
     assert future.done() and future.result().success, node.output
     assert len(candidates) >= 10 and len(poses) >= 10, node.output
     second_pass = matched = 0
+    positions = {frame.stamp_ns: (frame.x, frame.y) for frame in frames}
     for msg in candidates:
         stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
         assert stamp in published and msg.header.frame_id == 'map'
@@ -144,7 +145,10 @@ def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_d
         assert (np.abs(rows['stamp_ns'] - stamp) > 5 * _NS).all()  # the exclusion window
         if stamp - frames[0].stamp_ns >= PASS_OFFSET_NS:
             second_pass += 1
-            matched += bool(len(rows)) and rows['stamp_ns'][0] == stamp - PASS_OFFSET_NS
+            # Which first-pass frames became keyframes depends on DDS timing (the worker
+            # drops older keyframes when busy), so judge the match by place, not by stamp.
+            where = positions[stamp - PASS_OFFSET_NS]
+            matched += bool(len(rows)) and np.hypot(rows['x'][0] - where[0], rows['y'][0] - where[1]) <= 5.0
     assert second_pass >= 5 and matched >= 0.7 * second_pass, f'{matched} of {second_pass} revisits found'
     assert any(len(msg.poses) for msg in poses)
     status = [s for msg in diagnostics for s in msg.status if s.name == 'vpr_node: loop closure']
