@@ -25,8 +25,8 @@ import torch
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import Place
 from fe_fusion_vpr_ros.events import EventFrame, accumulate_counts
+from fe_fusion_vpr_ros.mapping import network_inputs
 from fe_fusion_vpr_ros.pipeline import Keyframe, LoopClosurePipeline, PipelineConfig
-from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_pipeline.md'
@@ -57,10 +57,8 @@ def _prefill(pipeline: LoopClosurePipeline, seed_descriptors: np.ndarray, size: 
 
 def _seed_descriptors(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> np.ndarray:
     extractor = pipeline.extractor
-    height, width = keyframes[0].gray.shape
-    preprocessor = InputPreprocessor.for_model(extractor.config, sensor_height=height, sensor_width=width)
-    return np.concatenate([extractor(preprocessor.frame(k.gray), preprocessor.events(k.event_frame.counts)).numpy()
-                           for k in keyframes])
+    inputs = network_inputs(keyframes, extractor)
+    return np.concatenate([extractor(frame, events).numpy() for _, frame, events in inputs])
 
 
 def _percentile_ms(values: list[float], q: float) -> float:

@@ -1,10 +1,10 @@
 """Live loop closure, ROS-free: messages in, ranked candidate places out.
 
 :class:`LoopClosurePipeline` is everything ``vpr_node`` does, behind calls a test makes
-without DDS. Ingestion mirrors the offline path (:mod:`fe_fusion_vpr_ros.bag.samples`)
-exactly: events -> :class:`~msg_adapters.EventStreamDecoder` -> :class:`~msg_adapters.SensorToRosTime`
--> :class:`~fe_fusion_vpr_ros.events.EventFrameBuilder`; images -> grayscale -> builder
-stamps; :meth:`~LoopClosurePipeline.poll` with the caller's clock returns (frame, event
+without DDS. Ingestion is the offline path's (:mod:`fe_fusion_vpr_ros.bag.samples`): both
+feed a :class:`~fe_fusion_vpr_ros.events.CameraStream` (decoder, time policy, event-frame
+builder, waiting images) and look poses up in a :class:`~fe_fusion_vpr_ros.events.PoseHistory`;
+:meth:`~LoopClosurePipeline.poll` with the caller's clock returns (frame, event
 frame) pairs selected as keyframes (one per ``keyframe_interval_s``, and per
 ``min_travel_m`` when odometry gives positions). :meth:`~LoopClosurePipeline.process` then
 preprocesses, describes, searches the map with a temporal exclusion window (so the frames
@@ -18,7 +18,6 @@ writer; the place database has its own readers-writer lock for save-while-adding
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
 import threading
@@ -33,10 +32,10 @@ import torch
 
 from fe_fusion_vpr_ros.database import IndexSpec, Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.errors import RECOVERABLE_ERRORS, ConfigError, FeFusionVprError
-from fe_fusion_vpr_ros.events import EventFrame, EventFrameBuilder, FrameBuilderConfig
+from fe_fusion_vpr_ros.events import CameraStream, EventFrame, PoseHistory
 from fe_fusion_vpr_ros.network import OPTIMIZATIONS, DescriptorExtractor, build_model, model_fingerprint
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
-from msg_adapters import EventStreamDecoder, SensorToRosTime, message_to_gray
+from msg_adapters import message_to_gray, stamp_to_ns
 
 __all__ = ['MAP_MODES', 'Candidate', 'Keyframe', 'LoopClosurePipeline', 'LoopClosureResult',
            'NewestKeyframeWorker', 'PipelineConfig', 'PipelineError', 'PipelineStats']
@@ -45,7 +44,6 @@ __all__ = ['MAP_MODES', 'Candidate', 'Keyframe', 'LoopClosurePipeline', 'LoopClo
 MAP_MODES: tuple[str, ...] = ('localize', 'slam')
 _NS = 1_000_000_000
 _POSE_HISTORY = 512  # odometry messages kept for nearest-stamp lookup (seconds at 100 Hz)
-_MAX_WAITING_IMAGES = 300  # images waiting for their event frame (the builder keeps 256)
 
 
 class PipelineError(FeFusionVprError):
@@ -203,11 +201,11 @@ class LoopClosurePipeline:
             self.extractor.fingerprint = model_fingerprint(self.extractor.config, self.extractor.model.state_dict(),
                                                            self.extractor.pca)
         self.database = _open_map(config, self.extractor)
-        self._decoder, self._to_ros = EventStreamDecoder(), SensorToRosTime()
-        self._builder: EventFrameBuilder | None = None
+        self._stream = CameraStream(window_mode=config.window_mode,
+                                    fixed_window_ns=round(config.fixed_window_s * _NS),
+                                    max_latency_ns=round(config.max_latency_s * _NS))
         self._preprocessor: InputPreprocessor | None = None
-        self._images: dict[int, np.ndarray] = {}
-        self._poses: collections.deque[tuple[int, tuple, tuple]] = collections.deque(maxlen=_POSE_HISTORY)
+        self._poses = PoseHistory(_POSE_HISTORY)
         self._last_keyframe: tuple[int, np.ndarray | None] | None = None  # stamp, position
         self._counts = dict.fromkeys(PipelineStats.__dataclass_fields__, 0)
         self._counts['last_latency_s'] = float('nan')
@@ -218,7 +216,7 @@ class LoopClosurePipeline:
 
     @property
     def stats(self) -> PipelineStats:
-        builder = self._builder.stats if self._builder is not None else None
+        builder = self._stream.builder.stats if self._stream.builder is not None else None
         return PipelineStats(**{**self._counts, 'map_size': len(self.database),
                                 'frames': builder.frames if builder else 0,
                                 'incomplete_frames': builder.incomplete_frames if builder else 0})
@@ -245,58 +243,39 @@ class LoopClosurePipeline:
     def add_events(self, msg: Any) -> None:
         """An event message (any type EventStreamDecoder takes); before the first image it is dropped."""
         with self._counting('events'):
-            events = self._to_ros.to_ros(self._decoder.decode(msg), self._decoder.last_header)
-            self._counts['events'] += events.size
-            if self._builder is not None:
-                self._builder.add_events(events)
+            self._counts['events'] += self._stream.add_event_message(msg).size
 
     def add_image(self, msg: Any, now_ns: int) -> None:
         """An Image or CompressedImage message; ``now_ns`` is the caller's clock."""
         with self._counting('images'):
             gray = message_to_gray(msg)
-            stamp = int(msg.header.stamp.sec) * _NS + int(msg.header.stamp.nanosec)
-            if self._builder is None:
-                height, width = gray.shape
-                self._builder = EventFrameBuilder(FrameBuilderConfig(
-                    width=width, height=height, window_mode=self._config.window_mode,
-                    fixed_window_ns=round(self._config.fixed_window_s * _NS),
-                    max_window_ns=max(_NS, round(self._config.fixed_window_s * _NS)),
-                    max_latency_ns=round(self._config.max_latency_s * _NS)))
-                self._decoder.width, self._decoder.height = width, height  # bounds for point-cloud events
-            expected = (self._builder.config.height, self._builder.config.width)
-            if gray.shape != expected:
+            expected = self._stream.sensor_size
+            if expected is not None and gray.shape != expected:
                 msg_text = (f'image of {gray.shape[1]}x{gray.shape[0]} pixels; '
                             f'this stream is {expected[1]}x{expected[0]}')
                 raise PipelineError(msg_text)
-            if len(self._images) >= _MAX_WAITING_IMAGES:
-                self._images.pop(min(self._images))
-            self._images[stamp] = gray
-            self._builder.add_image(stamp, now_ns=now_ns)
+            self._stream.add_image(gray, stamp_to_ns(msg.header.stamp), now_ns=now_ns)
 
     def add_odometry(self, msg: Any) -> None:
         """A ``nav_msgs/Odometry`` (or anything with ``header`` and ``pose.pose``): keyframe positions."""
         with self._counting('odometry'):
             try:
-                stamp = int(msg.header.stamp.sec) * _NS + int(msg.header.stamp.nanosec)
+                stamp = stamp_to_ns(msg.header.stamp)
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                pose = (stamp, (float(p.x), float(p.y), float(p.z)), (float(q.x), float(q.y), float(q.z), float(q.w)))
+                position, orientation = (float(p.x), float(p.y), float(p.z)), (float(q.x), float(q.y), float(q.z),
+                                                                               float(q.w))
             except AttributeError as err:
                 msg_text = f'odometry message {type(msg).__name__} lacks header.stamp or pose.pose: {err}'
                 raise PipelineError(msg_text) from err
-            if not np.isfinite(pose[1]).all() or not np.isfinite(pose[2]).all():
+            if not np.isfinite(position).all() or not np.isfinite(orientation).all():
                 raise PipelineError('odometry pose has non-finite values')
-            self._poses.append(pose)
+            self._poses.add(stamp, position, orientation)
 
     def poll(self, now_ns: int) -> list[Keyframe]:
         """Keyframes whose event frames are ready at ``now_ns``, oldest first."""
-        if self._builder is None:
-            return []
         keyframes = []
-        for frame in self._builder.poll(now_ns):
-            gray = self._images.pop(frame.stamp_ns, None)
-            for stamp in [s for s in self._images if s < frame.stamp_ns]:
-                del self._images[stamp]  # never to be emitted (late or reset by the builder)
-            if gray is not None and (keyframe := self._select(frame, gray)) is not None:
+        for frame, gray in self._stream.poll(now_ns):
+            if (keyframe := self._select(frame, gray)) is not None:
                 keyframes.append(keyframe)
         return keyframes
 
@@ -315,13 +294,7 @@ class LoopClosurePipeline:
         return Keyframe(frame.stamp_ns, gray, frame, pose[0] if pose else None, pose[1] if pose else None)
 
     def _pose_at(self, stamp_ns: int) -> tuple[tuple, tuple] | None:
-        if not self._poses:
-            return None
-        stamps = np.fromiter((pose[0] for pose in self._poses), dtype=np.int64, count=len(self._poses))
-        nearest = int(np.argmin(np.abs(stamps - stamp_ns)))
-        if abs(int(stamps[nearest]) - stamp_ns) > self._config.max_pose_gap_s * _NS:
-            return None
-        return self._poses[nearest][1:]
+        return self._poses.nearest(stamp_ns, self._config.max_pose_gap_s * _NS)
 
     # ------------------------------------------------------------ processing (worker thread)
     def process(self, keyframe: Keyframe) -> LoopClosureResult:

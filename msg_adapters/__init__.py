@@ -42,17 +42,18 @@ from msg_adapters.image import (
     message_to_gray,
     to_gray_float,
 )
+from msg_adapters.stamp import stamp_to_ns
 
 __all__ = [
     'CANDIDATE_DTYPE',
-    'EVENT_DTYPE',
-    'SUPPORTED_COMPRESSED_FORMATS',
-    'SUPPORTED_ENCODINGS',
-    'TRIGGER_DTYPE',
     'DecoderStats',
+    'EVENT_DTYPE',
     'EventStreamDecoder',
     'MessageAdapterError',
+    'SUPPORTED_COMPRESSED_FORMATS',
+    'SUPPORTED_ENCODINGS',
     'SensorToRosTime',
+    'TRIGGER_DTYPE',
     'candidate_pointcloud_fields',
     'compressed_image_to_array',
     'decode_candidate_pointcloud',
@@ -73,5 +74,6 @@ __all__ = [
     'make_candidates',
     'make_events',
     'message_to_gray',
+    'stamp_to_ns',
     'to_gray_float',
 ]

@@ -14,22 +14,22 @@ usual way of building a map of places rather than of frames.
 
 from __future__ import annotations
 
-import bisect
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from fe_fusion_vpr_ros.bag.reader import BagMessage, BagReader
 from fe_fusion_vpr_ros.errors import BagError
-from fe_fusion_vpr_ros.events import EventFrame, EventFrameBuilder, FrameBuilderConfig
-from msg_adapters import EventStreamDecoder, SensorToRosTime, message_to_gray
+from fe_fusion_vpr_ros.events import CameraStream, EventFrame, PoseHistory
+from msg_adapters import message_to_gray, stamp_to_ns
 
 __all__ = ['BagSample', 'SampleTopics', 'iter_bag_samples']
 
 _IMAGE_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
+_POSE_HISTORY = 4096  # poses kept for lookup: frames are emitted within a latency bound
 
 
 @dataclass(frozen=True)
@@ -54,29 +54,6 @@ class BagSample:
     topic: str
 
 
-@dataclass
-class _PoseTrack:
-    """Poses seen so far, by stamp, for nearest-stamp lookup."""
-
-    stamps: list[int] = field(default_factory=list)
-    poses: list[tuple[tuple[float, float, float], tuple[float, float, float, float]]] = field(default_factory=list)
-
-    def add(self, msg: object) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        p, q = msg.pose.position, msg.pose.orientation
-        index = bisect.bisect(self.stamps, stamp)
-        self.stamps.insert(index, stamp)
-        self.poses.insert(index, ((p.x, p.y, p.z), (q.x, q.y, q.z, q.w)))
-
-    def nearest(self, stamp: int, max_gap_ns: int) -> tuple | None:
-        index = bisect.bisect(self.stamps, stamp)
-        best = min((i for i in (index - 1, index) if 0 <= i < len(self.stamps)),
-                   key=lambda i: abs(self.stamps[i] - stamp), default=None)
-        if best is None or abs(self.stamps[best] - stamp) > max_gap_ns:
-            return None
-        return self.poses[best]
-
-
 def _check_topics(reader: BagReader, topics: SampleTopics) -> None:
     available = reader.topics
     wanted = {'image': topics.image, 'events': topics.events, 'pose': topics.pose}
@@ -99,60 +76,48 @@ def iter_bag_samples(path: str | os.PathLike[str], topics: SampleTopics | None =
     bag_path = Path(path)
     with BagReader(bag_path) as reader:
         _check_topics(reader, topics)
-        decoder, clock = EventStreamDecoder(), SensorToRosTime()
-        poses = _PoseTrack()
-        builder: EventFrameBuilder | None = None
-        images: dict[int, np.ndarray] = {}
-        ready: list[EventFrame] = []
+        stream = CameraStream(window_mode=window_mode)
+        poses = PoseHistory(_POSE_HISTORY)
+        ready: list[tuple[EventFrame, np.ndarray]] = []
         last_position: np.ndarray | None = None
 
         def emit(final: bool) -> Iterator[BagSample]:
             nonlocal last_position
             # A frame waits for its pose, which may be logged just after the image.
-            while ready and (final or topics.pose is None or (poses.stamps and poses.stamps[-1] >= ready[0].stamp_ns)):
-                frame = ready.pop(0)
+            while ready and (final or topics.pose is None
+                             or (poses.newest_ns is not None and poses.newest_ns >= ready[0][0].stamp_ns)):
+                frame, gray = ready.pop(0)
                 pose = poses.nearest(frame.stamp_ns, max_pose_gap_ns) if topics.pose else None
                 position = pose[0] if pose else None
                 if min_spacing_m > 0 and position is not None:
                     here = np.asarray(position)
                     if last_position is not None and np.linalg.norm(here - last_position) < min_spacing_m:
-                        images.pop(frame.stamp_ns, None)
                         continue
                     last_position = here
-                yield BagSample(stamp_ns=frame.stamp_ns, gray=images.pop(frame.stamp_ns), event_frame=frame,
-                                position=position, orientation=pose[1] if pose else None, bag=bag_path,
-                                topic=topics.image)
+                yield BagSample(stamp_ns=frame.stamp_ns, gray=gray, event_frame=frame, position=position,
+                                orientation=pose[1] if pose else None, bag=bag_path, topic=topics.image)
 
         wanted = [topic for topic in (topics.image, topics.events, topics.pose) if topic is not None]
         for message in reader.messages(wanted):
             if message.topic == topics.events:
-                events = _decode_events(reader, decoder, clock, message)
-                if builder is not None:
-                    builder.add_events(events)
+                _add_events(reader, stream, message)
             elif message.topic == topics.image:
                 image_msg = reader.deserialize(message)
-                gray = message_to_gray(image_msg)
-                if builder is None:
-                    builder = EventFrameBuilder(FrameBuilderConfig(width=gray.shape[1], height=gray.shape[0],
-                                                                   window_mode=window_mode))
-                stamp = image_msg.header.stamp.sec * 1_000_000_000 + image_msg.header.stamp.nanosec
-                images[stamp] = gray
-                builder.add_image(stamp, now_ns=message.timestamp_ns)
+                stream.add_image(message_to_gray(image_msg), stamp_to_ns(image_msg.header.stamp),
+                                 now_ns=message.timestamp_ns)
             else:
-                poses.add(reader.deserialize(message))
-            if builder is not None:
-                ready.extend(builder.poll(message.timestamp_ns))
-                yield from emit(final=False)
-        if builder is not None:
-            ready.extend(builder.flush())
-            yield from emit(final=True)
+                pose_msg = reader.deserialize(message)
+                p, q = pose_msg.pose.position, pose_msg.pose.orientation
+                poses.add(stamp_to_ns(pose_msg.header.stamp), (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+            ready.extend(stream.poll(message.timestamp_ns))
+            yield from emit(final=False)
+        ready.extend(stream.flush())
+        yield from emit(final=True)
 
 
-def _decode_events(reader: BagReader, decoder: EventStreamDecoder, clock: SensorToRosTime,
-                   message: BagMessage) -> np.ndarray:
+def _add_events(reader: BagReader, stream: CameraStream, message: BagMessage) -> None:
     try:
-        events = decoder.decode_serialized(message.data, message.msgtype, serialization=message.serialization)
+        stream.add_serialized_events(message.data, message.msgtype, message.serialization)
     except ValueError as err:  # MessageAdapterError: name the bag and topic
         msg = f'bag {reader.path}: event message on {message.topic} at {message.timestamp_ns} ns: {err}'
         raise BagError(msg) from err
-    return clock.to_ros(events, decoder.last_header)

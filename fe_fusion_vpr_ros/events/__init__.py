@@ -5,17 +5,16 @@ the ON/OFF count frame of the events in (t_{i-1}, t_i] (the paper's choice) or i
 window before t_i, with bounded latency and memory; :func:`accumulate_counts` is its
 vectorized histogram. :mod:`fe_fusion_vpr_ros.preprocess` maps frames to network input.
 
-Typical wiring (node or bag tool; ``now_ns`` is the caller's clock)::
+The node and the bag tools wire decoders, time policy and builder through one class,
+:class:`CameraStream` (``now_ns`` is the caller's clock)::
 
-    decoder, to_ros = msg_adapters.EventStreamDecoder(), msg_adapters.SensorToRosTime()
-    builder = EventFrameBuilder(FrameBuilderConfig(width=346, height=260))
-    # on each event message:
-    builder.add_events(to_ros.to_ros(decoder.decode(msg), decoder.last_header))
-    # on each image:
-    builder.add_image(image_stamp_ns, now_ns=now_ns)
-    # after either:
-    for frame in builder.poll(now_ns):
+    stream = CameraStream()
+    stream.add_event_message(msg)          # or add_serialized_events(bytes, msgtype, 'cdr')
+    stream.add_image(gray, stamp_ns, now_ns)
+    for frame, gray in stream.poll(now_ns):
         events_input = preprocessor.events(frame.counts)  # (2, H, W) float32
+
+:class:`PoseHistory` gives each frame the nearest pose by stamp.
 """
 
 from __future__ import annotations
@@ -24,14 +23,17 @@ from fe_fusion_vpr_ros.events.accumulate import accumulate_counts
 from fe_fusion_vpr_ros.events.buffer import EventBuffer
 from fe_fusion_vpr_ros.events.builder import BuilderStats, EventFrameBuilder
 from fe_fusion_vpr_ros.events.config import WINDOW_MODES, EventFrame, EventFrameError, FrameBuilderConfig
+from fe_fusion_vpr_ros.events.stream import CameraStream, PoseHistory
 
 __all__ = [
     'WINDOW_MODES',
     'BuilderStats',
+    'CameraStream',
     'EventBuffer',
     'EventFrame',
     'EventFrameBuilder',
     'EventFrameError',
     'FrameBuilderConfig',
+    'PoseHistory',
     'accumulate_counts',
 ]

@@ -20,6 +20,7 @@ import numpy as np
 from msg_adapters.errors import MessageAdapterError
 from msg_adapters.events._wire import WireCursor, cdr_align, cdr_header, ros1_header
 from msg_adapters.events.dtype import EVENT_DTYPE, as_events
+from msg_adapters.stamp import stamp_to_ns
 
 __all__ = [
     'DVS_ARRAY_TYPES',
@@ -184,14 +185,6 @@ def decode_dvs_event_array_cdr(data: object, *, msgtype: str = 'dvs_msgs/msg/Eve
     return _decode(data, cdr=True, msgtype=msgtype)
 
 
-def _stamp_ns(stamp: Any) -> int:
-    nanosec = getattr(stamp, 'nanosec', None)
-    if nanosec is None:
-        nanosec = stamp.nsec  # ROS 1 style time objects
-    sec = stamp.sec if hasattr(stamp, 'sec') else stamp.secs
-    return int(sec) * _NS_PER_S + int(nanosec)
-
-
 def dvs_event_array_to_content(msg: Any) -> EventArrayContent:
     """Convert a dvs / prophesee ``EventArray`` message object (rclpy or rosbags).
 
@@ -203,9 +196,9 @@ def dvs_event_array_to_content(msg: Any) -> EventArrayContent:
     events = np.empty(count, dtype=EVENT_DTYPE)
     events['x'] = np.fromiter((item.x for item in items), dtype=np.int64, count=count)
     events['y'] = np.fromiter((item.y for item in items), dtype=np.int64, count=count)
-    events['t'] = np.fromiter((_stamp_ns(item.ts) for item in items), dtype=np.int64, count=count)
+    events['t'] = np.fromiter((stamp_to_ns(item.ts) for item in items), dtype=np.int64, count=count)
     events['p'] = np.fromiter((bool(item.polarity) for item in items), dtype=bool, count=count)
     header = msg.header
     return EventArrayContent(
-        _stamp_ns(header.stamp), str(header.frame_id), int(msg.width), int(msg.height), events,
+        stamp_to_ns(header.stamp), str(header.frame_id), int(msg.width), int(msg.height), events,
     )

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from msg_adapters.events._wire import WireCursor, as_byte_array, cdr_align, cdr_header
-from msg_adapters.events.dvs import _stamp_ns
+from msg_adapters.stamp import stamp_to_ns
 
 __all__ = [
     'EVENT_PACKET_TYPES',
@@ -88,7 +88,7 @@ def decode_event_packet(
 def event_packet_to_content(msg: Any) -> EventPacketContent:
     """Read an EventPacket message object (rclpy or rosbags; attributes only)."""
     return EventPacketContent(
-        stamp_ns=_stamp_ns(msg.header.stamp),
+        stamp_ns=stamp_to_ns(msg.header.stamp),
         frame_id=str(msg.header.frame_id),
         width=int(msg.width),
         height=int(msg.height),

@@ -20,7 +20,8 @@ import numpy as np
 from msg_adapters.errors import MessageAdapterError
 from msg_adapters.events._wire import WireCursor, cdr_align, cdr_header
 from msg_adapters.events.dtype import EVENT_DTYPE, as_events
-from msg_adapters.events.dvs import EventArrayContent, _stamp_ns
+from msg_adapters.events.dvs import EventArrayContent
+from msg_adapters.stamp import stamp_to_ns
 
 __all__ = [
     'EVENT_POINT_FIELDS',
@@ -137,7 +138,7 @@ def event_pointcloud_to_content(msg: Any) -> EventArrayContent:
     """Convert a PointCloud2 message object (rclpy or rosbags) of events."""
     fields = [(str(f.name), int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields]
     data = np.frombuffer(msg.data, dtype=np.uint8) if not isinstance(msg.data, np.ndarray) else msg.data
-    stamp_ns = _stamp_ns(msg.header.stamp)
+    stamp_ns = stamp_to_ns(msg.header.stamp)
     events = _points_to_events(
         fields, data, count=int(msg.width) * int(msg.height), point_step=int(msg.point_step),
         is_bigendian=bool(msg.is_bigendian), stamp_ns=stamp_ns, what=POINTCLOUD_TYPE,
