@@ -1,28 +1,28 @@
-"""From recordings to place descriptors and place databases (ROS-free).
+"""From recordings to place descriptors (ROS-free).
 
 :func:`describe_samples` runs the network over place samples streamed from a bag
 (:func:`fe_fusion_vpr_ros.bag.samples.iter_bag_samples`), through the one preprocessor
 that maps sensor frames to network input, in batches; :func:`describe_bag` does both and
 returns descriptors with the metadata a :class:`~fe_fusion_vpr_ros.database.Place` row
-needs. :func:`build_database` makes a saved map from one or more bags. Nothing is held
+needs, ready for :meth:`PlaceDatabase.add <fe_fusion_vpr_ros.database.PlaceDatabase.add>`. Nothing is held
 per frame beyond the current batch, so a long bag costs memory only for its descriptors.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from fe_fusion_vpr_ros.bag.samples import BagSample, SampleTopics, iter_bag_samples
-from fe_fusion_vpr_ros.database import Place, PlaceDatabase
-from fe_fusion_vpr_ros.network import DescriptorExtractor, model_fingerprint
+from fe_fusion_vpr_ros.database import Place
+from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 
-__all__ = ['DescribedPlaces', 'build_database', 'describe_bag', 'describe_samples', 'network_inputs']
+__all__ = ['DescribedPlaces', 'describe_bag', 'describe_samples', 'network_inputs']
 
 
 @dataclass(frozen=True)
@@ -76,19 +76,3 @@ def describe_bag(bag: str | os.PathLike[str], extractor: DescriptorExtractor, *,
     samples = iter_bag_samples(bag, topics, window_mode=window_mode, min_spacing_m=min_spacing_m)
     return describe_samples(samples, extractor, sequence=sequence or Path(bag).name, batch_size=batch_size,
                             progress=progress)
-
-
-def build_database(bags: Sequence[str | os.PathLike[str]], extractor: DescriptorExtractor,
-                   out: str | os.PathLike[str], *, index: str = 'exact', topics: SampleTopics | None = None,
-                   min_spacing_m: float = 0.0, batch_size: int = 8, progress: bool = False) -> PlaceDatabase:
-    """Describe ``bags`` and save them as one place database at ``out`` (atomically)."""
-    described = [describe_bag(bag, extractor, topics=topics, min_spacing_m=min_spacing_m, batch_size=batch_size,
-                              progress=progress) for bag in bags]
-    descriptors = np.concatenate([d.descriptors for d in described])
-    fingerprint = extractor.fingerprint or model_fingerprint(extractor.config, extractor.model.state_dict(),
-                                                             extractor.pca)
-    database = PlaceDatabase.create(extractor.descriptor_dim, fingerprint, index,
-                                    training_descriptors=descriptors)
-    database.add(descriptors, [place for d in described for place in d.places])
-    database.save(out)
-    return database
