@@ -36,6 +36,13 @@ Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.version
     MAP/v000003-1a2b3c4d/index.faiss     faiss.write_index of the populated index
     MAP/v000003-1a2b3c4d/trained.faiss   the trained, empty index (for append/create_like)
     MAP/v000003-1a2b3c4d/places.sqlite   the place table
+    MAP/v000003-1a2b3c4d/features.npz    geometric-verification features (only when some place has them)
+
+Verification features (:class:`~fe_fusion_vpr_ros.verification.PlaceFeatures`, ORB
+keypoints and descriptors, about 50 KiB per place) are optional per place: ``add`` takes
+them beside the descriptors, :meth:`PlaceDatabase.features` returns them by id (``None``
+for a place added without). They are kept in memory and saved with the same digests as
+the other files.
 """
 
 from __future__ import annotations
@@ -75,6 +82,7 @@ from fe_fusion_vpr_ros.database.stamps import StampLog
 from fe_fusion_vpr_ros.database.storage import read_version, resolve_version, write_version
 from fe_fusion_vpr_ros.database.validation import as_descriptors
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.verification import PlaceFeatures
 
 __all__ = ['PlaceDatabase', 'SearchResult']
 
@@ -116,7 +124,8 @@ class PlaceDatabase:
     """A map of places; build with :meth:`create` or :meth:`load`, never directly."""
 
     def __init__(self, *, dimension: int, model_fingerprint: str, spec: IndexSpec,
-                 index: faiss.Index, trained: bytes, table: PlaceTable, stamps: StampLog) -> None:
+                 index: faiss.Index, trained: bytes, table: PlaceTable, stamps: StampLog,
+                 features: list[PlaceFeatures | None] | None = None) -> None:
         self._dimension = dimension
         self._fingerprint = model_fingerprint
         self._spec = spec
@@ -124,6 +133,7 @@ class PlaceDatabase:
         self._trained = trained
         self._table = table
         self._stamps = stamps
+        self._features: list[PlaceFeatures | None] = features if features is not None else [None] * index.ntotal
         self.reference_frame: dict[str, Any] = {}  # see Manifest.reference_frame
         self._lock = ReadWriteLock()
         self._save_mutex = threading.Lock()
@@ -207,8 +217,13 @@ class PlaceDatabase:
                         created_by=f'fe_fusion_vpr_ros {__version__}', reference_frame=dict(self.reference_frame))
 
     # ---------------------------------------------------------------- writing
-    def add(self, descriptors: np.ndarray, places: Sequence[Place]) -> np.ndarray:
-        """Add descriptors (n, d) or (d,) with one :class:`Place` each; returns their ids."""
+    def add(self, descriptors: np.ndarray, places: Sequence[Place],
+            features: Sequence[PlaceFeatures | None] | None = None) -> np.ndarray:
+        """Add descriptors (n, d) or (d,) with one :class:`Place` each; returns their ids.
+
+        ``features``: one :class:`PlaceFeatures` (or ``None``) per place, for geometric
+        verification; omitted, the places have none.
+        """
         vectors = as_descriptors(descriptors, self._dimension, 'descriptors')
         places = list(places)
         if len(places) != len(vectors):
@@ -216,6 +231,13 @@ class PlaceDatabase:
             raise DatabaseError(msg)
         if not all(isinstance(place, Place) for place in places):
             msg = 'add: places must be fe_fusion_vpr_ros.database.Place objects'
+            raise DatabaseError(msg)
+        features = [None] * len(places) if features is None else list(features)
+        if len(features) != len(places):
+            msg = f'add: got {len(places)} places but {len(features)} feature entries'
+            raise DatabaseError(msg)
+        if not all(item is None or isinstance(item, PlaceFeatures) for item in features):
+            msg = 'add: features must be fe_fusion_vpr_ros.verification.PlaceFeatures objects or None'
             raise DatabaseError(msg)
         stamps = np.fromiter((place.stamp_ns for place in places), dtype=np.int64, count=len(places))
         with self._lock.write():
@@ -227,6 +249,7 @@ class PlaceDatabase:
                 self._table.delete_from(first)
                 raise
             self._stamps.extend(stamps)
+            self._features.extend(features)
         return np.arange(first, first + len(vectors), dtype=np.int64)
 
     def append(self, other: PlaceDatabase) -> np.ndarray:
@@ -244,6 +267,7 @@ class PlaceDatabase:
                 self._table.delete_from(first)
                 raise
             self._stamps.extend(other._stamps.view())
+            self._features.extend(other._features)
             return np.arange(first, self._index.ntotal, dtype=np.int64)
 
     def _check_compatible(self, other: PlaceDatabase) -> None:
@@ -297,6 +321,23 @@ class PlaceDatabase:
     def places(self, ids: Sequence[int] | np.ndarray) -> list[Place]:
         """Metadata of the places ``ids``, in that order."""
         return self._table.get(np.asarray(ids, dtype=np.int64).ravel().tolist())
+
+    def features(self, ids: Sequence[int] | np.ndarray) -> list[PlaceFeatures | None]:
+        """Verification features of the places ``ids``, in that order; ``None`` where a place has none."""
+        rows = np.asarray(ids, dtype=np.int64).ravel().tolist()
+        with self._lock.read():
+            count = len(self._features)
+            bad = [row for row in rows if not 0 <= row < count]
+            if bad:
+                msg = f'features: place ids {bad[:5]} are not in this map of {count} places'
+                raise DatabaseError(msg)
+            return [self._features[row] for row in rows]
+
+    @property
+    def places_with_features(self) -> int:
+        """How many places carry verification features."""
+        with self._lock.read():
+            return sum(item is not None for item in self._features)
 
     def search(self, queries: np.ndarray, k: int = 10, *, min_similarity: float | None = None,
                exclusion: TemporalExclusion | None = None,
@@ -372,7 +413,8 @@ class PlaceDatabase:
                                f'nothing was written. Load {root} again and add the new places to it, or '
                                'save this database elsewhere and merge the two with PlaceDatabase.append')
                         raise ConcurrentWriteError(msg)
-                    write_version(build.path, self.manifest(), self._index, self._trained, self._table)
+                    write_version(build.path, self.manifest(), self._index, self._trained, self._table,
+                                  self._features)
                 self._seen_versions[key] = build.version
             return root / build.version
         except (AtomicWriteError, OSError, RuntimeError) as err:
@@ -407,7 +449,8 @@ class PlaceDatabase:
             manifest = stored.manifest
             database = cls(dimension=manifest.dimension, model_fingerprint=manifest.model_fingerprint,
                            spec=manifest.index, index=stored.index, trained=stored.trained,
-                           table=stored.table, stamps=StampLog(stored.table.stamps_ns()))
+                           table=stored.table, stamps=StampLog(stored.table.stamps_ns()),
+                           features=stored.features)
             database.reference_frame = dict(manifest.reference_frame)
             database._seen_versions[root.resolve()] = version.name
             return database

@@ -24,13 +24,16 @@ from fe_fusion_vpr_ros.database.errors import (
 from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
 from fe_fusion_vpr_ros.database.metadata import PlaceTable
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.verification import FeatureFormatError, PlaceFeatures, pack_features, unpack_features
 
-__all__ = ['INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'TRAINED_NAME', 'read_manifest',
+__all__ = ['FEATURES_NAME', 'INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'TRAINED_NAME', 'read_manifest',
            'read_version', 'resolve_version', 'write_version']
 
 INDEX_NAME = 'index.faiss'
 TRAINED_NAME = 'trained.faiss'
 TABLE_NAME = 'places.sqlite'
+#: Geometric-verification features of the places (:func:`pack_features`); only in maps that have any.
+FEATURES_NAME = 'features.npz'
 _DATA_FILES = (INDEX_NAME, TRAINED_NAME, TABLE_NAME)
 
 
@@ -42,15 +45,25 @@ class StoredDatabase:
     index: faiss.Index
     trained: bytes
     table: PlaceTable
+    features: list[PlaceFeatures | None]  # one per place; all None when the map stores none
 
 
 def write_version(build: Path, manifest: Manifest, index: faiss.Index, trained: bytes,
-                  table: PlaceTable) -> None:
-    """Write all files into ``build``; the manifest, with the files' digests, comes last."""
+                  table: PlaceTable, features: list[PlaceFeatures | None]) -> None:
+    """Write all files into ``build``; the manifest, with the files' digests, comes last.
+
+    ``features.npz`` is written only when some place has features, so a map without
+    verification data stays byte-for-byte what it was before verification existed.
+    """
     faiss.write_index(index, str(build / INDEX_NAME))
     (build / TRAINED_NAME).write_bytes(trained)
     table.write(build / TABLE_NAME)
-    digests = tuple(file_digest(build / name) for name in _DATA_FILES)
+    names = _DATA_FILES
+    if any(place is not None for place in features):
+        with open(build / FEATURES_NAME, 'wb') as stream:  # a file object: np.savez adds no suffix
+            np.savez(stream, **pack_features(features))
+        names = (*names, FEATURES_NAME)
+    digests = tuple(file_digest(build / name) for name in names)
     (build / MANIFEST_NAME).write_text(manifest.with_files(digests).to_json(), encoding='utf-8')
 
 
@@ -117,7 +130,8 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     manifest_path = version / MANIFEST_NAME
     manifest = read_manifest(version)
     _check_expected(manifest, manifest_path, model_fingerprint, dimension)
-    for name in _DATA_FILES:
+    has_features = any(digest.name == FEATURES_NAME for digest in manifest.files)
+    for name in (*_DATA_FILES, FEATURES_NAME) if has_features else _DATA_FILES:
         _verify_file(manifest, version / name, manifest_path)
     index_path = version / INDEX_NAME
     try:
@@ -136,4 +150,13 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     if index.d != manifest.dimension:
         msg = f'{index_path}: index dimension {index.d}, but {manifest_path} records {manifest.dimension}'
         raise CorruptDatabaseError(msg)
-    return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table)
+    features: list[PlaceFeatures | None] = [None] * index.ntotal
+    if has_features:
+        features_path = version / FEATURES_NAME
+        try:
+            with np.load(features_path, allow_pickle=False) as arrays:
+                features = unpack_features(arrays, count=index.ntotal)
+        except (FeatureFormatError, OSError, ValueError) as err:
+            msg = f'{features_path}: unreadable place features ({err})'
+            raise CorruptDatabaseError(msg) from err
+    return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table, features=features)
