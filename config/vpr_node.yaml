@@ -1,8 +1,9 @@
 # Parameters of vpr_node:
 #   ros2 run fe_fusion_vpr_ros vpr_node --ros-args --params-file config/vpr_node.yaml
 # Every parameter is listed with its default; `ros2 param describe /vpr_node <name>` explains it.
-# Dynamic ones (k, min_similarity, exclude_recent_s, keyframe_interval_s, min_travel_m) may be
-# changed with `ros2 param set`; all others are read-only once the node runs.
+# Dynamic ones (k, min_similarity, exclude_recent_s, keyframe_interval_s, min_travel_m, verify,
+# min_inliers, verify_failed, pose_sigma_m, pose_sigma_rad) may be changed with `ros2 param set`;
+# all others are read-only once the node runs.
 /**:  # any node name and namespace, so a renamed or namespaced node still reads it
   ros__parameters:
     # wiring
@@ -12,6 +13,7 @@
     event_msg_type: sensor_msgs/msg/PointCloud2  # or event_camera_msgs/msg/EventPacket, dvs_msgs/msg/EventArray,
                                                  # prophesee_event_msgs/msg/EventArray (if installed)
     odom_topic: ''                       # nav_msgs/Odometry for place positions; '' = none
+    camera_info_topic: /dvs/camera_info  # sensor_msgs/CameraInfo: verification intrinsics, image size
     map_frame: map
     diagnostics_period_s: 1.0
     shutdown_save_timeout_s: 8.0         # at shutdown, wait at most this long for the map save
@@ -38,6 +40,16 @@
     k: 5
     min_similarity: 0.0
     exclude_recent_s: 30.0
+    # geometric verification of the top k (ORB + RANSAC)
+    verify: true
+    min_inliers: 30
+    verify_failed: flag                  # flag (kept with verified 0) or drop
+    camera_fx: 0.0                       # > 0: intrinsics from these parameters instead of CameraInfo
+    camera_fy: 0.0                       # 0 = camera_fx
+    camera_cx: -1.0                      # -1 = image centre
+    camera_cy: -1.0
+    pose_sigma_m: 5.0                    # localize ~/pose position std. dev. at min_inliers inliers
+    pose_sigma_rad: 0.1                  # ... and orientation std. dev.
     # event frames
     window_mode: interval                # interval (since previous image) or fixed
     fixed_window_s: 0.025

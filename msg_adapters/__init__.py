@@ -12,6 +12,8 @@ from msg_adapters.candidates import (
     decode_candidate_pointcloud,
     fill_candidate_pointcloud,
     fill_candidate_pose_array,
+    fill_loop_closure_marker,
+    fill_pose_with_covariance,
     make_candidates,
 )
 from msg_adapters.errors import FeFusionVprError, MessageAdapterError
@@ -89,6 +91,8 @@ __all__ = [
     'fill_candidate_pointcloud',
     'fill_candidate_pose_array',
     'fill_image',
+    'fill_loop_closure_marker',
+    'fill_pose_with_covariance',
     'image_fields',
     'image_to_array',
     'make_candidates',

@@ -46,6 +46,8 @@ __all__ = [
     'decode_candidate_pointcloud',
     'fill_candidate_pointcloud',
     'fill_candidate_pose_array',
+    'fill_loop_closure_marker',
+    'fill_pose_with_covariance',
     'make_candidates',
 ]
 
@@ -232,3 +234,44 @@ def fill_candidate_pose_array(msg: Any, pose_type: Any, positions: Any, orientat
         q.x, q.y, q.z, q.w = (float(v) for v in orientation) if orientation is not None else (float('nan'),) * 4
         msg.poses.append(pose)
     return msg
+
+
+def fill_pose_with_covariance(msg: Any, position: Any, orientation: Any, covariance: Any) -> Any:
+    """Fill a ``geometry_msgs/PoseWithCovarianceStamped`` (not its header); returns it.
+
+    ``position`` (x, y, z), ``orientation`` (x, y, z, w), ``covariance`` 36 finite values
+    (row-major 6x6: x, y, z, rotation about x, y, z). rclpy's ``double[36]`` field holds a
+    numpy array, rosbags' too; either accepts the float64 array written here.
+    """
+    values = np.asarray(covariance, dtype=np.float64).reshape(-1)
+    if values.size != 36 or not np.isfinite(values).all():
+        found = f'{values.size} values' if values.size != 36 else 'NaN or infinite values'
+        message = f'pose covariance: expected 36 finite numbers (row-major 6x6), got {found}'
+        raise MessageAdapterError(message)
+    pose = msg.pose.pose
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in orientation)
+    msg.pose.covariance = values
+    return msg
+
+
+def fill_loop_closure_marker(marker: Any, point_type: Any, query_position: Any, place_positions: Any, *,
+                             marker_id: int, namespace: str = 'loop_closures', width_m: float = 0.15) -> Any:
+    """A ``visualization_msgs/Marker`` LINE_LIST from the query to each matched place (not its header).
+
+    One line per place position (x, y, z); ``point_type`` is the caller's
+    ``geometry_msgs/Point`` class. Green, opaque, ``width_m`` wide, kept until replaced
+    (lifetime 0), so successive ids draw every loop closure found.
+    """
+    marker.ns, marker.id = namespace, int(marker_id)
+    marker.type, marker.action = type(marker).LINE_LIST, type(marker).ADD
+    marker.scale.x = float(width_m)
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = 0.1, 0.9, 0.2, 1.0
+    marker.pose.orientation.w = 1.0
+    start = tuple(float(v) for v in query_position)
+    points = []
+    for place in place_positions:
+        points += [point_type(x=start[0], y=start[1], z=start[2]),
+                   point_type(x=float(place[0]), y=float(place[1]), z=float(place[2]))]
+    marker.points = points
+    return marker

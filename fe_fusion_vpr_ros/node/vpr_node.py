@@ -6,7 +6,10 @@ converts each message to plain data at its boundary (:mod:`msg_adapters`: images
 grayscale arrays, odometry to stamped poses; event messages are taken raw, as the
 serialized bytes the pipeline decodes the same way as a bag record), feeds the pipeline
 with the node clock, hands keyframes to a :class:`NewestKeyframeWorker` (so the network
-never blocks a subscription) and publishes what comes back. A bad message is logged
+never blocks a subscription) and publishes what comes back: the candidates cloud and its
+pose array, in localize mode a ``~/pose`` from the best verified match, and a line marker
+from each query to its verified matches. A ``sensor_msgs/CameraInfo`` topic, when one is
+published, gives verification its intrinsics and fixes the image size. A bad message is logged
 (throttled), counted by the pipeline and skipped; the node keeps running. A map that
 does not fit the network, or an invalid parameter, is fatal at start-up (exit code 1).
 """
@@ -27,7 +30,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -38,9 +41,10 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
-from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
 from fe_fusion_vpr_ros.pipeline import (
@@ -49,11 +53,14 @@ from fe_fusion_vpr_ros.pipeline import (
     LoopClosureResult,
     NewestKeyframeWorker,
     PipelineConfig,
+    estimate_pose,
 )
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 from msg_adapters import (
     fill_candidate_pointcloud,
     fill_candidate_pose_array,
+    fill_loop_closure_marker,
+    fill_pose_with_covariance,
     make_candidates,
     message_to_gray,
     pose_message_to_pose,
@@ -99,6 +106,9 @@ class NodeConfig:
     event_msg_type: str = setting(
         'sensor_msgs/msg/PointCloud2', f'event message type: {", ".join(sorted(EVENT_MESSAGE_FORMATS))}')
     odom_topic: str = setting('', 'nav_msgs/Odometry topic giving place positions (and min_travel_m); empty = none')
+    camera_info_topic: str = setting(
+        '/dvs/camera_info', 'sensor_msgs/CameraInfo topic: intrinsics for verification and the image size; '
+        'empty = none')
     map_frame: str = setting('map', "frame_id of ~/candidates and ~/candidate_poses when neither the map nor "
                              'the odometry names one')
     diagnostics_period_s: float = setting(1.0, 'period of /diagnostics messages', bounds=(0.01, 3600.0))
@@ -149,6 +159,10 @@ class VprNode(Node):
         self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)
         self._poses = self.create_publisher(PoseArray, '~/candidate_poses', 10)
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._markers = self.create_publisher(MarkerArray, '~/markers', 10)
+        self._pose = (self.create_publisher(PoseWithCovarianceStamped, '~/pose', 10)
+                      if self.pipeline.config.map_mode == 'localize' else None)
+        self._marker_id = 0  # worker thread only: one marker per query with a verified match
         # Saving a large map takes seconds: its own callback group lets the multi-threaded
         # executor serve it beside the subscriptions (which share the default, exclusive group).
         self.create_service(Trigger, '~/save_map', self._on_save_map,
@@ -174,6 +188,10 @@ class VprNode(Node):
         if settings.odom_topic:
             self.create_subscription(Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
                                      qos_overriding_options=overrides)
+        if settings.camera_info_topic:
+            self.create_subscription(CameraInfo, settings.camera_info_topic, self._on_camera_info, _sensor_qos(10),
+                                     qos_overriding_options=overrides)
+        self._log_verification()
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
         config = self.pipeline.config
@@ -183,6 +201,21 @@ class VprNode(Node):
             + f'events ({settings.event_msg_type}) on '
             f'{settings.event_topic}; {config.map_mode} mode, {len(self.pipeline.database)} places, '
             f'network {self.pipeline.extractor.fingerprint[:12]} ({self.pipeline.extractor.optimization})')
+
+    def _log_verification(self) -> None:
+        config, logger = self.pipeline.config, self.get_logger()
+        if not config.verify:
+            logger.info('geometric verification is off (verify false): candidates are never verified')
+            return
+        if config.map_mode == 'localize' and self.pipeline.database.places_with_features == 0:
+            logger.warning(f'the map {config.map_path} stores no verification features (built with --no-features?): '
+                           'its candidates can never be verified; rebuild it with fe-fusion-vpr build-map')
+        if config.camera_fx > 0:
+            logger.info(f'verification intrinsics from the camera_fx.. parameters (fx {config.camera_fx:g})')
+        else:
+            topic = self.settings.camera_info_topic or '(no camera_info_topic)'
+            logger.info(f'verification waits for CameraInfo on {topic} for intrinsics; until then it counts '
+                        'inliers of a fundamental matrix or homography, with no relative pose')
 
     def _read_config(self, cls: type) -> Any:
         values = {}
@@ -277,6 +310,14 @@ class VprNode(Node):
             return self.pipeline.ingestion.add_pose(pose.stamp_ns, pose.position, pose.orientation)
         self._ingest('odometry', self.settings.odom_topic, add)
 
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        def add() -> list[Keyframe]:
+            change = self.pipeline.apply_camera_info(msg)
+            if change:
+                self.get_logger().info(f'CameraInfo on {self.settings.camera_info_topic}: {change}')
+            return []
+        self._ingest('camera_info', self.settings.camera_info_topic, add)
+
     def _poll(self) -> None:
         try:
             self._submit(self.pipeline.ingestion.poll(self._now_ns()))
@@ -294,7 +335,9 @@ class VprNode(Node):
             [c.place_id for c in candidates], [c.similarity for c in candidates], [c.stamp_ns for c in candidates],
             [c.position for c in candidates],
             query_place_id=-1 if result.added_place_id is None else result.added_place_id,
-            orientations=[c.orientation for c in candidates])
+            orientations=[c.orientation for c in candidates], verified=[c.verified for c in candidates],
+            inliers=[c.inliers for c in candidates], rotations=[c.rotation for c in candidates],
+            translations=[c.translation for c in candidates])
         cloud = fill_candidate_pointcloud(PointCloud2(), rows, PointField)
         cloud.header.stamp = rclpy.time.Time(nanoseconds=result.stamp_ns).to_msg()
         cloud.header.frame_id = self._positions_frame()
@@ -302,6 +345,20 @@ class VprNode(Node):
                                           [c.orientation for c in candidates])
         self._candidates.publish(cloud)
         self._poses.publish(poses)
+        config = self.pipeline.config
+        if self._pose is not None:
+            estimate = estimate_pose(candidates, min_inliers=config.min_inliers, sigma_m=config.pose_sigma_m,
+                                     sigma_rad=config.pose_sigma_rad)
+            if estimate is not None:
+                self._pose.publish(fill_pose_with_covariance(PoseWithCovarianceStamped(header=cloud.header),
+                                                             estimate.position, estimate.orientation,
+                                                             estimate.covariance))
+        matched = [c.position for c in candidates if c.verified and c.position is not None]
+        if matched and result.position is not None:
+            marker = fill_loop_closure_marker(Marker(header=cloud.header), Point, result.position, matched,
+                                              marker_id=self._marker_id)
+            self._marker_id += 1
+            self._markers.publish(MarkerArray(markers=[marker]))
 
     def _positions_frame(self) -> str:
         """The frame the place positions are in: the map's, the odometry's, else ``map_frame``."""
@@ -349,9 +406,10 @@ class VprNode(Node):
                   'worker_restarts': self.worker_restarts,
                   **{f'{role}_age_s': f'{age:.2f}' for role, age in ages.items()}, **rates,
                   'map_mode': self.pipeline.config.map_mode, 'untrained_network': self.pipeline.untrained,
+                  'verification_intrinsics': self.pipeline.intrinsics_source,
                   'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
                   'odom_topic': settings.odom_topic}
-        rejected = stats.rejected_images + stats.rejected_events + stats.rejected_odometry
+        rejected = stats.rejected_images + stats.rejected_events + stats.rejected_odometry + stats.rejected_camera_info
         counters = self.pipeline.ingestion.stream_counters
         lost = {'messages lost in DDS': sum(self.dds_lost.values()),
                 'event packets lost (seq gaps)': counters.get('decoder_lost_packets', 0),

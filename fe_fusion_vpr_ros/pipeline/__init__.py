@@ -4,7 +4,8 @@
 - :mod:`.keyframes`: the data that flows (:class:`Keyframe`, :class:`Candidate`,
   :class:`LoopClosureResult`, :class:`PipelineStats`).
 - :mod:`.ingestion`: :class:`KeyframeIngestion`, messages to keyframes, live and offline alike.
-- :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, candidates out.
+- :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
+- :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the best verified match.
 - :mod:`.components`: the network and the map a config names.
 - :mod:`.worker`: :class:`NewestKeyframeWorker`, the processing thread.
 """
@@ -12,15 +13,17 @@
 from __future__ import annotations
 
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map
-from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, PipelineConfig
+from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, PipelineConfig
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
+from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
 from fe_fusion_vpr_ros.pipeline.worker import NewestKeyframeWorker
 
 __all__ = [
     'MAP_MODES',
+    'VERIFY_FAILED',
     'Candidate',
     'IngestionStats',
     'Keyframe',
@@ -31,6 +34,8 @@ __all__ = [
     'PipelineConfig',
     'PipelineError',
     'PipelineStats',
+    'PoseEstimate',
     'build_extractor',
+    'estimate_pose',
     'open_map',
 ]

@@ -11,13 +11,16 @@ from fe_fusion_vpr_ros.database import IndexSpec
 from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.network import OPTIMIZATIONS
 from fe_fusion_vpr_ros.settings import check_ranges, setting
+from fe_fusion_vpr_ros.verification import MIN_INLIERS
 from msg_adapters import MAX_IMAGE_PIXELS
 from msg_adapters.registry import lookup
 
-__all__ = ['MAP_MODES', 'PipelineConfig']
+__all__ = ['MAP_MODES', 'VERIFY_FAILED', 'PipelineConfig']
 
 #: ``localize``: search a fixed map; ``slam``: search, then add every keyframe.
 MAP_MODES: tuple[str, ...] = ('localize', 'slam')
+#: What becomes of a candidate that fails geometric verification: kept with ``verified`` 0, or removed.
+VERIFY_FAILED: tuple[str, ...] = ('flag', 'drop')
 _WINDOW_MODES = ('fixed', 'interval')
 
 
@@ -58,6 +61,24 @@ class PipelineConfig:
     exclude_recent_s: float = setting(
         30.0, 'places stamped within this many seconds of the query are never candidates',
         dynamic=True, bounds=(0.0, 1e6))
+    verify: bool = setting(
+        True, 'geometric verification of the top k (ORB + RANSAC); slam maps then store each place\'s features',
+        dynamic=True)
+    min_inliers: int = setting(MIN_INLIERS, 'RANSAC inliers a candidate needs to be verified', dynamic=True,
+                               bounds=(5, 100000))
+    verify_failed: str = setting('flag', 'candidates failing verification: flag (kept, verified = 0) or drop',
+                                 dynamic=True)
+    camera_fx: float = setting(0.0, 'focal length x (pixels) for verification; 0 = from CameraInfo, and without '
+                               'one verification counts inliers only (no relative pose)', bounds=(0.0, 1e6))
+    camera_fy: float = setting(0.0, 'focal length y (pixels); 0 = camera_fx', bounds=(0.0, 1e6))
+    camera_cx: float = setting(-1.0, 'principal point x (pixels); -1 = image centre', bounds=(-1.0, 1e6))
+    camera_cy: float = setting(-1.0, 'principal point y (pixels); -1 = image centre', bounds=(-1.0, 1e6))
+    pose_sigma_m: float = setting(
+        5.0, 'localize ~/pose: position standard deviation at min_inliers inliers (shrinks as 1/sqrt(inliers))',
+        dynamic=True, bounds=(1e-3, 1e4))
+    pose_sigma_rad: float = setting(
+        0.1, 'localize ~/pose: orientation standard deviation at min_inliers inliers', dynamic=True,
+        bounds=(1e-4, 10.0))
     window_mode: str = setting(
         'interval', 'event window: interval = since the previous image, fixed = fixed_window_s before it')
     fixed_window_s: float = setting(0.025, 'event window length in fixed mode', bounds=(1e-6, 1.0))
@@ -81,14 +102,14 @@ class PipelineConfig:
             value, kind = getattr(self, item.name), type(item.default)
             if kind is float and isinstance(value, int) and not isinstance(value, bool):
                 object.__setattr__(self, item.name, value := float(value))
-            if not isinstance(value, kind) or isinstance(value, bool):
+            if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
                 msg = f'{item.name}: expected {kind.__name__}, got {value!r}'
                 raise ConfigError(msg)
             if isinstance(value, float) and not np.isfinite(value):
                 msg = f'{item.name}: expected a finite number, got {value!r}'
                 raise ConfigError(msg)
         choices = {'map_mode': MAP_MODES, 'optimization': ('auto', *sorted(OPTIMIZATIONS)),
-                   'window_mode': _WINDOW_MODES}
+                   'window_mode': _WINDOW_MODES, 'verify_failed': VERIFY_FAILED}
         for name, valid in choices.items():
             lookup(valid, getattr(self, name), what=name, error=ConfigError)
         check_ranges(self, ConfigError)  # upper bounds too: no setting can overflow a clock or an index

@@ -41,7 +41,8 @@ _POSE_HISTORY = 4096  # poses kept for lookup: 40 s of 100 Hz odometry, over an 
 _MAX_PERIODS_BEHIND = 1000  # event time jumped this many frame periods ahead: restart the frame clock
 #: Consecutive images of a new size after which the stream follows the resolution change.
 RESOLUTION_CONFIRMATIONS = 3
-_ROLES = {'images': 'images', 'events': 'event_messages', 'odometry': 'odometry'}  # role -> counter
+_ROLES = {'images': 'images', 'events': 'event_messages', 'odometry': 'odometry',  # role -> counter
+          'camera_info': 'camera_infos'}
 
 
 class KeyframeIngestion:
@@ -66,6 +67,7 @@ class KeyframeIngestion:
         self._blank: np.ndarray | None = None
         self._other_size: tuple[int, ...] | None = None  # a size differing from the stream's, and how often in a row
         self._other_size_count = 0
+        self._camera_size: tuple[int, int] | None = None  # (height, width) from CameraInfo, when given
 
     @property
     def config(self) -> PipelineConfig:
@@ -88,6 +90,34 @@ class KeyframeIngestion:
     @property
     def sensor_size(self) -> tuple[int, int] | None:
         return self._stream.sensor_size
+
+    def set_camera_size(self, width: int, height: int) -> bool:
+        """The image size the camera declares (``sensor_msgs/CameraInfo``); True when it changed.
+
+        A declared size wins over the run-of-images rule: from now on images of any other
+        size are rejected (counted) at once, and events are bounded by this size. A new
+        declared size is a real resolution change, followed at once.
+        """
+        if isinstance(width, bool) or isinstance(height, bool) or not (isinstance(width, int | np.integer)
+                                                                       and isinstance(height, int | np.integer)):
+            msg = f'camera size: expected integer width and height, got {width!r} x {height!r}'
+            raise PipelineError(msg)
+        size = (int(height), int(width))
+        if not (0 < size[0] * size[1] <= self._config.max_image_pixels):
+            msg = (f'camera size {width}x{height}: expected positive sides and at most max_image_pixels '
+                   f'({self._config.max_image_pixels}) pixels')
+            raise PipelineError(msg)
+        if size == self._camera_size:
+            return False
+        self._camera_size = size
+        if self._stream.sensor_size not in (None, size):
+            self._stream.change_sensor()
+            self._waiting.clear()
+            self._counts.add('resolution_changes')
+        if self._stream.sensor_size is None:
+            self._stream.open(*size)
+        self._other_size, self._other_size_count = None, 0
+        return True
 
     @property
     def stream_counters(self) -> dict[str, int]:
@@ -157,6 +187,10 @@ class KeyframeIngestion:
     def add_image(self, gray: np.ndarray, stamp_ns: int, *, now_ns: int) -> list[Keyframe]:
         """A grayscale frame in [0, 1] (``msg_adapters.message_to_gray``); returns keyframes now ready."""
         expected = self._stream.sensor_size
+        if self._camera_size is not None and gray.shape != self._camera_size:
+            msg = (f'image of {gray.shape[1]}x{gray.shape[0]} pixels; the camera info declares '
+                   f'{self._camera_size[1]}x{self._camera_size[0]}')
+            raise PipelineError(msg)
         if expected is not None and gray.shape != expected:
             # One odd frame (or a hostile first one) must not lock the stream: a size seen in
             # RESOLUTION_CONFIRMATIONS consecutive images is a real resolution change, followed.

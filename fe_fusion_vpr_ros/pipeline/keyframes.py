@@ -24,13 +24,23 @@ class Keyframe:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One matched place, as the map knows it."""
+    """One matched place, as the map knows it, and what geometric verification found.
+
+    ``rotation`` (x, y, z, w) and ``translation`` (unit vector) follow
+    :mod:`fe_fusion_vpr_ros.verification.geometry`: the place camera's orientation and
+    centre direction in the query camera's optical frame; None when not recovered (not
+    verified, no intrinsics, or no parallax for the translation).
+    """
 
     place_id: int
     similarity: float
     stamp_ns: int
     position: tuple[float, float, float] | None
     orientation: tuple[float, float, float, float] | None
+    verified: bool = False
+    inliers: int = 0
+    rotation: tuple[float, float, float, float] | None = None
+    translation: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -40,7 +50,9 @@ class LoopClosureResult:
     stamp_ns: int
     candidates: tuple[Candidate, ...]
     added_place_id: int | None
-    latency_s: float  # preprocess + network + search + add
+    latency_s: float  # preprocess + network + search + verification + add
+    position: tuple[float, float, float] | None = None  # the query keyframe's own (from odometry or GPS)
+    verification_ran: bool = False  # False: verify was off, so no candidate can be verified
 
 
 @dataclass(frozen=True)
@@ -51,9 +63,11 @@ class IngestionStats:
     event_messages: int = 0
     events: int = 0
     odometry: int = 0
+    camera_infos: int = 0
     rejected_images: int = 0
     rejected_events: int = 0
     rejected_odometry: int = 0
+    rejected_camera_info: int = 0
     frames: int = 0
     incomplete_frames: int = 0
     keyframes: int = 0
@@ -67,6 +81,9 @@ class PipelineStats(IngestionStats):
 
     queries: int = 0
     failed_queries: int = 0
+    verified_candidates: int = 0
+    unverified_candidates: int = 0  # failed verification (flagged or dropped, see verify_failed)
+    failed_feature_extractions: int = 0  # keyframes searched but not verified (no features)
     map_size: int = 0
     index_upgrades: int = 0
     failed_index_upgrades: int = 0

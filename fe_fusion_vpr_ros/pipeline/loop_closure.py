@@ -8,8 +8,17 @@ Ingestion is :attr:`LoopClosurePipeline.ingestion`, the
 :class:`~fe_fusion_vpr_ros.pipeline.ingestion.KeyframeIngestion` the bag tools use too:
 each of its ``add_*`` calls and ``poll`` (with the caller's clock) return the keyframes
 that became ready. :meth:`~LoopClosurePipeline.process` then preprocesses, describes, searches the map with a
-temporal exclusion window (so the frames just before a query never fill the top k) and,
-in ``slam`` mode, adds the keyframe.
+temporal exclusion window (so the frames just before a query never fill the top k),
+verifies the top k geometrically (``verify``: ORB features of the keyframe against those
+the map stored for each place, RANSAC with the camera intrinsics, see
+:mod:`fe_fusion_vpr_ros.verification`; ``verify_failed`` flags or drops the candidates
+that fail) and, in ``slam`` mode, adds the keyframe with its features.
+
+Intrinsics: the ``camera_fx``... settings when ``camera_fx`` > 0, else those given to
+:meth:`LoopClosurePipeline.set_intrinsics` (the node's CameraInfo subscription), scaled to
+the keyframe size; without any, verification fits a fundamental matrix or homography and
+gives inliers but no relative pose (:attr:`LoopClosurePipeline.intrinsics_source` says
+which holds).
 
 Threads: ingestion runs on one thread (the executor's), processing on another
 (:class:`~fe_fusion_vpr_ros.pipeline.NewestKeyframeWorker`). Each counter has a single
@@ -36,11 +45,18 @@ from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
+from fe_fusion_vpr_ros.verification import (
+    CameraIntrinsics,
+    IntrinsicsError,
+    PlaceFeatures,
+    VerificationError,
+    extract_features,
+    verify_candidates,
+)
 from msg_adapters import NS_PER_S
 from msg_adapters.counters import Counters
 
 __all__ = ['LoopClosurePipeline']
-
 
 
 class LoopClosurePipeline:
@@ -62,6 +78,9 @@ class LoopClosurePipeline:
         self._preprocessor: InputPreprocessor | None = None
         self._counts = Counters(PipelineStats)
         self._upgrade: threading.Thread | None = None  # the background index rebuild, once started
+        self._camera_intrinsics: CameraIntrinsics | None = None  # from set_intrinsics (CameraInfo)
+        self._intrinsics_cache: tuple[tuple[object, int, int], CameraIntrinsics | None] | None = None
+        self._camera_info: tuple[int, int, CameraIntrinsics | None] | None = None  # the last one applied
 
     @property
     def config(self) -> PipelineConfig:
@@ -70,6 +89,69 @@ class LoopClosurePipeline:
     @property
     def stats(self) -> PipelineStats:
         return self._counts.snapshot(**dataclasses.asdict(self.ingestion.stats), map_size=len(self.database))
+
+    def set_intrinsics(self, intrinsics: CameraIntrinsics | None) -> None:
+        """Calibration for verification (e.g. from CameraInfo); the camera_fx... settings win when set."""
+        if intrinsics is not None and not isinstance(intrinsics, CameraIntrinsics):
+            msg = f'set_intrinsics: expected CameraIntrinsics or None, got {type(intrinsics).__name__}'
+            raise PipelineError(msg)
+        self._camera_intrinsics = intrinsics
+
+    def apply_camera_info(self, message: Any) -> str:
+        """A ``sensor_msgs/CameraInfo`` (rclpy or rosbags): the image size and the intrinsics.
+
+        Returns what changed, as a log line, or ``''`` when nothing did (cameras repeat it
+        with every image). An uncalibrated one (``k`` all zero) still fixes the image size.
+        """
+        try:
+            intrinsics, reason = CameraIntrinsics.from_camera_info(message), ''
+        except IntrinsicsError as err:
+            intrinsics, reason = None, str(err)
+        if intrinsics is not None:
+            width, height = intrinsics.width, intrinsics.height
+        else:
+            try:
+                bx, by = (max(int(getattr(message, name, 0) or 0), 1) for name in ('binning_x', 'binning_y'))
+                width, height = int(message.width) // bx, int(message.height) // by
+            except (AttributeError, TypeError, ValueError) as err:
+                msg = f'camera info: expected integer width, height and binning ({err})'
+                raise PipelineError(msg) from err
+        if self._camera_info == (width, height, intrinsics):
+            return ''
+        self.ingestion.set_camera_size(width, height)
+        self.set_intrinsics(intrinsics)
+        self._camera_info = (width, height, intrinsics)
+        if intrinsics is None:
+            return f'{width}x{height} images, no usable calibration ({reason}); verification counts inliers only'
+        return f'{width}x{height} images, fx {intrinsics.fx:.1f} fy {intrinsics.fy:.1f}'
+
+    @property
+    def intrinsics_source(self) -> str:
+        """Where verification's calibration comes from: ``settings``, ``camera_info`` or ``none``."""
+        if self._config.camera_fx > 0:
+            return 'settings'
+        return 'camera_info' if self._camera_intrinsics is not None else 'none'
+
+    def intrinsics_for(self, width: int, height: int) -> CameraIntrinsics | None:
+        """The calibration for ``width`` x ``height`` keyframes (scaled from another image size)."""
+        config = self._config
+        source = (config.camera_fx, config.camera_fy, config.camera_cx, config.camera_cy) \
+            if config.camera_fx > 0 else self._camera_intrinsics
+        key = (source, width, height)
+        if self._intrinsics_cache is not None and self._intrinsics_cache[0] == key:
+            return self._intrinsics_cache[1]
+        if config.camera_fx > 0:
+            fx, fy, cx, cy = source
+            intrinsics = CameraIntrinsics(fx=fx, fy=fy or fx, cx=(width - 1) / 2 if cx < 0 else cx,
+                                          cy=(height - 1) / 2 if cy < 0 else cy, width=width, height=height)
+        elif self._camera_intrinsics is None:
+            intrinsics = None
+        else:
+            intrinsics = self._camera_intrinsics
+            if (intrinsics.width, intrinsics.height) != (width, height):
+                intrinsics = intrinsics.scaled(width, height)
+        self._intrinsics_cache = (key, intrinsics)
+        return intrinsics
 
     def reconfigure(self, **changes: Any) -> PipelineConfig:
         """Change dynamic settings (validated); a read-only one raises :class:`ConfigError`."""
@@ -101,11 +183,14 @@ class LoopClosurePipeline:
             candidates = tuple(Candidate(int(i), float(s), int(t), p.position, p.orientation)
                                for i, s, t, p in zip(found.ids, found.similarities, found.stamps_ns, places,
                                                      strict=True))
+            features = self._features(keyframe) if config.verify else None
+            if features is not None and candidates:
+                candidates = self._verified(candidates, features, width, height)
             added = None
             if config.map_mode == 'slam':
                 place = Place(stamp_ns=keyframe.stamp_ns, position=keyframe.position,
                               orientation=keyframe.orientation)
-                added = int(self.database.add(descriptor, [place])[0])
+                added = int(self.database.add(descriptor, [place], features=[features])[0])
                 self._maybe_upgrade_index()
         except Exception:  # counted whatever it is; the worker reports it and goes on
             self._counts.add('failed_queries')
@@ -113,7 +198,29 @@ class LoopClosurePipeline:
         latency = time.perf_counter() - started
         self._counts.add('queries')
         self._counts.set('last_latency_s', latency)
-        return LoopClosureResult(keyframe.stamp_ns, candidates, added, latency)
+        return LoopClosureResult(keyframe.stamp_ns, candidates, added, latency, position=keyframe.position,
+                                 verification_ran=features is not None)
+
+    def _features(self, keyframe: Keyframe) -> PlaceFeatures | None:
+        try:
+            return extract_features(keyframe.gray, keyframe.event_frame.counts)
+        except VerificationError:  # e.g. a frame smaller than ORB's patch: searched, not verified
+            self._counts.add('failed_feature_extractions')
+            return None
+
+    def _verified(self, candidates: tuple[Candidate, ...], features: PlaceFeatures, width: int,
+                  height: int) -> tuple[Candidate, ...]:
+        """The candidates with their verification; failed ones dropped when ``verify_failed`` is drop."""
+        config = self._config
+        checks = verify_candidates(features, self.database.features([c.place_id for c in candidates]),
+                                   intrinsics=self.intrinsics_for(width, height), min_inliers=config.min_inliers)
+        verified = tuple(dataclasses.replace(c, verified=v.verified, inliers=v.inliers, rotation=v.rotation,
+                                             translation=v.translation)
+                         for c, v in zip(candidates, checks, strict=True))
+        passed = sum(c.verified for c in verified)
+        self._counts.add('verified_candidates', passed)
+        self._counts.add('unverified_candidates', len(verified) - passed)
+        return tuple(c for c in verified if c.verified) if config.verify_failed == 'drop' else verified
 
     def _maybe_upgrade_index(self) -> None:
         """A growing exact map becomes approximate in the background, before exact search gets slow."""

@@ -4,13 +4,14 @@ The network input of a keyframe is made by the one preprocessor that maps sensor
 to network input (:class:`~fe_fusion_vpr_ros.preprocess.InputPreprocessor`), as in the
 live pipeline; batching only changes how many go through the network at once. Nothing is
 held per frame beyond the current batch, so a long bag costs memory only for its
-descriptors.
+descriptors (and, with ``features=True``, each place's geometric-verification features,
+extracted as the live pipeline does, about 50 KiB per place).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from fe_fusion_vpr_ros.network import DescriptorExtractor, ModelConfig
 from fe_fusion_vpr_ros.pipeline import Keyframe
 from fe_fusion_vpr_ros.positions import LocalEnuFrame
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
+from fe_fusion_vpr_ros.verification import PlaceFeatures, extract_features
 
 __all__ = ['DescribedPlaces', 'describe_keyframes', 'network_inputs']
 
@@ -29,6 +31,8 @@ class DescribedPlaces:
 
     descriptors: np.ndarray  # (N, D) float32, L2-normalized
     places: tuple[Place, ...]
+    #: Verification features, row for row; empty when they were not extracted.
+    features: tuple[PlaceFeatures | None, ...] = field(default=())
 
     @property
     def positions(self) -> np.ndarray:
@@ -55,12 +59,14 @@ def network_inputs(keyframes: Iterable[Keyframe], model: ModelConfig,
 
 def describe_keyframes(keyframes: Iterable[Keyframe], extractor: DescriptorExtractor, *, source_bag: str | None = None,
                        topic: str | None = None, sequence: str | None = None, frame: LocalEnuFrame | None = None,
-                       batch_size: int = 8, progress: bool = False) -> DescribedPlaces:
+                       batch_size: int = 8, progress: bool = False, features: bool = False) -> DescribedPlaces:
     """Descriptors and Place rows of ``keyframes`` (consumed once, in order).
 
-    With ``frame`` (the map's ENU origin) each place also gets its latitude, longitude and altitude.
+    With ``frame`` (the map's ENU origin) each place also gets its latitude, longitude and
+    altitude; with ``features``, its verification features (:func:`extract_features`).
     """
     places: list[Place] = []
+    place_features: list[PlaceFeatures | None] = []
 
     def pairs() -> Iterator[tuple[np.ndarray, np.ndarray]]:
         for keyframe, frame_input, event_input in network_inputs(keyframes, extractor.config):
@@ -70,7 +76,10 @@ def describe_keyframes(keyframes: Iterable[Keyframe], extractor: DescriptorExtra
             places.append(Place(stamp_ns=keyframe.stamp_ns, source_bag=source_bag, topic=topic, sequence=sequence,
                                 position=keyframe.position, orientation=keyframe.orientation,
                                 latitude=geodetic[0], longitude=geodetic[1], altitude=geodetic[2]))
+            if features:
+                place_features.append(extract_features(keyframe.gray, keyframe.event_frame.counts))
             yield frame_input, event_input
 
     descriptors = extractor.describe_batches(pairs(), batch_size=batch_size, progress=progress)
-    return DescribedPlaces(descriptors=descriptors.reshape(len(places), extractor.descriptor_dim), places=tuple(places))
+    return DescribedPlaces(descriptors=descriptors.reshape(len(places), extractor.descriptor_dim), places=tuple(places),
+                           features=tuple(place_features))

@@ -55,12 +55,15 @@ def open_recording(bag: str | os.PathLike[str], options: RecordingOptions, confi
 def describe_recording(bag: str | os.PathLike[str], extractor: DescriptorExtractor, config: PipelineConfig,
                        options: RecordingOptions, reference: GeoReference, *, batch_size: int = 8,
                        progress: bool = False) -> DescribedRecording:
-    """Replay ``bag`` through a :class:`KeyframeIngestion` and describe its keyframes in batches."""
+    """Replay ``bag`` through a :class:`KeyframeIngestion` and describe its keyframes in batches.
+
+    With ``config.verify`` (the default) each place also gets its verification features.
+    """
     topics, ingestion = open_recording(bag, options, config, reference)
     report = ReplayReport(Path(bag))
     keyframes = replay_bag(bag, ingestion, topics, reference=reference, report=report)
     described = describe_keyframes(keyframes, extractor, source_bag=str(bag), topic=topics.image,
                                    sequence=Path(bag).name, frame=reference.frame, batch_size=batch_size,
-                                   progress=progress)
+                                   progress=progress, features=config.verify)
     check_overlap(ingestion.track, report, options.gps_files)
     return DescribedRecording(described, topics, report, ingestion.stats)

@@ -4,7 +4,9 @@ Each bag is replayed through the live node's own ingestion (the same event frame
 positions and keyframe selection as ``vpr_node``), its keyframes are described in
 batches, and the places are saved atomically, with the map's local ENU origin in its
 manifest so later traverses land in the same frame. Positions come from ``--gps`` files
-(NMEA 0183, CSV) or a position topic; without any, places are kept by time only.
+(NMEA 0183, CSV) or a position topic; without any, places are kept by time only. Each
+place keeps its geometric-verification features (ORB, for the node's ``verify``) unless
+``--no-features``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', type=Path, required=True, help='place database directory (saved atomically)')
     parser.add_argument('--index', default='exact', choices=sorted(INDEX_TYPES), help='index type (default exact)')
     parser.add_argument('--append', action='store_true', help='add to the map at --out (same network)')
+    parser.add_argument('--no-features', action='store_true',
+                        help='store no geometric-verification features (about 50 KiB per place); the node then '
+                        'cannot verify candidates from this map')
     add_recording_options(parser)
     add_network_options(parser)
     return parser
@@ -43,7 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Build (or extend) a map; returns 0, or raises a package error naming the bad input."""
     args = _parser().parse_args(list(argv or []))
     started = time.monotonic()
-    config = pipeline_config(args)
+    config = pipeline_config(args, verify=not args.no_features)
     extractor = build_extractor(config)
     if args.append:
         database = PlaceDatabase.load(args.out, model_fingerprint=extractor.fingerprint,
@@ -60,7 +65,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         recording = describe_recording(bag, extractor, config, options, reference, batch_size=args.batch_size,
                                        progress=True)
         if len(recording.described.places):
-            database.add(recording.described.descriptors, list(recording.described.places))
+            database.add(recording.described.descriptors, list(recording.described.places),
+                         features=recording.described.features or None)
         stats = recording.stats
         lines.append(f'  {bag}: {stats.keyframes} places from {stats.images} images '
                      f'({stats.keyframes_without_position} without position; rejected: {stats.rejected_images} '

@@ -149,7 +149,7 @@ def _evaluate(extractor: DescriptorExtractor, bags: dict, args: argparse.Namespa
               ) -> tuple[dict[str, dict], dict[str, PrecisionRecall], int]:
     reference = _describe(bags[('test', 'daytime')], extractor, args.spacing)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
-    database.add(reference.descriptors, list(reference.places))
+    database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     database.save(maps)
     database = PlaceDatabase.load(maps, model_fingerprint=extractor.fingerprint, dimension=extractor.descriptor_dim)
     report, curves = {}, {}

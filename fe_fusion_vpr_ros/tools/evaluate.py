@@ -99,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(argv or []))
     started = time.monotonic()
     ns = _ns(args.k)
-    config = pipeline_config(args)
+    config = pipeline_config(args, verify=False)  # retrieval metrics: no verification features needed
     extractor = build_extractor(config)
     database = PlaceDatabase.load(args.map, model_fingerprint=extractor.fingerprint,
                                   dimension=extractor.descriptor_dim)

@@ -4,8 +4,10 @@ The bags are fed, in log order and with their log time as the clock, through the
 :class:`~fe_fusion_vpr_ros.pipeline.LoopClosurePipeline` that ``vpr_node`` runs (slam
 mode: every keyframe is searched, then added; localize mode with ``--map``), and every
 keyframe's result is written as one JSON line: query stamp, query place id, and the
-ranked candidates (place id, stamp, similarity, position). ``-p name:=value`` sets any
-pipeline parameter of the node, as ``--ros-args -p`` does.
+ranked candidates (place id, stamp, similarity, position, and the geometric verification:
+verified, inliers, relative rotation and translation direction). ``-p name:=value`` sets
+any pipeline parameter of the node, as ``--ros-args -p`` does (e.g. ``camera_fx`` for
+the verification intrinsics: a bag's CameraInfo topic is not read).
 """
 
 from __future__ import annotations
@@ -40,7 +42,10 @@ def result_record(result: LoopClosureResult) -> dict[str, Any]:
     """One keyframe's result as the JSON object run-bag writes."""
     return {'stamp_ns': result.stamp_ns, 'place_id': -1 if result.added_place_id is None else result.added_place_id,
             'candidates': [{'place_id': c.place_id, 'stamp_ns': c.stamp_ns, 'similarity': round(c.similarity, 6),
-                            'position': list(c.position) if c.position is not None else None}
+                            'position': list(c.position) if c.position is not None else None,
+                            'verified': c.verified, 'inliers': c.inliers,
+                            'rotation': list(c.rotation) if c.rotation is not None else None,
+                            'translation': list(c.translation) if c.translation is not None else None}
                            for c in result.candidates]}
 
 

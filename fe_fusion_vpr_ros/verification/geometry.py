@@ -57,7 +57,8 @@ from fe_fusion_vpr_ros.verification.errors import VerificationError
 from fe_fusion_vpr_ros.verification.features import FeatureSet, PlaceFeatures
 from fe_fusion_vpr_ros.verification.intrinsics import CameraIntrinsics
 
-__all__ = ['METHODS', 'MIN_INLIERS', 'Verification', 'rotation_to_quaternion', 'verify', 'verify_candidates']
+__all__ = ['METHODS', 'MIN_INLIERS', 'Verification', 'relative_yaw', 'rotation_to_quaternion', 'verify',
+           'verify_candidates']
 
 #: ``essential`` (pose), ``rotation`` (zero baseline: rotation only), ``fundamental``/``homography``
 #: (no intrinsics: inliers only), ``none`` (no model fitted).
@@ -94,11 +95,14 @@ class Verification:
     @property
     def yaw_rad(self) -> float:
         """Heading of the place camera minus heading of the query camera (rad, left positive); NaN without pose."""
-        if self.rotation is None:
-            return math.nan
-        matrix = _quaternion_to_rotation(self.rotation)
-        # The place camera's optical axis (third column) seen in the query camera's x-z plane.
-        return math.atan2(-matrix[0, 2], matrix[2, 2])
+        return math.nan if self.rotation is None else relative_yaw(self.rotation)
+
+
+def relative_yaw(rotation: tuple[float, float, float, float]) -> float:
+    """Heading change (rad, left positive) of a relative rotation R_qp (x, y, z, w) in optical frames."""
+    matrix = _quaternion_to_rotation(rotation)
+    # The place camera's optical axis (third column) seen in the query camera's x-z plane.
+    return math.atan2(-matrix[0, 2], matrix[2, 2])
 
 
 def rotation_to_quaternion(matrix: np.ndarray) -> tuple[float, float, float, float]:

@@ -114,16 +114,20 @@ class CameraIntrinsics:
         except (TypeError, ValueError) as err:
             msg = f'camera info k must hold 9 numbers (row-major 3x3), got {k!r}'
             raise IntrinsicsError(msg) from err
-        binning = [int(_field(message, name) or 0) for name in ('binning_x', 'binning_y')]
-        bx, by = (max(b, 1) for b in binning)
+        try:
+            bx, by = (max(int(_field(message, name) or 0), 1) for name in ('binning_x', 'binning_y'))
+            width, height = int(width), int(height)
+        except (TypeError, ValueError) as err:
+            msg = f'camera info width, height and binning must be integers, got {width!r}, {height!r} ({err})'
+            raise IntrinsicsError(msg) from err
         d = _field(message, 'd', 'D')
         model = _field(message, 'distortion_model') or 'plumb_bob'
         intrinsics = cls(fx=float(matrix[0, 0]), fy=float(matrix[1, 1]), cx=float(matrix[0, 2]),
-                         cy=float(matrix[1, 2]), width=int(width), height=int(height),
+                         cy=float(matrix[1, 2]), width=width, height=height,
                          distortion=_coefficients(d),
                          distortion_model=str(model))
         if bx > 1 or by > 1:
-            return intrinsics.scaled(int(width) // bx, int(height) // by)
+            return intrinsics.scaled(width // bx, height // by)
         return intrinsics
 
     @classmethod

@@ -1,0 +1,81 @@
+"""A pose for a localization filter from one query's candidates (localize mode's ``~/pose``).
+
+:func:`estimate_pose` takes the best-ranked *verified* candidate whose place has a
+position, and gives the query that place's position, with a covariance from the match
+quality. Monocular verification has no metric scale, so the query's offset from the place
+is not observable: the estimate says "the robot is near this mapped place", and the
+position standard deviation ``sigma_m`` (the ``pose_sigma_m`` setting, of the order of
+the spacing of mapped places) expresses that.
+
+Covariance (row-major 6x6, x, y, z, rotation about x, y, z, as in
+``geometry_msgs/PoseWithCovariance``), diagonal, with ``scale = sqrt(min_inliers / inliers)``
+(<= 1, so a match with more inliers than needed is trusted more, down to
+``scale = 0.25`` at 16 times the threshold):
+
+- position: ``(sigma_m * scale)**2`` on x, y and z;
+- orientation, when the place's orientation and the relative rotation are both known:
+  ``(sigma_rad * scale)**2`` on all three axes. The orientation is the place's, turned by
+  the verified heading change about the body's z axis (a forward-looking camera on a
+  level base: the camera's up axis is the body's z axis);
+- orientation otherwise: the place's orientation (identity when unknown) with variance
+  :data:`UNKNOWN_VARIANCE` on the three rotation axes, i.e. "do not fuse the orientation".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fe_fusion_vpr_ros.pipeline.keyframes import Candidate
+from fe_fusion_vpr_ros.verification import relative_yaw
+
+__all__ = ['UNKNOWN_VARIANCE', 'PoseEstimate', 'estimate_pose']
+
+#: Variance (rad^2) of an orientation the estimate does not know (large, as robot_localization reads it).
+UNKNOWN_VARIANCE = 1e6
+_MIN_SCALE = 0.25
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """Where the query is, from one verified candidate; see the module docstring."""
+
+    place_id: int
+    place_stamp_ns: int
+    inliers: int
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]  # x, y, z, w
+    covariance: tuple[float, ...]  # 36 values, row-major 6x6
+    orientation_known: bool
+
+
+def _multiply(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """Hamilton product a * b of quaternions (x, y, z, w)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def estimate_pose(candidates: Sequence[Candidate], *, min_inliers: int, sigma_m: float,
+                  sigma_rad: float) -> PoseEstimate | None:
+    """The pose from the best verified candidate with a position; None when there is none."""
+    best = next((c for c in candidates if c.verified and c.position is not None and c.inliers > 0), None)
+    if best is None:
+        return None
+    scale = max(_MIN_SCALE, math.sqrt(min(1.0, min_inliers / best.inliers)))
+    orientation_known = best.orientation is not None and best.rotation is not None
+    orientation = best.orientation if best.orientation is not None else (0.0, 0.0, 0.0, 1.0)
+    if orientation_known:
+        # The verified yaw is place heading minus query heading: turn the place back by it.
+        half = -relative_yaw(best.rotation) / 2.0
+        orientation = _multiply(orientation, (0.0, 0.0, math.sin(half), math.cos(half)))
+    position_variance = (sigma_m * scale) ** 2
+    rotation_variance = (sigma_rad * scale) ** 2 if orientation_known else UNKNOWN_VARIANCE
+    diagonal = (position_variance,) * 3 + (rotation_variance,) * 3
+    covariance = tuple(diagonal[row] if row == column else 0.0 for row in range(6) for column in range(6))
+    return PoseEstimate(place_id=best.place_id, place_stamp_ns=best.stamp_ns, inliers=best.inliers,
+                        position=tuple(float(v) for v in best.position),
+                        orientation=tuple(float(v) for v in orientation), covariance=covariance,
+                        orientation_known=orientation_known)
