@@ -211,8 +211,6 @@ def test_the_pose_comes_from_the_best_verified_match_with_a_documented_covarianc
 
 
 def test_camera_info_sets_the_size_and_the_intrinsics_once_and_an_uncalibrated_one_only_the_size(checkpoint) -> None:
-
-
     pipeline = _pipeline(checkpoint)
     calibrated = SimpleNamespace(width=692, height=520, binning_x=2, binning_y=2, distortion_model='plumb_bob', d=[],
                                  k=[400.0, 0.0, 345.5, 0.0, 400.0, 259.5, 0.0, 0.0, 1.0])
