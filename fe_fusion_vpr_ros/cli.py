@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'evaluate': ('fe_fusion_vpr_ros.tools.evaluate:main', 'Recall@N, PR curve and F1-max of query bags on a map'),
     'events-info': ('fe_fusion_vpr_ros.tools.events_info:main', 'decode the event topics of a bag and summarize them'),
     'listen': ('fe_fusion_vpr_ros.node.listen:main', "print vpr_node's loop-closure candidates as they arrive"),
+    'live-demo': ('fe_fusion_vpr_ros.node.live_demo:main',
+                  'vpr_node live on the simulated drives (play -> node -> listen), judged against ground truth'),
     'model-info': ('fe_fusion_vpr_ros.tools.model_info:main', 'describe a model config or verify a checkpoint'),
     'play': ('fe_fusion_vpr_ros.node.play:main', 'publish a bag into DDS (images, events, positions, /clock)'),
     'run-bag': ('fe_fusion_vpr_ros.tools.run_bag:main', "the node's loop closures from bags, as JSON lines"),

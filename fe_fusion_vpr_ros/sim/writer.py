@@ -39,7 +39,7 @@ from msg_adapters import (
 from msg_adapters.registry import lookup
 
 __all__ = ['EVENT_ENCODINGS', 'MANIFEST_SUFFIX', 'TOPICS', 'EventEncoding', 'TraverseRecord', 'bag_name',
-           'write_traverse_bag']
+           'manifest_path', 'write_traverse_bag']
 
 MANIFEST_SUFFIX = '.manifest.json'
 _PACKET_NS = 1_000_000
@@ -136,7 +136,8 @@ def bag_name(world_seed: int, condition: str, traverse_seed: int, fmt: str) -> s
     return f'world{world_seed}_{condition}_t{traverse_seed}{bag_format(fmt).suffix}'
 
 
-def _manifest_path(bag: Path) -> Path:
+def manifest_path(bag: Path) -> Path:
+    """The JSON manifest written beside a simulated bag (camera intrinsics, topics, frames)."""
     stem = bag.name[:-len('.bag')] if bag.name.endswith('.bag') else bag.name
     return bag.with_name(stem + MANIFEST_SUFFIX)
 
@@ -222,7 +223,7 @@ def write_traverse_bag(simulation: TraverseSimulation, out_dir: str | os.PathLik
             if on_frame is not None:
                 on_frame(frame)
     duration = (counts['frames'] - 1) / sim.config.frame_rate_hz if counts['frames'] else 0.0
-    manifest = _manifest_path(path)
+    manifest = manifest_path(path)
     content = _manifest(sim, path, fmt, event_encoding, counts | {'duration_s': duration})
     atomic_write_text(manifest, json.dumps(content, indent=2) + '\n')
     return TraverseRecord(bag=path, manifest=manifest, duration_s=duration, **counts)

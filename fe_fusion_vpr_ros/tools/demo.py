@@ -49,7 +49,7 @@ from fe_fusion_vpr_ros.tools.simulate import main as simulate_main
 from fe_fusion_vpr_ros.training import TrainingConfig, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
-__all__ = ['main']
+__all__ = ['GROUND_TRUTH', 'QUERIES', 'describe_drive', 'main', 'simulate_drives', 'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -76,14 +76,16 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _simulate(out: Path, args: argparse.Namespace) -> dict[tuple[str, str], Path]:
+def simulate_drives(out: Path, args: argparse.Namespace) -> dict[tuple[str, str], Path]:
+    """The demo's seven simulated bags by (role, condition), reused when ``out`` has them for these settings."""
     bags = {traverse: out / bag_name(args.seed, traverse[1], seed, 'mcap')
             for seed, traverse in enumerate(TRAVERSES, start=1)}
-    settings = {'world_seed': args.seed, 'route_length_m': args.route_length}
+    settings = {'world_seed': args.seed, 'route_length_m': args.route_length,
+                'duration_limit_s': args.duration}
     index = out / 'simulation.json'
     reusable = index.is_file() and all(bag.exists() for bag in bags.values()) and (
         {key: json.loads(index.read_text()).get(key) for key in settings} == settings)
-    if reusable and args.duration is None:
+    if reusable:
         print(f'[1/4] reusing simulated bags in {out}')
         return bags
     print(f'[1/4] simulating {len(TRAVERSES)} traverses of a {args.route_length:g} m loop -> {out}')
@@ -101,7 +103,8 @@ def _places_every(spacing_m: float) -> PipelineConfig:
     return PipelineConfig(min_travel_m=spacing_m, keyframe_interval_s=1e-9)
 
 
-def _untrained(bag: Path, args: argparse.Namespace, checkpoint: Path) -> DescriptorExtractor:
+def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> DescriptorExtractor:
+    """Random weights with NetVLAD centroids by k-means on ``bag``'s frames, saved to ``checkpoint``."""
     torch.manual_seed(args.seed)
     model = build_model(args.model)
     topics, ingestion = open_recording(bag, GROUND_TRUTH, _places_every(args.route_length / _INIT_IMAGES),
@@ -140,21 +143,22 @@ def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: P
     return result.checkpoint or result.best_checkpoint, summary
 
 
-def _describe(bag: Path, extractor: DescriptorExtractor, spacing_m: float) -> DescribedPlaces:
+def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float) -> DescribedPlaces:
+    """One place per ``spacing_m`` of a simulated drive, positioned by its ground truth, with features."""
     return describe_recording(bag, extractor, _places_every(spacing_m), GROUND_TRUTH, GeoReference(),
                               progress=True).described
 
 
 def _evaluate(extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path,
               ) -> tuple[dict[str, dict], dict[str, PrecisionRecall], int]:
-    reference = _describe(bags[('test', 'daytime')], extractor, args.spacing)
+    reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     database.save(maps)
     database = PlaceDatabase.load(maps, model_fingerprint=extractor.fingerprint, dimension=extractor.descriptor_dim)
     report, curves = {}, {}
     for condition in QUERIES:
-        queries = _describe(bags[('test', condition)], extractor, args.spacing)
+        queries = describe_drive(bags[('test', condition)], extractor, args.spacing)
         scores = evaluate_retrieval(database, queries.descriptors, queries.positions, radius_m=args.radius,
                                     ns=(1, 5, 10))
         report[condition] = {'recall@1': scores.recall[1], 'recall@5': scores.recall[5],
@@ -191,9 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(argv or []))
     started = time.monotonic()
     out = args.out
-    bags = _simulate(out / 'bags', args)
+    bags = simulate_drives(out / 'bags', args)
     print('[2/4] untrained network: random weights, NetVLAD centroids by k-means')
-    untrained = _untrained(bags[('train', 'daytime')], args, out / 'models' / 'fe_fusion_untrained.pt')
+    untrained = untrained_network(bags[('train', 'daytime')], args, out / 'models' / 'fe_fusion_untrained.pt')
     print(f'[3/4] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
     train_started = time.monotonic()
     checkpoint, training = _trained(bags, args, out)

@@ -136,7 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # keeps every core busy until the end instead of leaving the last traverse alone.
     workers = args.jobs or min(len(jobs), 2 * (os.cpu_count() or 1))
     records = _run_all(jobs, sum(totals), workers)
-    index = {'world_seed': args.seed, 'route_length_m': args.route_length, 'format': args.format,
+    index = {'world_seed': args.seed, 'route_length_m': args.route_length, 'duration_limit_s': args.duration,
+             'format': args.format,
              'event_encoding': args.event_encoding,
              'traverses': [{'bag': r.bag.name, 'manifest': r.manifest.name, 'condition': job.condition,
                             'traverse_seed': job.traverse_seed, 'frames': r.frames, 'events': r.events,
