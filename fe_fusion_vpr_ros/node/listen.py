@@ -1,8 +1,9 @@
 """``fe-fusion-vpr listen``: print vpr_node's loop-closure candidates as they arrive.
 
 One line per candidate row of ``~/candidates`` in the documented schema (query stamp and
-place id, rank, matched place id and stamp, similarity, verified, inliers, position), as
-JSON, until ``--count`` clouds or ``--seconds`` have passed (or Ctrl-C).
+place id, rank, matched place id and stamp, similarity, verified, inliers, position,
+orientation, relative rotation and translation direction; null where unknown), as JSON,
+until ``--count`` clouds or ``--seconds`` have passed (or Ctrl-C).
 """
 
 from __future__ import annotations
@@ -26,14 +27,18 @@ def candidate_lines(cloud: PointCloud2) -> list[str]:
     """The JSON lines of one candidates cloud."""
     query_stamp = stamp_to_ns(cloud.header.stamp)
     lines = []
+    def known(names: tuple[str, ...], row: np.void) -> list[float] | None:
+        values = [float(row[name]) for name in names]
+        return None if np.isnan(values).any() else values
+
     for row in decode_candidate_pointcloud(cloud):
-        position = [float(row[a]) for a in 'xyz']
         lines.append(json.dumps({
             'query_stamp_ns': query_stamp, 'query_place_id': int(row['query_place_id']), 'rank': int(row['rank']),
             'place_id': int(row['place_id']), 'place_stamp_ns': int(row['stamp_ns']),
             'similarity': round(float(row['similarity']), 6), 'verified': bool(row['verified']),
             'inliers': int(row['inliers']), 'frame_id': cloud.header.frame_id,
-            'position': None if np.isnan(position).any() else position}))
+            'position': known(('x', 'y', 'z'), row), 'orientation': known(('ox', 'oy', 'oz', 'ow'), row),
+            'rotation': known(('qx', 'qy', 'qz', 'qw'), row), 'translation': known(('tx', 'ty', 'tz'), row)}))
     return lines
 
 
