@@ -39,4 +39,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.verify:
         database = PlaceDatabase.load(args.directory, model_fingerprint=None, dimension=None)
         print(f'verified         {len(database)} places: digests, counts and index load OK')
+        print(f'features         {database.places_with_features} places carry geometric-verification features')
     return 0
