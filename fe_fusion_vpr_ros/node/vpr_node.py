@@ -32,7 +32,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -65,6 +65,8 @@ from msg_adapters.registry import lookup
 __all__ = ['NodeConfig', 'VprNode', 'event_message_class', 'main']
 
 _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least this often
+# A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
+_DRAIN_BUDGET_S = _POLL_PERIOD_S
 _LOG_THROTTLE_S = 5.0
 
 
@@ -164,16 +166,19 @@ class VprNode(Node):
         overrides = QoSOverridingOptions.with_default_policies()
         # Messages the middleware dropped before a callback saw them (a full queue, a lossy link).
         self.dds_lost = {'images': 0, 'events': 0}
+        # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
+        self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._inputs.append((self.create_subscription(
+            event_class, settings.event_topic, self._on_events, _sensor_qos(settings.event_queue_depth), raw=True,
+            qos_overriding_options=overrides, event_callbacks=self._lost_counter('events')), self._add_events))
         if frames_from_images:
-            self.create_subscription(settings.image_class, settings.image_topic, self._on_image,
-                                     _sensor_qos(settings.image_queue_depth), qos_overriding_options=overrides,
-                                     event_callbacks=self._lost_counter('images'))
-        self.create_subscription(event_class, settings.event_topic, self._on_events,
-                                 _sensor_qos(settings.event_queue_depth), raw=True, qos_overriding_options=overrides,
-                                 event_callbacks=self._lost_counter('events'))
+            self._inputs.append((self.create_subscription(
+                settings.image_class, settings.image_topic, self._on_image, _sensor_qos(settings.image_queue_depth),
+                qos_overriding_options=overrides, event_callbacks=self._lost_counter('images')), self._add_image))
         if settings.odom_topic:
-            self.create_subscription(Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
-                                     qos_overriding_options=overrides)
+            self._inputs.append((self.create_subscription(
+                Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
+                qos_overriding_options=overrides), self._add_odometry))
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
         config = self.pipeline.config
@@ -258,17 +263,60 @@ class VprNode(Node):
             self._worker.submit(keyframe)
 
     def _on_image(self, msg: Any) -> None:
+        self._add_image(msg)
+        self._drain()
+
+    def _on_events(self, data: bytes) -> None:
+        self._add_events(data)
+        self._drain()
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        self._add_odometry(msg)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Take the messages queued on the input subscriptions, round-robin, for up to ``_DRAIN_BUDGET_S``.
+
+        rclpy's executors cost about as much per message as decoding a packet of 5000 events
+        (bench/bench_executor.py: MultiThreadedExecutor(2) takes about 400 packets/s with the
+        decode path, about 950 when a callback takes what is queued). Taken here, a backlog
+        pays that cost once per batch; round-robin, so events never starve the images; the
+        subscriptions share the default (exclusive) callback group, so the executor takes
+        nothing from them meanwhile. Each message is handled, counted and guarded as one the
+        executor gave.
+        """
+        deadline = time.monotonic() + _DRAIN_BUDGET_S
+        while time.monotonic() < deadline:
+            taken = False
+            for subscription, handle in self._inputs:
+                try:
+                    with subscription.handle:
+                        message = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                except InvalidHandle:
+                    return  # shutting down: the subscription is gone
+                except Exception as err:  # a message rclpy could not take (deserialize): skip the batch
+                    self.internal_errors += 1
+                    self.get_logger().error(f'taking a message on {subscription.topic_name} failed '
+                                            f'({type(err).__name__}: {err})', throttle_duration_sec=_LOG_THROTTLE_S)
+                    return
+                if message is not None:
+                    handle(message[0])
+                    taken = True
+            if not taken:
+                return
+
+    def _add_image(self, msg: Any) -> None:
         def add() -> list[Keyframe]:
             gray = message_to_gray(msg, max_pixels=self.pipeline.config.max_image_pixels)
             return self.pipeline.ingestion.add_image(gray, stamp_to_ns(msg.header.stamp), now_ns=self._now_ns())
         self._ingest('images', self.settings.image_topic, add)
 
-    def _on_events(self, data: bytes) -> None:
+    def _add_events(self, data: bytes) -> None:
         def add() -> list[Keyframe]:
             return self.pipeline.ingestion.add_events(data, self.settings.event_msg_type, 'cdr', now_ns=self._now_ns())
         self._ingest('events', self.settings.event_topic, add)
 
-    def _on_odometry(self, msg: Odometry) -> None:
+    def _add_odometry(self, msg: Odometry) -> None:
         def add() -> list[Keyframe]:
             pose = pose_message_to_pose(msg)
             if pose.frame_id and not self.pipeline.database.reference_frame.get('frame_id'):
