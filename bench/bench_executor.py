@@ -14,9 +14,9 @@ any executor) crossed with a callback (``noop``: count the message; ``decode``: 
 path, ``KeyframeIngestion.add_events`` inside ``ingesting('events')`` for events and
 ``message_to_gray`` + ``add_image`` for images, keyframes counted and dropped) and
 optionally ``+batch``: each callback also takes every further message already queued on
-both subscriptions, round-robin (``Subscription.handle.take_message``, at most
-``BATCH_LIMIT`` rounds; events alone would starve the images) before it returns, so the executor's
-per-message cost is paid once per batch.
+both subscriptions, round-robin (``Subscription.handle.take_message``, for up to
+``DRAIN_BUDGET_S``; events alone would starve the images) before it returns, as
+``vpr_node`` does now, so the executor's per-message cost is paid once per batch.
 
 Reported per variant: packets published (and the publisher's achieved rate, lag, CPU:
 is the publisher the bottleneck?), packets and images received, packets/s accepted over
@@ -46,7 +46,7 @@ RESULTS = REPO / 'bench' / 'results' / 'bench_executor.md'
 EXECUTORS = ('single', 'multi2', 'events', 'poll')
 CALLBACKS = ('noop', 'decode')
 EVENT_MSGTYPE = 'sensor_msgs/msg/PointCloud2'
-BATCH_LIMIT = 100  # at most this many rounds per callback: timers get their turn
+DRAIN_BUDGET_S = 0.02  # a callback takes queued messages for at most this long, as vpr_node's _drain
 
 
 def _make_executor(kind: str, context: Any) -> Any:
@@ -127,9 +127,10 @@ def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
     subs: list[tuple[Any, Any]] = []  # (subscription, handler), filled below
 
     def drain() -> None:
-        """Take what is queued on both subscriptions, round-robin, at most BATCH_LIMIT rounds."""
+        """Take what is queued on both subscriptions, round-robin, for up to DRAIN_BUDGET_S."""
         taken = 1
-        for _ in range(BATCH_LIMIT):
+        deadline = time.monotonic() + DRAIN_BUDGET_S
+        while time.monotonic() < deadline:
             idle = True
             for sub, handler in subs:
                 with sub.handle:
