@@ -33,11 +33,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -151,8 +152,9 @@ class VprNode(Node):
         self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)
         self._poses = self.create_publisher(PoseArray, '~/candidate_poses', 10)
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # Saving a large map takes seconds: its own callback group lets the multi-threaded
-        # executor serve it beside the subscriptions (which share the default, exclusive group).
+        # Saving a large map takes seconds: it runs on a thread of its own while the service
+        # callback awaits it (_on_save_map), so the executor goes on serving the subscriptions;
+        # the service's own exclusive group holds a second request until the first is answered.
         self.create_service(Trigger, '~/save_map', self._on_save_map,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = self._start_worker()
@@ -277,12 +279,10 @@ class VprNode(Node):
     def _drain(self) -> None:
         """Take the messages queued on the input subscriptions, round-robin, for up to ``_DRAIN_BUDGET_S``.
 
-        rclpy's executors cost about as much per message as decoding a packet of 5000 events
-        (bench/bench_executor.py: MultiThreadedExecutor(2) takes about 400 packets/s with the
-        decode path, about 950 when a callback takes what is queued). Taken here, a backlog
-        pays that cost once per batch; round-robin, so events never starve the images; the
-        subscriptions share the default (exclusive) callback group, so the executor takes
-        nothing from them meanwhile. Each message is handled, counted and guarded as one the
+        An rclpy executor costs a few hundred microseconds per message, about as much as
+        decoding a packet of 5000 events (bench/bench_executor.py). Taken here, a backlog pays
+        it once per batch; round-robin, so events never starve the images; within the budget,
+        so the timers get their turn. Each message is handled, counted and guarded as one the
         executor gave.
         """
         deadline = time.monotonic() + _DRAIN_BUDGET_S
@@ -420,9 +420,19 @@ class VprNode(Node):
                                   values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])
         return DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[status])
 
-    def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    async def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Save on a thread of its own and answer when it is done; the executor serves the rest meanwhile."""
+        saved = Future()
+
+        def save() -> None:
+            try:
+                saved.set_result(str(self.pipeline.save_map()))
+            except Exception as err:  # reported in the response below
+                saved.set_exception(err)
+
         try:
-            response.message = str(self.pipeline.save_map())
+            threading.Thread(target=save, name='save-map', daemon=True).start()
+            response.message = await saved
             response.success = True
         except Exception as err:  # a service callback must not end the executor either
             response.success = False
@@ -471,8 +481,11 @@ def main(args: Sequence[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _interrupt)
     # An executor of our own, shut down before the context: rclpy's global one is destroyed at
-    # interpreter exit, after the context, which can crash the process on Ctrl-C.
-    executor = MultiThreadedExecutor(num_threads=2)
+    # interpreter exit, after the context, which can crash the process on Ctrl-C. Single-threaded:
+    # rclpy 7.1's MultiThreadedExecutor(2) took 300-400 event packets/s where this one takes
+    # 850-950 (bench/bench_executor.py), and under load its main thread could sleep through
+    # SIGINT (bench/results/bench_soak.md); the map save has a thread of its own (_on_save_map).
+    executor = SingleThreadedExecutor()
     node = None
     try:
         node = VprNode()
