@@ -248,9 +248,12 @@ class NodeProcess:
     def __init__(self, parameters: dict[str, object]) -> None:
         args = [item for name, value in parameters.items() for item in ('-p', f'{name}:={value}')]
         self.command = [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.node.vpr_node', '--ros-args', *args]
+        # PYTHONFAULTHANDLER: a node that ignores SIGINT gets SIGABRT before SIGKILL and dumps
+        # every thread's stack into its output (in the report), so a hang says where it is.
         self.process = subprocess.Popen(self.command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                        text=True, cwd=REPO)
+                                        text=True, cwd=REPO, env={**os.environ, 'PYTHONFAULTHANDLER': '1'})
         self.lines: list[str] = []
+        self.lines_at_sigint = 0
         self._reader = threading.Thread(target=lambda: self.lines.extend(self.process.stdout), daemon=True)
         self._reader.start()
 
@@ -274,12 +277,17 @@ class NodeProcess:
         if self.process.poll() is not None:
             return self.process.returncode, 0.0
         self.process.send_signal(signal.SIGINT)
+        self.lines_at_sigint = len(self.lines)
         try:
             code: int | None = self.process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             code = None
-            self.process.kill()
-            self.process.wait(5)
+            self.process.send_signal(signal.SIGABRT)  # faulthandler dumps the stacks
+            try:
+                self.process.wait(5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
         elapsed = time.monotonic() - started
         self._reader.join(5)
         return code, elapsed
@@ -377,7 +385,8 @@ def _fmt(value: float, digits: int = 1) -> str:
 
 def _report(args: argparse.Namespace, command: str, node_command: list[str], pub: dict[str, Any],
             samples: list[tuple[float, float, float, int]], monitor: Monitor, node_output: str,
-            stop: tuple[int | None, float], load: tuple[float, float], dim: int) -> tuple[str, bool]:
+            stop: tuple[int | None, float], load: tuple[float, float], dim: int, *,
+            node_lines_at_sigint: int = 0) -> tuple[str, bool]:
     seconds = args.seconds
     lines = ['# bench_soak: vpr_node over DDS under a minute of images and 5 M events/s with bursts', '',
              f'Command: `{command}`', '',
@@ -427,15 +436,21 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
     node_images = _number(last, 'images') + _number(last, 'rejected_images')
     node_packets = _number(last, 'event_messages') + _number(last, 'rejected_events')
     lines += ['## Delivered: published vs counted by the node', '',
-              '| stream | published | node counted | lost before the node (DDS / queue) |', '|---|---|---|---|',
+              '| stream | published | node counted | lost before the node (DDS / queue) | of which DDS reported '
+              '(`dds_lost_*`) |', '|---|---|---|---|---|',
               f'| images | {pub["images"]} | {node_images:.0f} | {pub["images"] - node_images:.0f} '
-              f'({(pub["images"] - node_images) / max(pub["images"], 1):.1%}) |',
+              f'({(pub["images"] - node_images) / max(pub["images"], 1):.1%}) | '
+              f'{_number(last, "dds_lost_images"):.0f} |',
               f'| event packets | {pub["packets"]} | {node_packets:.0f} | {pub["packets"] - node_packets:.0f} '
-              f'({(pub["packets"] - node_packets) / max(pub["packets"], 1):.1%}) |',
+              f'({(pub["packets"] - node_packets) / max(pub["packets"], 1):.1%}) | '
+              f'{_number(last, "dds_lost_events"):.0f} |',
               f'| events | {pub["events"]} | {_number(last, "events"):.0f} | '
-              f'{pub["events"] - _number(last, "events"):.0f} |', '',
-              'The node has no counter for these: a message lost in DDS or in a full subscription queue '
-              'shows up nowhere in its /diagnostics.', '']
+              f'{pub["events"] - _number(last, "events"):.0f} | |', '',
+              f'The node accepted {node_packets / duration:.0f} event packets/s on average '
+              f'(published {pub["packets"] / duration:.0f}/s).', '',
+              "`dds_lost_*` is what DDS reports lost (the subscriptions' message_lost events); a message "
+              'overwritten in a full subscription queue (keep-last history) is reported nowhere, so the '
+              'difference is the queue overflow (bench/bench_executor.py shows the same).', '']
     lines += ['## Drops by cause (node /diagnostics, last status)', '', '| counter | value | meaning |',
               '|---|---|---|']
     for key, meaning in DROP_COUNTERS:
@@ -516,6 +531,10 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
     lines += ['## Shutdown', '',
               f'SIGINT -> exit code {code if code is not None else "none (killed after 10 s)"} in {stop_s:.1f} s: '
               f'{"OK" if ok_stop else "FAILED"} (required: 0 within 10 s).', '']
+    if not ok_stop:
+        after = node_output.splitlines()[node_lines_at_sigint:]
+        lines += [f'Node output after SIGINT ({len(after)} lines, with the stacks SIGABRT dumped; last 80):', '',
+                  *(f'    {line[:300]}' for line in after[-80:]), '']
     problems = [line.rstrip() for line in node_output.splitlines()
                 if any(tag in line for tag in ('[WARN]', '[ERROR]', '[FATAL]', 'Traceback', 'Error:'))]
     distinct: list[str] = []
@@ -574,6 +593,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--model', default='tiny',
                         help="'tiny' (64x64, 8 clusters, 32 channels: keeps up on 2 cores) or a model name/YAML")
     parser.add_argument('--keyframe-interval', type=float, default=0.2, help='keyframe_interval_s of the node')
+    parser.add_argument('--event-queue-depth', type=int, default=None,
+                        help="the node's event_queue_depth (default: the node's default)")
     parser.add_argument('--settle-s', type=float, default=3.0, help='wait after publishing before the last counters')
     parser.add_argument('--flat-mb-per-min', type=float, default=1.0,
                         help='memory is flat when the RSS slope beyond the map growth is below this')
@@ -596,7 +617,8 @@ def main(argv: list[str] | None = None) -> int:
         dim = load_model_config(model).descriptor_dim
         node = NodeProcess({'model': model, 'optimization': 'eager', 'torch_threads': 1, 'map_mode': 'slam',
                             'keyframe_interval_s': args.keyframe_interval, 'image_topic': IMAGE_TOPIC,
-                            'event_topic': EVENT_TOPIC, 'diagnostics_period_s': 1.0})
+                            'event_topic': EVENT_TOPIC, 'diagnostics_period_s': 1.0,
+                            **({'event_queue_depth': args.event_queue_depth} if args.event_queue_depth else {})})
         monitor = None
         samples: list[tuple[float, float, float, int]] = []
         publisher_result: dict[str, Any] = {'error': 'not started'}
@@ -663,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     if monitor is None:
         return 1
     text, ok = _report(args, command, node.command, publisher_result, samples, monitor_result, node.output, stop,
-                       (load_before, os.getloadavg()[0]), dim)
+                       (load_before, os.getloadavg()[0]), dim, node_lines_at_sigint=node.lines_at_sigint)
     print(text)
     atomic_write_text(args.results, text)
     return 0 if ok else 2
