@@ -479,12 +479,15 @@ def main(args: Sequence[str] | None = None) -> int:
     # signal handlers would close the context at Ctrl-C, before the shutdown save could log
     # (to /rosout too): SIGINT and SIGTERM end spin() instead, and the context closes last.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # SIGINT explicitly too: a process started in the background by a shell inherits SIGINT
+    # ignored, and Python then installs no handler of its own (rclpy's default handlers would).
+    signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     # An executor of our own, shut down before the context: rclpy's global one is destroyed at
     # interpreter exit, after the context, which can crash the process on Ctrl-C. Single-threaded:
-    # rclpy 7.1's MultiThreadedExecutor(2) took 300-400 event packets/s where this one takes
-    # 850-950 (bench/bench_executor.py), and under load its main thread could sleep through
-    # SIGINT (bench/results/bench_soak.md); the map save has a thread of its own (_on_save_map).
+    # rclpy 7.1's MultiThreadedExecutor(2) took 300-400 event packets/s with the node's decode
+    # path where this one takes 600-900, and 850-950 with _drain (bench/bench_executor.py); the
+    # map save has a thread of its own (_on_save_map).
     executor = SingleThreadedExecutor()
     node = None
     try:
