@@ -149,3 +149,62 @@ def test_no_message_or_dead_worker_ends_the_node(checkpoints: tuple, ros_domain:
             node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_a_slow_map_save_neither_stalls_the_subscriptions_nor_fails_the_service(checkpoints: tuple, ros_domain: int,
+                                                                               tmp_path: Path) -> None:
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+    from std_srvs.srv import Trigger
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        overrides = [Parameter('checkpoint', value=str(checkpoints[0])), Parameter('optimization', value='eager'),
+                     Parameter('image_topic', value='/slow_save/image'),
+                     Parameter('event_topic', value='/slow_save/events'),
+                     Parameter('save_map_path', value=str(tmp_path / 'map'))]
+        node = VprNode(context=context, parameter_overrides=overrides)
+        client = rclpy.create_node('slow_save_client', context=context)
+        executor = SingleThreadedExecutor(context=context)  # the executor main() spins
+        try:
+            release = threading.Event()
+            real_save = node.pipeline.save_map
+
+            def slow_save() -> Path:
+                release.wait(20)
+                return real_save()
+
+            node.pipeline.save_map = slow_save
+            save = client.create_client(Trigger, '/vpr_node/save_map')
+            events = client.create_publisher(PointCloud2, '/slow_save/events', qos_profile_sensor_data)
+            executor.add_node(node)
+            executor.add_node(client)
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and not (save.service_is_ready() and events.get_subscription_count()):
+                executor.spin_once(timeout_sec=0.05)
+            future = save.call_async(Trigger.Request())
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            assert not future.done()  # the save waits for release
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and node.pipeline.stats.rejected_events < 20:
+                events.publish(PointCloud2())  # no event fields: each one counted as rejected
+                executor.spin_once(timeout_sec=0.05)
+            assert node.pipeline.stats.rejected_events >= 20 and not future.done()
+            release.set()
+            executor.spin_until_future_complete(future, timeout_sec=20)
+            assert future.done() and future.result().success, future.result()
+            assert (tmp_path / 'map').exists()
+        finally:
+            release.set()
+            executor.shutdown()
+            client.destroy_node()
+            node.close()
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
