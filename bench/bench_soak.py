@@ -20,7 +20,10 @@ node's counters, and messages published minus messages the node counted = lost o
 in DDS / the subscription queue), per-keyframe latency (the node's ``last_latency_s``
 samples: preprocess + network + search + add) and image-stamp-to-candidate latency of
 every keyframe, the candidates rate, and whether SIGINT ends the node with exit code 0
-within 10 s. Memory counts as flat when that excess slope is below ``--flat-mb-per-min``.
+within 10 s. Memory counts as flat when that excess slope is below ``--flat-mb-per-min``,
+and as bounded when the high-water mark of the second half exceeds the first half's by less
+than that per minute (less the map): allocator pools that fill and return memory make the
+slope of a short window swing either way, a leak raises the high-water mark.
 
 The default network is a small one (64x64 input, 8 NetVLAD clusters, 32 fusion channels,
 eager, 1 torch thread) so the node can keep up on 2 shared cores; ``--model fe_fusion``
@@ -501,7 +504,20 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
                 if len(map_points) >= 3 else float('nan'))
     map_mb_per_min = map_rate * dim * 4 / 2**20 if map_rate == map_rate else 0.0
     excess = slope - map_mb_per_min
-    flat = bool(excess == excess and excess < args.flat_mb_per_min)
+    flat_slope = bool(excess == excess and excess < args.flat_mb_per_min)
+    # The high-water mark: a leak raises it, allocator pools that fill and return memory do not
+    # (they make the least-squares slope of a short window swing either way).
+    first_half = during & (times < duration / 2)
+    peaks = (rss[first_half].max() if first_half.any() else float('nan'),
+             rss[second_half].max() if second_half.any() else float('nan'))
+    peak_growth = (peaks[1] - peaks[0]) / (duration / 2 / 60) - map_mb_per_min if duration > 0 else float('nan')
+    flat_peak = bool(peak_growth == peak_growth and peak_growth < args.flat_mb_per_min)
+    flat = flat_slope or flat_peak
+    verdict = ('**Memory stayed flat**: both criteria below' if flat_slope and flat_peak else
+               '**Memory stayed bounded**: the high-water mark did not grow, but the least-squares slope is '
+               'above the threshold (see the RSS series below)' if flat_peak else
+               '**Memory stayed flat by the slope; its high-water mark grew** (see the RSS series below)'
+               if flat_slope else '**Memory did NOT stay flat**: both criteria above')
     cpu_cores = ((cpu[during][-1] - cpu[during][0]) / (times[during][-1] - times[during][0])
                  if during.sum() >= 2 else float('nan'))
     before = rss[times < 0]
@@ -516,10 +532,13 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
               f'| of which the slam map explains ({_fmt(map_rate, 0)} places/min x {dim * 4} B) | '
               f'{_fmt(map_mb_per_min, 2)} MB/min |',
               f'| excess slope | {_fmt(excess, 2)} MB/min |',
+              f'| max RSS, first half / second half | {_fmt(peaks[0])} / {_fmt(peaks[1])} MB |',
+              f'| high-water mark growth less the map, per minute of the second half | '
+              f'{_fmt(peak_growth, 2)} MB/min |',
               f'| node CPU while publishing | {_fmt(cpu_cores, 2)} cores |', '',
-              f'**Memory {"stayed flat" if flat else "did NOT stay flat"}**: threshold excess slope < '
-              f'{args.flat_mb_per_min:g} MB/min over the second half of the run (the first half is warm-up: '
-              'allocator pools, DDS history, torch caches).', '',
+              f'{verdict}: threshold {args.flat_mb_per_min:g} MB/min for the excess slope over the second half '
+              'of the run (the first half is warm-up: allocator pools, DDS history, torch caches) and for the '
+              'growth of the high-water mark from the first half to the second, less the map.', '',
               'RSS every 5 s (s since publishing started: MB): '
               + ', '.join(f'{t:.0f}: {r:.0f}' for t, r in zip(times, rss, strict=True)
                           if t >= 0 and round(t) % 5 == 0) + '.', '']
