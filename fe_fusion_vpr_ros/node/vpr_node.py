@@ -166,7 +166,8 @@ class VprNode(Node):
         self._last_input = {'images': None, 'events': None} if frames_from_images else {'events': None}
         settings = self.settings
         overrides = QoSOverridingOptions.with_default_policies()
-        # Messages the middleware dropped before a callback saw them (a full queue, a lossy link).
+        # Messages DDS reports lost (a lossy link). A full keep-last queue overwrites its oldest
+        # message without a report (bench/bench_executor.py): those are not counted here.
         self.dds_lost = {'images': 0, 'events': 0}
         # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
         self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
