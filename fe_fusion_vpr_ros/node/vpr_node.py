@@ -35,12 +35,13 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -72,6 +73,8 @@ from msg_adapters.registry import lookup
 __all__ = ['NodeConfig', 'VprNode', 'event_message_class', 'main']
 
 _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least this often
+# A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
+_DRAIN_BUDGET_S = _POLL_PERIOD_S
 _LOG_THROTTLE_S = 5.0
 
 
@@ -163,8 +166,9 @@ class VprNode(Node):
         self._pose = (self.create_publisher(PoseWithCovarianceStamped, '~/pose', 10)
                       if self.pipeline.config.map_mode == 'localize' else None)
         self._marker_id = 0  # worker thread only: one marker per query with a verified match
-        # Saving a large map takes seconds: its own callback group lets the multi-threaded
-        # executor serve it beside the subscriptions (which share the default, exclusive group).
+        # Saving a large map takes seconds: it runs on a thread of its own while the service
+        # callback awaits it (_on_save_map), so the executor goes on serving the subscriptions;
+        # the service's own exclusive group holds a second request until the first is answered.
         self.create_service(Trigger, '~/save_map', self._on_save_map,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = self._start_worker()
@@ -176,18 +180,22 @@ class VprNode(Node):
         self._last_input = {'images': None, 'events': None} if frames_from_images else {'events': None}
         settings = self.settings
         overrides = QoSOverridingOptions.with_default_policies()
-        # Messages the middleware dropped before a callback saw them (a full queue, a lossy link).
+        # Messages DDS reports lost (a lossy link). A full keep-last queue overwrites its oldest
+        # message without a report (bench/bench_executor.py): those are not counted here.
         self.dds_lost = {'images': 0, 'events': 0}
+        # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
+        self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._inputs.append((self.create_subscription(
+            event_class, settings.event_topic, self._on_events, _sensor_qos(settings.event_queue_depth), raw=True,
+            qos_overriding_options=overrides, event_callbacks=self._lost_counter('events')), self._add_events))
         if frames_from_images:
-            self.create_subscription(settings.image_class, settings.image_topic, self._on_image,
-                                     _sensor_qos(settings.image_queue_depth), qos_overriding_options=overrides,
-                                     event_callbacks=self._lost_counter('images'))
-        self.create_subscription(event_class, settings.event_topic, self._on_events,
-                                 _sensor_qos(settings.event_queue_depth), raw=True, qos_overriding_options=overrides,
-                                 event_callbacks=self._lost_counter('events'))
+            self._inputs.append((self.create_subscription(
+                settings.image_class, settings.image_topic, self._on_image, _sensor_qos(settings.image_queue_depth),
+                qos_overriding_options=overrides, event_callbacks=self._lost_counter('images')), self._add_image))
         if settings.odom_topic:
-            self.create_subscription(Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
-                                     qos_overriding_options=overrides)
+            self._inputs.append((self.create_subscription(
+                Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
+                qos_overriding_options=overrides), self._add_odometry))
         if settings.camera_info_topic:
             self.create_subscription(CameraInfo, settings.camera_info_topic, self._on_camera_info, _sensor_qos(10),
                                      qos_overriding_options=overrides)
@@ -291,17 +299,58 @@ class VprNode(Node):
             self._worker.submit(keyframe)
 
     def _on_image(self, msg: Any) -> None:
+        self._add_image(msg)
+        self._drain()
+
+    def _on_events(self, data: bytes) -> None:
+        self._add_events(data)
+        self._drain()
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        self._add_odometry(msg)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Take the messages queued on the input subscriptions, round-robin, for up to ``_DRAIN_BUDGET_S``.
+
+        An rclpy executor costs a few hundred microseconds per message, about as much as
+        decoding a packet of 5000 events (bench/bench_executor.py). Taken here, a backlog pays
+        it once per batch; round-robin, so events never starve the images; within the budget,
+        so the timers get their turn. Each message is handled, counted and guarded as one the
+        executor gave.
+        """
+        deadline = time.monotonic() + _DRAIN_BUDGET_S
+        while time.monotonic() < deadline:
+            taken = False
+            for subscription, handle in self._inputs:
+                try:
+                    with subscription.handle:
+                        message = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                except InvalidHandle:
+                    return  # shutting down: the subscription is gone
+                except Exception as err:  # a message rclpy could not take (deserialize): skip the batch
+                    self.internal_errors += 1
+                    self.get_logger().error(f'taking a message on {subscription.topic_name} failed '
+                                            f'({type(err).__name__}: {err})', throttle_duration_sec=_LOG_THROTTLE_S)
+                    return
+                if message is not None:
+                    handle(message[0])
+                    taken = True
+            if not taken:
+                return
+
+    def _add_image(self, msg: Any) -> None:
         def add() -> list[Keyframe]:
             gray = message_to_gray(msg, max_pixels=self.pipeline.config.max_image_pixels)
             return self.pipeline.ingestion.add_image(gray, stamp_to_ns(msg.header.stamp), now_ns=self._now_ns())
         self._ingest('images', self.settings.image_topic, add)
 
-    def _on_events(self, data: bytes) -> None:
+    def _add_events(self, data: bytes) -> None:
         def add() -> list[Keyframe]:
             return self.pipeline.ingestion.add_events(data, self.settings.event_msg_type, 'cdr', now_ns=self._now_ns())
         self._ingest('events', self.settings.event_topic, add)
 
-    def _on_odometry(self, msg: Odometry) -> None:
+    def _add_odometry(self, msg: Odometry) -> None:
         def add() -> list[Keyframe]:
             pose = pose_message_to_pose(msg)
             if pose.frame_id and not self.pipeline.database.reference_frame.get('frame_id'):
@@ -430,9 +479,19 @@ class VprNode(Node):
                                   values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])
         return DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[status])
 
-    def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    async def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Save on a thread of its own and answer when it is done; the executor serves the rest meanwhile."""
+        saved = Future()
+
+        def save() -> None:
+            try:
+                saved.set_result(str(self.pipeline.save_map()))
+            except Exception as err:  # reported in the response below
+                saved.set_exception(err)
+
         try:
-            response.message = str(self.pipeline.save_map())
+            threading.Thread(target=save, name='save-map', daemon=True).start()
+            response.message = await saved
             response.success = True
         except Exception as err:  # a service callback must not end the executor either
             response.success = False
@@ -479,10 +538,16 @@ def main(args: Sequence[str] | None = None) -> int:
     # signal handlers would close the context at Ctrl-C, before the shutdown save could log
     # (to /rosout too): SIGINT and SIGTERM end spin() instead, and the context closes last.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # SIGINT explicitly too: a process started in the background by a shell inherits SIGINT
+    # ignored, and Python then installs no handler of its own (rclpy's default handlers would).
+    signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     # An executor of our own, shut down before the context: rclpy's global one is destroyed at
-    # interpreter exit, after the context, which can crash the process on Ctrl-C.
-    executor = MultiThreadedExecutor(num_threads=2)
+    # interpreter exit, after the context, which can crash the process on Ctrl-C. Single-threaded:
+    # rclpy 7.1's MultiThreadedExecutor(2) took 300-400 event packets/s with the node's decode
+    # path where this one takes 600-900, and 850-950 with _drain (bench/bench_executor.py); the
+    # map save has a thread of its own (_on_save_map).
+    executor = SingleThreadedExecutor()
     node = None
     try:
         node = VprNode()
