@@ -10,6 +10,7 @@ real checkpoints keep it fast.
 from __future__ import annotations
 
 import array
+import math
 import threading
 import time
 from pathlib import Path
@@ -68,10 +69,14 @@ def events_msg(events: np.ndarray, stamp_ns: int) -> PointCloud2:
     return msg
 
 
-def odometry_msg(x: float, y: float, stamp_ns: int) -> Odometry:
+def odometry_msg(x: float, y: float, stamp_ns: int, heading: float | None = None) -> Odometry:
+    """Odometry at (x, y), with a yaw-only orientation when ``heading`` (rad from x) is given."""
     msg = Odometry()
     msg.header.stamp, msg.header.frame_id = _time(stamp_ns), 'map'
     msg.pose.pose.position.x, msg.pose.pose.position.y = float(x), float(y)
+    if heading is not None:
+        q = msg.pose.pose.orientation
+        q.z, q.w = math.sin(heading / 2), math.cos(heading / 2)
     return msg
 
 
@@ -115,8 +120,12 @@ def make_pipeline(checkpoint: Path, *, live_poses: bool = True, **settings: obje
     return LoopClosurePipeline(PipelineConfig(**values), live_poses=live_poses)
 
 
-def drive(pipeline: LoopClosurePipeline, frames: list, offset_ns: int = 0, odometry: bool = True) -> list:
-    """Feed frames as the node would (events, odometry, image, poll) and process every keyframe."""
+def drive(pipeline: LoopClosurePipeline, frames: list, offset_ns: int = 0, odometry: bool = True,
+          headings: bool = False) -> list:
+    """Feed frames as the node would (events, odometry, image, poll) and process every keyframe.
+
+    With ``headings`` the odometry carries each frame's heading as its orientation.
+    """
     results = []
     for frame in frames:
         stamp = frame.stamp_ns + offset_ns
@@ -124,7 +133,8 @@ def drive(pipeline: LoopClosurePipeline, frames: list, offset_ns: int = 0, odome
         events['t'] += offset_ns
         keyframes = feed_events(pipeline, events_msg(events, stamp), now_ns=stamp)
         if odometry:
-            keyframes += feed_odometry(pipeline, odometry_msg(frame.x, frame.y, stamp))
+            keyframes += feed_odometry(pipeline, odometry_msg(frame.x, frame.y, stamp,
+                                                              frame.heading if headings else None))
         keyframes += feed_image(pipeline, image_msg(frame.image, stamp), now_ns=stamp)
         keyframes += pipeline.ingestion.poll(stamp + 10_000_000)
         results += [(keyframe, pipeline.process(keyframe)) for keyframe in keyframes]

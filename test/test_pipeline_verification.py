@@ -23,11 +23,9 @@ pytest.importorskip('rclpy')
 from test_pipeline_loop_closure import (  # the node's message path, shared with the pipeline tests
     LAP_OFFSET_NS,
     TINY_MODEL,
-    events_msg,
-    feed_events,
+    drive,
     feed_image,
     image_msg,
-    odometry_msg,
 )
 
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint
@@ -41,7 +39,6 @@ from fe_fusion_vpr_ros.pipeline import (
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
 from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulation
 from fe_fusion_vpr_ros.verification import MIN_INLIERS, CameraIntrinsics
-from msg_adapters import pose_message_to_pose
 
 SIM_CAMERA = CameraModel().intrinsics()
 TRUE_M = 2.0
@@ -69,27 +66,8 @@ def _pipeline(checkpoint, **settings: object) -> LoopClosurePipeline:
     return LoopClosurePipeline(PipelineConfig(**values), live_poses=True)
 
 
-def _odometry(frame, stamp_ns: int):
-    msg = odometry_msg(frame.x, frame.y, stamp_ns)
-    q = msg.pose.pose.orientation
-    q.z, q.w = math.sin(frame.heading / 2), math.cos(frame.heading / 2)
-    return msg
-
-
 def _drive(pipeline: LoopClosurePipeline, frames: list, offset_ns: int = 0) -> list:
-    results = []
-    for frame in frames:
-        stamp = frame.stamp_ns + offset_ns
-        events = frame.events.copy()
-        events['t'] += offset_ns
-        keyframes = feed_events(pipeline, events_msg(events, stamp), now_ns=stamp)
-        with pipeline.ingestion.ingesting('odometry'):
-            pose = pose_message_to_pose(_odometry(frame, stamp))
-            keyframes += pipeline.ingestion.add_pose(pose.stamp_ns, pose.position, pose.orientation)
-        keyframes += feed_image(pipeline, image_msg(frame.image, stamp), now_ns=stamp)
-        keyframes += pipeline.ingestion.poll(stamp + 10_000_000)
-        results += [(keyframe, pipeline.process(keyframe)) for keyframe in keyframes]
-    return results
+    return drive(pipeline, frames, offset_ns, headings=True)
 
 
 def _yaw(q) -> float:

@@ -10,10 +10,6 @@ and exit 0. A 64x64 network keeps it fast; every wait is bounded.
 from __future__ import annotations
 
 import importlib.util
-import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -31,6 +27,7 @@ from test_pipeline_loop_closure import TINY_MODEL, events_msg, image_msg, odomet
 
 from fe_fusion_vpr_ros.database import PlaceDatabase  # noqa: E402
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
+from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command  # noqa: E402
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation  # noqa: E402
 from msg_adapters import decode_candidate_pointcloud  # noqa: E402
 
@@ -39,35 +36,11 @@ PASS_OFFSET_NS = 20_000_000_000
 _NS = 1_000_000_000
 
 
-class NodeProcess:
-    """``python -m fe_fusion_vpr_ros.node.vpr_node`` with its output collected by a thread."""
+class NodeProcess(ChildProcess):
+    """``python -m fe_fusion_vpr_ros.node.vpr_node`` with these parameters, its output collected."""
 
     def __init__(self, parameters: dict[str, object]) -> None:
-        args = [item for name, value in parameters.items() for item in ('-p', f'{name}:={value}')]
-        self.process = subprocess.Popen([sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.node.vpr_node',
-                                         '--ros-args', *args], stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=lambda: self.lines.extend(self.process.stdout), daemon=True)
-        self._reader.start()
-
-    @property
-    def output(self) -> str:
-        return ''.join(self.lines)
-
-    def wait_for(self, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while text not in self.output and time.monotonic() < deadline and self.process.poll() is None:
-            time.sleep(0.05)
-        assert text in self.output, f'node did not log {text!r}:\n{self.output}'
-
-    def stop(self) -> int:
-        self.process.send_signal(signal.SIGINT)
-        try:
-            return self.process.wait(timeout=30)
-        finally:
-            self.process.kill()
-            self._reader.join(5)
+        super().__init__('vpr_node', node_command(parameters))
 
 
 def _spin(executor: rclpy.executors.Executor, seconds: float) -> None:

@@ -22,10 +22,7 @@ import argparse
 import json
 import math
 import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,6 +35,7 @@ from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 from fe_fusion_vpr_ros.network import DescriptorExtractor
+from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.sim.writer import manifest_path
 from fe_fusion_vpr_ros.tools import demo
@@ -93,47 +91,6 @@ def _ground_truth(bag: Path) -> PositionTrack:
     return PositionTrack([p.stamp_ns for p in poses], [p.position for p in poses])
 
 
-class _Process:
-    """A child process whose merged output is collected (and echoed when ``echo``) by a thread."""
-
-    def __init__(self, name: str, argv: list[str], env: dict[str, str], *, echo: bool = False) -> None:
-        self.name = name
-        self.process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        self.lines: list[str] = []
-
-        def read() -> None:
-            for line in self.process.stdout:
-                self.lines.append(line)
-                if echo:
-                    print(f'  [vpr_node] {line.rstrip()}', flush=True)
-
-        self._reader = threading.Thread(target=read, daemon=True)
-        self._reader.start()
-
-    @property
-    def output(self) -> str:
-        return ''.join(self.lines)
-
-    def wait_for(self, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while text not in self.output and time.monotonic() < deadline and self.process.poll() is None:
-            time.sleep(0.1)
-        if text not in self.output:
-            msg = f'{self.name} did not log {text!r} within {timeout_s:g} s:\n{self.output[-2000:]}'
-            raise LiveDemoError(msg)
-
-    def stop(self, timeout_s: float = 30.0) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-        try:
-            return self.process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            return self.process.wait()
-        finally:
-            self._reader.join(5)
-
-
 def _environment() -> dict[str, str]:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
@@ -162,7 +119,7 @@ def _judge(cloud: Any, truth: PositionTrack, radius_m: float) -> dict[str, Any]:
     return record
 
 
-def _listen(env: dict[str, str], play: _Process, truth: PositionTrack, radius_m: float, started_ns: list[int],
+def _listen(env: dict[str, str], play: ChildProcess, truth: PositionTrack, radius_m: float, started_ns: list[int],
             ) -> tuple[list[dict], list[float]]:
     """Spin a listener until ``play`` has ended and the node had time to answer the last keyframes."""
     os.environ.update({key: env[key] for key in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -248,18 +205,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                   'keyframe_interval_s': args.interval, 'exclude_recent_s': 0.0, 'optimization': args.optimization,
                   'camera_fx': camera.fx, 'camera_fy': camera.fy, 'camera_cx': camera.cx, 'camera_cy': camera.cy,
                   'camera_info_topic': ''}
-    empty = "''"  # `-p name:=` is refused by rcl: an empty string is the YAML ''
-    overrides = [item for name, value in parameters.items()
-                 for item in ('-p', f'{name}:={empty if value == "" else value}')]
-    node = _Process('vpr_node', [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.node.vpr_node', '--ros-args',
-                                 *overrides], env)
+    node = ChildProcess('vpr_node', node_command(parameters), env)
     records: list[dict] = []
     pose_errors: list[float] = []
     try:
         node.wait_for('vpr_node ready', _READY_TIMEOUT_S)
         time.sleep(1.0)  # discovery: the node's subscriptions must see play's publishers
-        play = _Process('play', [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.cli', 'play', str(query_bag), '--rate',
-                         str(args.rate), '--topics', '/dvs/image_raw', '/dvs/events', '--no-clock'], env)
+        play = ChildProcess('play', [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.cli', 'play', str(query_bag),
+                                     '--rate', str(args.rate), '--topics', '/dvs/image_raw', '/dvs/events',
+                                     '--no-clock'], env)
         started_ns = [int(truth.stamps_ns[0])]
         records, pose_errors = _listen(env, play, truth, args.radius, started_ns)
         if play.stop() != 0:
