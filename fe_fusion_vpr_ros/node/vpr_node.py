@@ -486,9 +486,9 @@ def main(args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     # An executor of our own, shut down before the context: rclpy's global one is destroyed at
     # interpreter exit, after the context, which can crash the process on Ctrl-C. Single-threaded:
-    # rclpy 7.1's MultiThreadedExecutor(2) took 300-400 event packets/s with the node's decode
-    # path where this one takes 600-900, and 850-950 with _drain (bench/bench_executor.py); the
-    # map save has a thread of its own (_on_save_map).
+    # rclpy 7.1's MultiThreadedExecutor(2) took 300-500 event packets/s of 1000 with the node's
+    # decode path where this one takes 630-890, and 850-940 with _drain (bench/bench_executor.py);
+    # the map save has a thread of its own (_on_save_map).
     executor = SingleThreadedExecutor()
     node = None
     try:
