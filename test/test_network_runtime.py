@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -234,3 +237,32 @@ def test_without_openvino_the_paths_are_not_offered_and_asking_for_one_says_why(
 def test_the_openvino_paths_refuse_another_device() -> None:
     with pytest.raises(NetworkError, match='run on the CPU'):
         inference_module.OPTIMIZATIONS['openvino'](build_model(TINY, seed=0).to('meta'))
+
+
+# Run in a child process: a regression kills the process (SIGSEGV), which must not take the suite with it.
+_SIGNAL_AFTER_EXTRACTORS = """
+import gc, os, signal, sys
+from fe_fusion_vpr_ros.network.inference import DescriptorExtractor
+first = DescriptorExtractor.from_checkpoint(sys.argv[1], device='cpu', optimization='openvino')
+second = DescriptorExtractor.from_checkpoint(sys.argv[1], device='cpu', optimization='openvino_bf16')
+first.warm_up(); second.warm_up(batch_size=2)
+del first; gc.collect()  # freed in the order they were made, as a test run's objects are
+del second; gc.collect()
+received = []
+signal.signal(signal.SIGINT, lambda number, frame: received.append(number))
+os.kill(os.getpid(), signal.SIGINT)  # Python runs its handlers on the alternate signal stack
+print('handled', received == [signal.SIGINT])
+"""
+
+
+@needs_openvino
+def test_signals_are_still_handled_after_openvino_extractors_are_freed(
+        model: FEFusionNet, cache_dir: Path, tmp_path: Path) -> None:
+    """One OpenVINO Core per process: the CPU plugin of each Core swaps the thread's signal stack,
+    and Cores freed out of order left a freed one in place (the next SIGINT was a SIGSEGV)."""
+    save_checkpoint(tmp_path / 'model.pt', model)
+    done = subprocess.run([sys.executable, '-X', 'faulthandler', '-c', _SIGNAL_AFTER_EXTRACTORS,
+                           str(tmp_path / 'model.pt')], capture_output=True, text=True, timeout=300, check=False,
+                          env={**os.environ, runtime_export.CACHE_ENV: str(cache_dir)})
+    assert done.returncode == 0 and done.stdout.strip() == 'handled True', (done.returncode, done.stderr[-2000:])
+    assert runtime_export.shared_core() is runtime_export.shared_core()

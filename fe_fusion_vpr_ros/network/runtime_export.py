@@ -22,6 +22,19 @@ conversion or compilation raises :class:`NetworkError` naming the cause.
 
 Requires the optional ``openvino`` package; :func:`openvino_installed` says whether it is there
 without importing it (the import takes about 0.3 s and happens on first use).
+
+Every model is read and compiled by one ``openvino.Core`` kept for the life of the process
+(:func:`shared_core`). OpenVINO's CPU plugin (2026.5), when a Core first loads it, installs
+an alternate signal stack of its own on the calling thread (``sigaltstack``), keeping the one
+it replaced, and when that Core is destroyed, frees its stack and reinstates the kept one.
+With two Cores alive at once and destroyed in the order they were made, the thread is left
+with the first plugin's freed stack as its signal stack; the next signal whose handler runs
+on the alternate stack (Python installs its handlers, SIGINT and SIGTERM included, with
+``SA_ONSTACK``; so does :mod:`faulthandler`) then kills the process with a SIGSEGV
+(``si_code`` SI_KERNEL: the kernel could not write the signal frame), inside ``os.kill`` or
+wherever the signal arrives. A Core per compilation did exactly that to the training tests'
+Ctrl-C checks. Code sharing a process with these paths should not make Cores of its own
+either, or should keep them alive until exit.
 """
 
 from __future__ import annotations
@@ -50,7 +63,7 @@ from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.parts import Aggregation, Backbone
 
 __all__ = ['CACHE_ENV', 'CACHE_KEEP', 'OpenVINONetwork', 'cache_directory', 'load_or_export',
-           'openvino_installed']
+           'openvino_installed', 'shared_core']
 
 #: Environment variable naming the cache directory (overrides the XDG default).
 CACHE_ENV = 'FE_FUSION_VPR_CACHE_DIR'
@@ -77,6 +90,19 @@ def _openvino() -> Any:
         msg = f'the openvino inference paths need the openvino package (pip install openvino): {err}'
         raise NetworkError(msg) from err
     return openvino
+
+
+_core_lock = threading.Lock()
+_core: Any = None
+
+
+def shared_core() -> Any:
+    """The process's one ``openvino.Core``, made on first use and never destroyed (see the module docstring)."""
+    global _core
+    with _core_lock:
+        if _core is None:
+            _core = _openvino().Core()
+        return _core
 
 
 def cache_directory() -> Path:
@@ -106,7 +132,6 @@ class OpenVINONetwork:
         hint), the aggregation always in fp32. Calls are serialized: an OpenVINO infer request
         is not reentrant.
         """
-        ov = _openvino()
         backbone, aggregation = self.backbone.clone(), self.aggregation.clone()
         shape = backbone.inputs[0].get_partial_shape()
         height, width = shape[2].get_length(), shape[3].get_length()
@@ -114,7 +139,7 @@ class OpenVINONetwork:
                           backbone.inputs[1]: [batch, 2, height, width]})
         aggregation.reshape({port: result.get_partial_shape()
                              for port, result in zip(aggregation.inputs, backbone.outputs, strict=True)})
-        core = ov.Core()
+        core = shared_core()
 
         def compiled(model: Any, hint: str) -> Any:
             # LATENCY: one stream using every thread on one request (batch 1 is the live case).
@@ -216,7 +241,7 @@ def _read(ov: Any, path: Path, key: dict[str, Any]) -> tuple[Any, Any] | None:
         payload = memoryview(data)[start + header_size:]
         if header['key'] != key or hashlib.sha256(payload).hexdigest() != header['sha256']:
             return None
-        models, offset, core = [], 0, ov.Core()
+        models, offset, core = [], 0, shared_core()
         for name in _PARTS:
             xml_size, bin_size = header['parts'][name]
             xml = bytes(payload[offset:offset + xml_size])
