@@ -33,7 +33,13 @@ import torch
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.evaluation import PrecisionRecall, evaluate_retrieval
-from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, initialize_netvlad, save_checkpoint
+from fe_fusion_vpr_ros.network import (
+    OPTIMIZATIONS,
+    DescriptorExtractor,
+    build_model,
+    initialize_netvlad,
+    save_checkpoint,
+)
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import (
     DescribedPlaces,
@@ -73,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='a match is correct within this many metres (the paper uses 75 m on km-long routes)')
     parser.add_argument('--train-seconds', type=float, default=180.0, help='time budget of the training epochs')
     parser.add_argument('--model', default='fe_fusion', help='model variant from models/ or a YAML path')
+    parser.add_argument('--optimization', default='auto', choices=('auto', *sorted(OPTIMIZATIONS)),
+                        help='inference path of the maps and queries (training always runs eager)')
     return parser
 
 
@@ -111,7 +119,7 @@ def _untrained(bag: Path, args: argparse.Namespace, checkpoint: Path) -> Descrip
               for _, frame, events in network_inputs(keyframes, model.config)]
     initialize_netvlad(model, inputs, seed=args.seed)
     save_checkpoint(checkpoint, model, metadata={'trained': False, 'note': 'demo: k-means init only'})
-    return DescriptorExtractor.from_checkpoint(checkpoint)
+    return DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
 
 
 def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path) -> tuple[Path, dict]:
@@ -198,13 +206,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     train_started = time.monotonic()
     checkpoint, training = _trained(bags, args, out)
     training['seconds'] = round(time.monotonic() - train_started, 1)
-    trained = DescriptorExtractor.from_checkpoint(checkpoint)
+    trained = DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
     print('[4/4] held-out drives: daytime map, sunset and night queries')
     report, curves, places = {}, {}, 0
     for name, extractor in (('untrained', untrained), ('trained', trained)):
         report[name], curves[name], places = _evaluate(extractor, bags, args, out / 'maps' / name)
     _plot(curves, out / 'pr_curves.png', args.radius)
-    summary = {'network': args.model, 'radius_m': args.radius, 'spacing_m': args.spacing,
+    summary = {'network': args.model, 'optimization': trained.optimization, 'radius_m': args.radius,
+               'spacing_m': args.spacing,
                'route_length_m': args.route_length, 'map_places': places, 'results': report, 'training': training,
                'checkpoints': {'untrained': str(out / 'models' / 'fe_fusion_untrained.pt'), 'trained': str(checkpoint)},
                'seconds': round(time.monotonic() - started, 1)}
