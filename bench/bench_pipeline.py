@@ -54,13 +54,14 @@ import numpy as np
 import torch
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
-from fe_fusion_vpr_ros.database import Place, PlaceDatabase
+from fe_fusion_vpr_ros.database import Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.events import EventFrame, accumulate_counts
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model
 from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
 from fe_fusion_vpr_ros.pipeline import Keyframe, LoopClosurePipeline, NewestKeyframeWorker, PipelineConfig
 from fe_fusion_vpr_ros.pipeline.components import with_fingerprint
+from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
 
 # Test-data generators shared with the test suite (not shipped in the package).
@@ -158,6 +159,34 @@ def _sustain(pipeline: LoopClosurePipeline, keyframes: list[Keyframe], interval_
             'max_ms': max(latencies) * 1e3}
 
 
+def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[str, float]:
+    """p50 ms of each stage of :meth:`LoopClosurePipeline.process`, timed one by one (searches only: no adds)."""
+    extractor, database, config = pipeline.extractor, pipeline.database, pipeline.config
+    height, width = keyframes[0].gray.shape
+    preprocessor = InputPreprocessor.for_model(extractor.config, sensor_height=height, sensor_width=width)
+    pca, times = extractor.pca, {name: [] for name in ('preprocess', 'network', 'pca', 'search')}
+    exclusion = TemporalExclusion(window_ns=round(config.exclude_recent_s * 1e9))
+    for keyframe in keyframes:
+        started = time.perf_counter()
+        frame, events = preprocessor.frame(keyframe.gray), preprocessor.events(keyframe.event_frame.counts)
+        times['preprocess'].append(time.perf_counter() - started)
+        extractor.pca = None
+        try:
+            started = time.perf_counter()
+            descriptor = extractor(frame, events)
+            times['network'].append(time.perf_counter() - started)
+        finally:
+            extractor.pca = pca
+        if pca is not None:
+            started = time.perf_counter()
+            descriptor = pca.apply(descriptor)
+            times['pca'].append(time.perf_counter() - started)
+        started = time.perf_counter()
+        database.search(descriptor.numpy(), config.k, exclusion=exclusion, query_stamps_ns=[keyframe.stamp_ns])
+        times['search'].append(time.perf_counter() - started)
+    return {name: _percentile_ms(values, 50) for name, values in times.items() if values}
+
+
 def _notes(path: Path) -> str:
     try:
         text = path.read_text()
@@ -180,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--sustain-s', type=float, default=0.0,
                         help='stream keyframes this long on the fastest path; 0 = skip')
     parser.add_argument('--interval-s', type=float, default=0.04, help='keyframe interval of the stream (25 Hz)')
+    parser.add_argument('--stage-keyframes', type=int, default=30,
+                        help='keyframes timed stage by stage on the fastest path; 0 = skip')
     parser.add_argument('--output', type=Path, default=RESULTS, help='Markdown results file')
     args = parser.parse_args(argv)
     command = shlex.join(['.venv/bin/python', 'bench/bench_pipeline.py',
@@ -197,8 +228,10 @@ def main(argv: list[str] | None = None) -> int:
         extractor = with_fingerprint(DescriptorExtractor(model, pca=pca, device='cpu', optimization=name))
         pipelines[name] = LoopClosurePipeline(dataclasses.replace(config, optimization=name), extractor=extractor)
         log.append(f'{name}: extractor ready in {time.perf_counter() - started:.1f} s')
+        print(log[-1], flush=True)
     first = pipelines[paths[0]].extractor
     database = _shared_map(first.descriptor_dim, first.fingerprint, args.map_size, config, log)
+    print(*log[-2:], sep='\n', flush=True)
     for pipeline in pipelines.values():
         pipeline.database = database
     sustain_count = round(args.sustain_s / args.interval_s)
@@ -216,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             latencies[name].append(time.perf_counter() - started)
     load_after = os.getloadavg()[0]
     fastest = min(paths, key=lambda name: _percentile_ms(latencies[name], 50))
+    print(f'timed {len(timed) - args.warmup} keyframes per path; fastest: {fastest}', flush=True)
+    stages = _stages(pipelines[fastest], timed[args.warmup:][:args.stage_keyframes]) if args.stage_keyframes else {}
     sustained = _sustain(pipelines[fastest], streamed, args.interval_s) if streamed else None
     index = database.index_spec
     peak_rss_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
@@ -244,6 +279,10 @@ def main(argv: list[str] | None = None) -> int:
         p50 = _percentile_ms(values, 50)
         lines.append(f'| {name} | {p50:.1f} | {_percentile_ms(values, 90):.1f} | {_percentile_ms(values, 99):.1f} | '
                      f'{max(values) * 1e3:.1f} | {baseline / p50:.2f}x |')
+    if stages:
+        lines += ['', f'Stages on the fastest path ({fastest}), p50 of {args.stage_keyframes} keyframes timed one '
+                  'stage at a time (add to the map not included; it is in the table above): '
+                  + ', '.join(f'{name} {ms:.1f} ms' for name, ms in stages.items()) + '.']
     if sustained is not None:
         lines += ['', f'Sustained stream on the fastest path ({fastest}): {sustained["offered"]} keyframes offered '
                   f'every {args.interval_s * 1e3:g} ms ({1 / args.interval_s:g} Hz) through NewestKeyframeWorker: '
