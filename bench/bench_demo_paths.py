@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                                            '--route-length', str(summary['route_length_m']),
                                            '--spacing', str(summary['spacing_m']), '--radius', str(summary['radius_m']),
                                            '--model', summary['network']])
-    bags = demo._simulate(args.demo_output / 'bags', demo_args)  # reuses the demo's bags
+    bags = demo.simulate_drives(args.demo_output / 'bags', demo_args)  # reuses the demo's bags
     lines = ['| network | path | query | queries | R@1 | R@5 | R@10 | F1-max | seconds |',
              '|---|---|---|---:|---:|---:|---:|---:|---:|']
     with tempfile.TemporaryDirectory(prefix='bench_demo_paths-') as scratch:
