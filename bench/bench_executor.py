@@ -78,21 +78,15 @@ def _subscriber_main(conn: Any, variant: str) -> None:
 def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
     import rclpy
     from rclpy.event_handler import SubscriptionEventCallbacks
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image, PointCloud2
 
+    from fe_fusion_vpr_ros.node.qos import sensor_qos
     from fe_fusion_vpr_ros.pipeline import KeyframeIngestion, PipelineConfig
     from msg_adapters import message_to_gray, stamp_to_ns
 
     kind, callback, *options = variant.split('+')
     batch = 'batch' in options
     decode = callback == 'decode'
-
-    def qos(depth: int) -> QoSProfile:
-        profile = QoSProfile(depth=depth)
-        profile.reliability = qos_profile_sensor_data.reliability
-        profile.durability = qos_profile_sensor_data.durability
-        return profile
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -165,9 +159,9 @@ def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
             counts[f'lost_{role}'] += int(info.total_count_change)
         return SubscriptionEventCallbacks(message_lost=count)
 
-    image_sub = node.create_subscription(Image, IMAGE_TOPIC, on_image, qos(10), raw=not decode,
+    image_sub = node.create_subscription(Image, IMAGE_TOPIC, on_image, sensor_qos(10), raw=not decode,
                                          event_callbacks=lost('images'))
-    events_sub = node.create_subscription(PointCloud2, EVENT_TOPIC, on_events, qos(1000), raw=True,
+    events_sub = node.create_subscription(PointCloud2, EVENT_TOPIC, on_events, sensor_qos(1000), raw=True,
                                           event_callbacks=lost('packets'))
     subs.extend([(events_sub, on_packet), (image_sub, on_image_message)])
     stop = threading.Event()

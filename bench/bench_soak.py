@@ -145,14 +145,9 @@ def _publisher_main(conn: Any, settings: dict[str, Any]) -> None:
 
 def _publish(conn: Any, settings: dict[str, Any]) -> None:
     import rclpy
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image, PointCloud2
 
-    def qos(depth: int) -> QoSProfile:
-        profile = QoSProfile(depth=depth)
-        profile.reliability = qos_profile_sensor_data.reliability
-        profile.durability = qos_profile_sensor_data.durability
-        return profile
+    from fe_fusion_vpr_ros.node.qos import sensor_qos  # the node's own input QoS
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -164,8 +159,8 @@ def _publish(conn: Any, settings: dict[str, Any]) -> None:
         burst_ns = max(1, round(normal_ns / settings['burst_factor']))
         packets = {normal_ns: _event_payload(per_packet, normal_ns, seed=2),
                    burst_ns: _event_payload(per_packet, burst_ns, seed=3)}
-        image_pub = node.create_publisher(Image, IMAGE_TOPIC, qos(10))
-        event_pub = node.create_publisher(PointCloud2, EVENT_TOPIC, qos(1000))
+        image_pub = node.create_publisher(Image, IMAGE_TOPIC, sensor_qos(10))
+        event_pub = node.create_publisher(PointCloud2, EVENT_TOPIC, sensor_qos(1000))
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not (image_pub.get_subscription_count()
                                                    and event_pub.get_subscription_count()):

@@ -119,7 +119,7 @@ def _judge(cloud: Any, truth: PositionTrack, radius_m: float) -> dict[str, Any]:
     return record
 
 
-def _listen(env: dict[str, str], play: ChildProcess, truth: PositionTrack, radius_m: float, started_ns: list[int],
+def _listen(env: dict[str, str], play: ChildProcess, truth: PositionTrack, radius_m: float,
             ) -> tuple[list[dict], list[float]]:
     """Spin a listener until ``play`` has ended and the node had time to answer the last keyframes."""
     os.environ.update({key: env[key] for key in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -134,7 +134,7 @@ def _listen(env: dict[str, str], play: ChildProcess, truth: PositionTrack, radiu
     def on_cloud(cloud: PointCloud2) -> None:
         record = _judge(cloud, truth, radius_m)
         records.append(record)
-        seconds = (record['stamp_ns'] - started_ns[0]) / NS_PER_S if started_ns else 0.0
+        seconds = (record['stamp_ns'] - int(truth.stamps_ns[0])) / NS_PER_S  # since the drive began
         verified = (f'verified {record["verified_place"]} ({record["verified_inliers"]} inliers, '
                     f'{record["verified_error_m"]:.1f} m {"ok" if record["verified_correct"] else "WRONG"})'
                     if record['verified_place'] is not None else 'none verified')
@@ -189,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     extractor = DescriptorExtractor.from_checkpoint(checkpoint)
     print(f'  {kind} network {extractor.fingerprint[:12]} ({checkpoint})')
     print('[3/4] map: the held-out daytime drive, with verification features')
-    reference = demo.describe_drive(bags[('test', 'daytime')], extractor, args.spacing)
+    reference = demo.describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     map_path = args.out / 'live' / 'map'
@@ -214,8 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         play = ChildProcess('play', [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.cli', 'play', str(query_bag),
                                      '--rate', str(args.rate), '--topics', '/dvs/image_raw', '/dvs/events',
                                      '--no-clock'], env)
-        started_ns = [int(truth.stamps_ns[0])]
-        records, pose_errors = _listen(env, play, truth, args.radius, started_ns)
+        records, pose_errors = _listen(env, play, truth, args.radius)
         if play.stop() != 0:
             msg = f'play failed:\n{play.output[-2000:]}'
             raise LiveDemoError(msg)

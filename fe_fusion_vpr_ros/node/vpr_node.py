@@ -38,7 +38,6 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
@@ -48,6 +47,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
+from fe_fusion_vpr_ros.node.qos import sensor_qos
 from fe_fusion_vpr_ros.pipeline import (
     Keyframe,
     LoopClosurePipeline,
@@ -76,13 +76,6 @@ _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least 
 # A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
 _DRAIN_BUDGET_S = _POLL_PERIOD_S
 _LOG_THROTTLE_S = 5.0
-
-
-def _sensor_qos(depth: int) -> QoSProfile:
-    """Sensor-data QoS (best effort, volatile) with a queue deep enough for bursts."""
-    profile = QoSProfile(depth=depth)
-    profile.reliability, profile.durability = qos_profile_sensor_data.reliability, qos_profile_sensor_data.durability
-    return profile
 
 
 def event_message_class(name: str) -> type:
@@ -186,18 +179,18 @@ class VprNode(Node):
         # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
         self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
         self._inputs.append((self.create_subscription(
-            event_class, settings.event_topic, self._on_events, _sensor_qos(settings.event_queue_depth), raw=True,
+            event_class, settings.event_topic, self._on_events, sensor_qos(settings.event_queue_depth), raw=True,
             qos_overriding_options=overrides, event_callbacks=self._lost_counter('events')), self._add_events))
         if frames_from_images:
             self._inputs.append((self.create_subscription(
-                settings.image_class, settings.image_topic, self._on_image, _sensor_qos(settings.image_queue_depth),
+                settings.image_class, settings.image_topic, self._on_image, sensor_qos(settings.image_queue_depth),
                 qos_overriding_options=overrides, event_callbacks=self._lost_counter('images')), self._add_image))
         if settings.odom_topic:
             self._inputs.append((self.create_subscription(
-                Odometry, settings.odom_topic, self._on_odometry, _sensor_qos(100),
+                Odometry, settings.odom_topic, self._on_odometry, sensor_qos(100),
                 qos_overriding_options=overrides), self._add_odometry))
         if settings.camera_info_topic:
-            self.create_subscription(CameraInfo, settings.camera_info_topic, self._on_camera_info, _sensor_qos(10),
+            self.create_subscription(CameraInfo, settings.camera_info_topic, self._on_camera_info, sensor_qos(10),
                                      qos_overriding_options=overrides)
         self._log_verification()
         self.create_timer(_POLL_PERIOD_S, self._poll)

@@ -98,8 +98,7 @@ class KeyframeIngestion:
         size are rejected (counted) at once, and events are bounded by this size. A new
         declared size is a real resolution change, followed at once.
         """
-        if isinstance(width, bool) or isinstance(height, bool) or not (isinstance(width, int | np.integer)
-                                                                       and isinstance(height, int | np.integer)):
+        if not all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in (width, height)):
             msg = f'camera size: expected integer width and height, got {width!r} x {height!r}'
             raise PipelineError(msg)
         size = (int(height), int(width))
@@ -111,9 +110,7 @@ class KeyframeIngestion:
             return False
         self._camera_size = size
         if self._stream.sensor_size not in (None, size):
-            self._stream.change_sensor()
-            self._waiting.clear()
-            self._counts.add('resolution_changes')
+            self._change_resolution()
         if self._stream.sensor_size is None:
             self._stream.open(*size)
         self._other_size, self._other_size_count = None, 0
@@ -200,13 +197,17 @@ class KeyframeIngestion:
                 msg = (f'image of {gray.shape[1]}x{gray.shape[0]} pixels; this stream is {expected[1]}x{expected[0]} '
                        f'(a size seen in {RESOLUTION_CONFIRMATIONS} consecutive images replaces it)')
                 raise PipelineError(msg)
-            self._stream.change_sensor()
-            self._waiting.clear()
-            self._counts.add('resolution_changes')
+            self._change_resolution()
         self._other_size, self._other_size_count = None, 0
         self._stream.add_image(gray, stamp_ns, now_ns=now_ns)
         self._newest_image_ns = max(stamp_ns, self._newest_image_ns or stamp_ns)
         return self.poll(now_ns)
+
+    def _change_resolution(self) -> None:
+        """Forget the sensor size and the frames waiting for a pose; the next size opens the stream."""
+        self._stream.change_sensor()
+        self._waiting.clear()
+        self._counts.add('resolution_changes')
 
     def add_pose(self, stamp_ns: int, position: tuple[float, float, float],
                  orientation: tuple[float, float, float, float] | None) -> list[Keyframe]:

@@ -52,7 +52,7 @@ class LoopClosureResult:
     added_place_id: int | None
     latency_s: float  # preprocess + network + search + verification + add
     position: tuple[float, float, float] | None = None  # the query keyframe's own (from odometry or GPS)
-    verification_ran: bool = False  # False: verify was off, so no candidate can be verified
+    verification_ran: bool = False  # False: verify off, or a localize map without features
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,8 @@ class LoopClosurePipeline:
         if config.checkpoint and not self.extractor.trained:
             self.untrained = True
         self.database = open_map(config, self.extractor)
+        # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.
+        self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
         #: The ingestion (one thread): ``add_image``/``add_events``/``add_pose`` inside ``ingesting``.
         self.ingestion = KeyframeIngestion(config, track=track, live_poses=live_poses)
         self._preprocessor: InputPreprocessor | None = None
@@ -183,7 +185,7 @@ class LoopClosurePipeline:
             candidates = tuple(Candidate(int(i), float(s), int(t), p.position, p.orientation)
                                for i, s, t, p in zip(found.ids, found.similarities, found.stamps_ns, places,
                                                      strict=True))
-            features = self._features(keyframe) if config.verify else None
+            features = self._features(keyframe) if config.verify and self._verifiable else None
             if features is not None and candidates:
                 candidates = self._verified(candidates, features, width, height)
             added = None

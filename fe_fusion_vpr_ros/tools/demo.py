@@ -22,6 +22,7 @@ live node's own ingestion). The radii are scaled to the 240 m loop: positives wi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -151,15 +152,20 @@ def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: P
     return result.checkpoint or result.best_checkpoint, summary
 
 
-def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float) -> DescribedPlaces:
-    """One place per ``spacing_m`` of a simulated drive, positioned by its ground truth, with features."""
-    return describe_recording(bag, extractor, _places_every(spacing_m), GROUND_TRUTH, GeoReference(),
+def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float, *,
+                   features: bool = False) -> DescribedPlaces:
+    """One place per ``spacing_m`` of a simulated drive, positioned by its ground truth.
+
+    ``features``: each place also gets its verification features (for a map, not for queries).
+    """
+    config = dataclasses.replace(_places_every(spacing_m), verify=features)
+    return describe_recording(bag, extractor, config, GROUND_TRUTH, GeoReference(),
                               progress=True).described
 
 
 def _evaluate(extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path,
               ) -> tuple[dict[str, dict], dict[str, PrecisionRecall], int]:
-    reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing)
+    reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     database.save(maps)
