@@ -179,7 +179,7 @@ def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[st
             extractor.pca = pca
         if pca is not None:
             started = time.perf_counter()
-            descriptor = pca.apply(descriptor)
+            descriptor = extractor.project(descriptor)  # as the path does it (int8 weights on openvino)
             times['pca'].append(time.perf_counter() - started)
         started = time.perf_counter()
         database.search(descriptor.numpy(), config.k, exclusion=exclusion, query_stamps_ns=[keyframe.stamp_ns])

@@ -19,7 +19,7 @@ from fe_fusion_vpr_ros.network import inference as inference_module
 from fe_fusion_vpr_ros.network.checkpoint import save_checkpoint
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.inference import OPENVINO_PATHS, DescriptorExtractor, cpu_has_bf16_units
-from fe_fusion_vpr_ros.network.pca import fit_pca_whitening
+from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 PLACES = list(range(8))
@@ -149,7 +149,34 @@ def test_a_checkpoint_with_pca_gets_whitened_descriptors(
                                                     expected_fingerprint=fingerprint)
     descriptors = extractor(frames, events)
     assert extractor.descriptor_dim == 6 and descriptors.shape == (len(PLACES), 6)
-    torch.testing.assert_close(descriptors, pca.apply(torch.from_numpy(training[:len(PLACES)])), atol=1e-4, rtol=0)
+    # The projection runs with int8 weights: close to the fp32 one, not equal to it.
+    expected = pca.apply(torch.from_numpy(training[:len(PLACES)]))
+    assert cosine_similarity(descriptors, expected).min() > 0.9999
+    assert torch.equal((descriptors @ descriptors.T).argmax(1), (expected @ expected.T).argmax(1))
+
+
+@needs_openvino
+def test_the_int8_projection_of_a_whitening_matrix_stays_within_1e_4_cosine_of_fp32() -> None:
+    # Whitening scales PCA rows by eigenvalue**-0.5: rows of very different norms, which
+    # one scale for the whole matrix would crush; the int8 weights have one per row.
+    generator = torch.Generator().manual_seed(3)
+    row_scales = torch.logspace(0, 2, 256)[:, None]
+    pca = PCAWhitening(torch.randn(256, 2048, generator=generator) * row_scales / 2048 ** 0.5,
+                       torch.randn(256, generator=generator) * 0.01, -0.5)
+    descriptors = torch.nn.functional.normalize(torch.randn(64, 2048, generator=generator), dim=1)
+    projected = torch.from_numpy(runtime_export.compile_projection(pca, threads=2)(descriptors.numpy()))
+    assert projected.shape == (64, 256)
+    torch.testing.assert_close(projected.norm(dim=1), torch.ones(64))
+    assert cosine_similarity(projected, pca.apply(descriptors)).min() > 0.9999
+
+
+@needs_openvino
+def test_the_openvino_projection_refuses_descriptors_of_another_length(
+        model: FEFusionNet, exported: DescriptorExtractor) -> None:
+    pca = PCAWhitening(torch.eye(4, model.descriptor_dim), torch.zeros(4), 0.0)
+    extractor = DescriptorExtractor(model, pca=pca, optimization='openvino', device='cpu')
+    with pytest.raises(NetworkError, match=rf'PCA: expected descriptors \(B, {model.descriptor_dim}\)'):
+        extractor.project(torch.zeros(1, model.descriptor_dim + 1))
 
 
 @needs_openvino

@@ -19,7 +19,10 @@ available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`:
   size and versions; directory ``$FE_FUSION_VPR_CACHE_DIR``, default
   ``~/.cache/fe_fusion_vpr_ros``), run by OpenVINO's CPU plugin. ``openvino`` is fp32
   (matches eager to ~1e-6); ``openvino_bf16`` runs the backbone in bf16 and the
-  aggregation in fp32, like ``bf16_frozen``. CPU only; the first use of a model exports it
+  aggregation in fp32, like ``bf16_frozen``. Both run a checkpoint's PCA-whitening on
+  OpenVINO too, with int8 weights (:meth:`DescriptorExtractor.project`: a third of the
+  time of the memory-bound fp32 product, cosine about 0.99995 to it; the torch paths
+  project in fp32). CPU only; the first use of a model exports it
   (5-20 s for the full network here, by tracing), later ones read the cache (0.5 s). Its
   thread pool also degrades far less than torch's OpenMP one when other processes load
   the cores.
@@ -70,7 +73,12 @@ from fe_fusion_vpr_ros.network.errors import NetworkError
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.parts import Backbone
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
-from fe_fusion_vpr_ros.network.runtime_export import OpenVINONetwork, load_or_export, openvino_installed
+from fe_fusion_vpr_ros.network.runtime_export import (
+    OpenVINONetwork,
+    compile_projection,
+    load_or_export,
+    openvino_installed,
+)
 
 __all__ = ['OPENVINO_PATHS', 'OPTIMIZATIONS', 'DescriptorExtractor', 'cpu_has_bf16_units', 'select_device',
            'select_optimization']
@@ -218,6 +226,9 @@ class DescriptorExtractor:
         self.pca = pca
         self.fingerprint = fingerprint
         self._run = OPTIMIZATIONS[name](self.model)
+        self._compiled_projection: tuple[PCAWhitening, Callable[[np.ndarray], np.ndarray]] | None = None
+        if pca is not None and name in OPENVINO_PATHS:
+            self._openvino_projection(pca)  # compiled now, so a failure shows here and the first frame is fast
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike[str], *, device: str | torch.device | None = None,
@@ -257,10 +268,29 @@ class DescriptorExtractor:
         """
         frame_t, events_t = self._as_input(frame), self._as_input(events)
         self.model.check_inputs(frame_t, events_t)
-        descriptors = self._run(frame_t, events_t).float()
-        if self.pca is not None:
-            descriptors = self.pca.apply(descriptors)
-        return descriptors.cpu()
+        return self.project(self._run(frame_t, events_t).float()).cpu()
+
+    def project(self, descriptors: torch.Tensor) -> torch.Tensor:
+        """(B, D) network descriptors PCA-whitened as this path does it (unchanged without PCA).
+
+        Torch paths run :meth:`PCAWhitening.apply` in fp32; the ``openvino`` paths run it on
+        OpenVINO with int8 weights (:func:`~fe_fusion_vpr_ros.network.runtime_export.compile_projection`:
+        3x faster, cosine about 0.99995 to fp32).
+        """
+        pca = self.pca
+        if pca is None:
+            return descriptors
+        if self.optimization not in OPENVINO_PATHS:
+            return pca.apply(descriptors)
+        if descriptors.ndim != 2 or descriptors.shape[1] != pca.input_dim:
+            msg = f'PCA: expected descriptors (B, {pca.input_dim}), got {tuple(descriptors.shape)}'
+            raise NetworkError(msg)
+        return torch.from_numpy(self._openvino_projection(pca)(descriptors.cpu().numpy()))
+
+    def _openvino_projection(self, pca: PCAWhitening) -> Callable[[np.ndarray], np.ndarray]:
+        if self._compiled_projection is None or self._compiled_projection[0] is not pca:
+            self._compiled_projection = (pca, compile_projection(pca, torch.get_num_threads()))
+        return self._compiled_projection[1]
 
     def describe_batches(self, pairs: Iterable[tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray]],
                          *, batch_size: int = 8, progress: bool = False) -> np.ndarray:

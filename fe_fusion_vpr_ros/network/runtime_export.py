@@ -20,6 +20,9 @@ reading a cached export and compiling it about 0.5 s. A cache directory that can
 written costs only the re-export on the next start (a warning says so); a failed
 conversion or compilation raises :class:`NetworkError` naming the cause.
 
+:func:`compile_projection` runs a checkpoint's PCA-whitening on the same runtime with
+int8 weights (see its docstring); it is built in memory, not cached.
+
 Requires the optional ``openvino`` package; :func:`openvino_installed` says whether it is there
 without importing it (the import takes about 0.3 s and happens on first use).
 
@@ -61,8 +64,9 @@ from fe_fusion_vpr_ros.network.checkpoint import model_fingerprint
 from fe_fusion_vpr_ros.network.errors import NetworkError
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.parts import Aggregation, Backbone
+from fe_fusion_vpr_ros.network.pca import PCAWhitening
 
-__all__ = ['CACHE_ENV', 'CACHE_KEEP', 'OpenVINONetwork', 'cache_directory', 'load_or_export',
+__all__ = ['CACHE_ENV', 'CACHE_KEEP', 'OpenVINONetwork', 'cache_directory', 'compile_projection', 'load_or_export',
            'openvino_installed', 'shared_core']
 
 #: Environment variable naming the cache directory (overrides the XDG default).
@@ -139,16 +143,9 @@ class OpenVINONetwork:
                           backbone.inputs[1]: [batch, 2, height, width]})
         aggregation.reshape({port: result.get_partial_shape()
                              for port, result in zip(aggregation.inputs, backbone.outputs, strict=True)})
-        core = shared_core()
-
-        def compiled(model: Any, hint: str) -> Any:
-            # LATENCY: one stream using every thread on one request (batch 1 is the live case).
-            return core.compile_model(model, 'CPU', {'INFERENCE_PRECISION_HINT': hint, 'PERFORMANCE_HINT': 'LATENCY',
-                                                     'INFERENCE_NUM_THREADS': threads})
-
         try:
-            backbone_request = compiled(backbone, precision).create_infer_request()
-            aggregation_request = compiled(aggregation, 'f32').create_infer_request()
+            backbone_request = _compile_latency(backbone, precision, threads).create_infer_request()
+            aggregation_request = _compile_latency(aggregation, 'f32', threads).create_infer_request()
         except RuntimeError as err:
             msg = f'OpenVINO could not compile {self.path.name} for batch {batch} at {precision}: {err}'
             raise NetworkError(msg) from err
@@ -164,6 +161,57 @@ class OpenVINONetwork:
                 # A copy: the request reuses its output buffer on the next call.
                 return aggregation_request.get_output_tensor(0).data.copy()
         return run
+
+
+def _compile_latency(model: Any, precision: str, threads: int) -> Any:
+    """``model`` compiled for the CPU: one stream, ``threads`` threads on one request (batch 1: the live case)."""
+    return shared_core().compile_model(model, 'CPU', {'INFERENCE_PRECISION_HINT': precision,
+                                                      'PERFORMANCE_HINT': 'LATENCY',
+                                                      'INFERENCE_NUM_THREADS': threads})
+
+
+def compile_projection(pca: PCAWhitening, threads: int) -> Callable[[np.ndarray], np.ndarray]:
+    """A function (B, input_dim) -> (B, output_dim) float32 computing ``pca.apply`` with int8 weights.
+
+    At batch 1 the projection is a matrix-vector product: it reads the whole matrix once per
+    descriptor and is bound by memory bandwidth, not arithmetic (32768 -> 4096 is a 512 MiB
+    fp32 matrix: 34 ms in torch on the 2-core AVX2 development machine). Stored as int8 with
+    one symmetric scale per output row (``round(row / s)``, ``s = max|row| / 127``), it is a
+    quarter of the bytes, and OpenVINO's CPU plugin fuses the Convert/Multiply decompression
+    into the matrix product: 9-11 ms there. Per-row scales keep whitening's very different row
+    norms exact up to rounding; the L2-normalized outputs have a cosine similarity of about
+    0.99995 to the fp32 projection's (``test/test_network_runtime.py`` bounds it; bf16
+    network paths are at about 0.99). Quantizing here takes about 1 s for 4096 x 32768.
+    NNCF's ``compress_weights`` makes the same int8_sym graph, but imports in 2.8 s and
+    compresses in 3 s, at every start: not worth a dependency for six lines.
+    """
+    ov = _openvino()
+    from openvino import opset13 as ops
+    matrix = pca.matrix.detach().cpu().numpy().astype(np.float32, copy=False)
+    bias = pca.bias.detach().cpu().numpy().astype(np.float32, copy=False)
+    peaks = np.abs(matrix).max(axis=1, keepdims=True)
+    scales = np.where(peaks > 0, peaks / 127, 1).astype(np.float32)
+    quantized = np.empty(matrix.shape, dtype=np.int8)
+    np.rint(matrix / scales, out=quantized, casting='unsafe')
+    descriptors = ops.parameter([-1, pca.input_dim], np.float32, name='descriptors')
+    weights = ops.multiply(ops.convert(ops.constant(quantized), np.float32), ops.constant(scales))
+    projected = ops.add(ops.matmul(descriptors, weights, transpose_a=False, transpose_b=True),
+                        ops.constant(bias[None]))
+    # eps_mode max with 1e-12: torch.nn.functional.normalize's definition.
+    normalized = ops.normalize_l2(projected, ops.constant(np.array([1], dtype=np.int64)), 1e-12, 'max')
+    try:
+        request = _compile_latency(ov.Model([normalized], [descriptors], 'pca_whitening'), 'f32',
+                                   threads).create_infer_request()
+    except RuntimeError as err:
+        msg = f'OpenVINO could not compile the PCA-whitening ({pca.input_dim} -> {pca.output_dim}): {err}'
+        raise NetworkError(msg) from err
+    lock = threading.Lock()
+
+    def run(values: np.ndarray) -> np.ndarray:
+        with lock:  # an infer request is not reentrant
+            request.infer([np.ascontiguousarray(values, dtype=np.float32)])
+            return request.get_output_tensor(0).data.copy()
+    return run
 
 
 def load_or_export(model: FEFusionNet, height: int, width: int, *,
