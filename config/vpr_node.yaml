@@ -24,7 +24,7 @@
     checkpoint: ''                       # trained .pt; '' = the model below with random weights (UNTRAINED)
     model: fe_fusion
     seed: 0
-    optimization: auto                   # auto, eager, fp32_frozen, bf16_frozen
+    optimization: auto                   # auto, eager, fp32_frozen, bf16_frozen, openvino, openvino_bf16
     torch_threads: 0                     # 0 = torch default
     # map
     map_mode: slam                       # localize (fixed map_path) or slam (add every keyframe)
