@@ -20,10 +20,14 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import logging
 import os
 import re
 import secrets
 import shutil
+import socket
+import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -179,6 +183,35 @@ def current_version(path: str | os.PathLike[str]) -> Path | None:
 
 
 _LOCK_NAME = '.lock'
+_LOG = logging.getLogger(__name__)
+
+
+def _writer_identity() -> str:
+    program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else 'python'
+    since = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
+    return f'pid {os.getpid()} on {socket.gethostname()} ({program}), writing since {since}\n'
+
+
+def _lock_as_writer(root: Path, lock_fd: int) -> None:
+    """Take the exclusive writer lock and name this process in the lock file while it holds it.
+
+    A writer that has to wait logs who holds the lock first: a save that seems to hang
+    is then explained (another process's save of a large map, or a stuck one to look at).
+    """
+    try:
+        fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(lock_fd, 512, 0).decode(errors='replace').strip() or 'a writer that has not named itself yet'
+        _LOG.warning('%s: waiting for the writer holding %s: %s', root, root / _LOCK_NAME, holder)
+        fcntl.flock(lock_fd, fcntl.LOCK_EX)
+    os.ftruncate(lock_fd, 0)
+    os.pwrite(lock_fd, _writer_identity().encode(), 0)
+
+
+def _unlock_as_writer(lock_fd: int) -> None:
+    with contextlib.suppress(OSError):  # the name is a courtesy; the lock goes with the descriptor
+        os.ftruncate(lock_fd, 0)
+    os.close(lock_fd)
 _POINTER_TEMPORARY_PREFIX = f'.{CURRENT_POINTER}.tmp-'
 
 
@@ -235,7 +268,9 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[VersionBuild]:
     the complete new version. An exception in the block publishes nothing.
 
     An exclusive ``flock`` on ``path/.lock``, held from before the block until the
-    pointer is replaced, serializes writers of all processes (and threads). A killed
+    pointer is replaced, serializes writers of all processes (and threads); while it holds
+    the lock a writer names itself in that file (pid, host, program, start time), and a
+    writer that must wait logs that name at WARNING level before it waits. A killed
     writer's lock goes with its process, but its ``.build-*`` folder stays: every save
     therefore deletes, before it builds, the builds and unpublished versions that are
     there (with the lock held, no live writer has one), so a series of killed saves never
@@ -252,7 +287,11 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[VersionBuild]:
     # Opened for writing: NFS emulates flock with fcntl locks, and an exclusive one needs it.
     lock_fd = os.open(root / _LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
     try:
-        fcntl.flock(lock_fd, fcntl.LOCK_EX)
+        _lock_as_writer(root, lock_fd)
+    except BaseException:
+        os.close(lock_fd)  # never took the lock: the name in the file is another writer's
+        raise
+    try:
         previous = current_version(root)
         if previous is None and not all(_is_own_artifact(child) for child in root.iterdir()):
             msg = (f'{root}: not empty and has no {CURRENT_POINTER} pointer; refusing to save '
@@ -277,4 +316,4 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[VersionBuild]:
         atomic_write_text(root / CURRENT_POINTER, build.version + '\n')
         _remove_unreferenced(root, keep=build.version)
     finally:
-        os.close(lock_fd)
+        _unlock_as_writer(lock_fd)

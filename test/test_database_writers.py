@@ -1,4 +1,5 @@
-"""Several writers of one map (issue 12): no silent lost update, no leftover builds, umask modes.
+"""Several writers of one map (issue 12): no silent lost update, the lock holder named, no leftover
+builds, umask modes.
 
 Real processes load, add to and save one map; a killed writer's build folder is removed
 by the next save (also one that fails), but a live writer's is not; what a save creates
@@ -7,6 +8,7 @@ has the modes the user's umask gives, where :mod:`tempfile` would give 0o600 / 0
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import stat
@@ -149,6 +151,57 @@ def test_two_writer_processes_saving_at_once_one_wins_and_one_is_told(
     losers = [writer for writer in (first, second) if answers[writer.first].startswith('conflict ')]
     assert len(winners) == 1 and len(losers) == 1, answers
     assert _stamps(target) == list(range(BASE_PLACES)) + winners[0].stamps
+
+
+# A process that holds MAP's writer lock until a line arrives on stdin, then leaves the
+# block by an exception, so it publishes nothing.
+_LOCK_HOLDER = """
+import sys
+from fe_fusion_vpr_ros import atomic
+
+try:
+    with atomic.versioned_directory(sys.argv[1]):
+        print('holding', flush=True)
+        sys.stdin.readline()
+        raise KeyboardInterrupt
+except KeyboardInterrupt:
+    print('released', flush=True)
+"""
+
+
+def test_a_waiting_writer_names_the_lock_holder_and_saves_once_it_lets_go(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    target = tmp_path / 'map'
+    _base_map(target)
+    holder = subprocess.Popen([sys.executable, str(_script(tmp_path, 'holder.py', _LOCK_HOLDER)), str(target)],
+                              env=_environment(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'holding'
+        named = (target / '.lock').read_text()
+        assert named.startswith(f'pid {holder.pid} on ') and '(holder.py), writing since ' in named
+        database = PlaceDatabase.load(target, model_fingerprint=FINGERPRINT, dimension=DIMENSION)
+        database.add(np.ones((1, DIMENSION), np.float32), [Place(stamp_ns=5000)])
+        saved: list[Path] = []
+        with caplog.at_level(logging.WARNING, logger='fe_fusion_vpr_ros.atomic'):
+            saver = threading.Thread(target=lambda: saved.append(database.save(target)))
+            saver.start()
+            deadline = time.monotonic() + 30
+            while 'waiting for the writer' not in caplog.text and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert saver.is_alive() and not saved  # it waits for the lock; it neither fails nor writes
+            holder.stdin.write('\n')
+            holder.stdin.flush()
+            assert holder.stdout.readline().strip() == 'released'
+            saver.join(30)
+        expected = f'{target}: waiting for the writer holding {target / ".lock"}: pid {holder.pid} on '
+        assert expected in caplog.text
+        assert saved and saved[0].name.startswith('v000002-') and _stamps(target) == [*range(BASE_PLACES), 5000]
+        assert (target / '.lock').read_text() == ''  # no writer holds it now
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+        holder.stdin.close()
+        holder.stdout.close()
 
 
 def test_two_database_objects_of_one_process_are_checked_alike(tmp_path: Path) -> None:
