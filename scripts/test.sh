@@ -3,4 +3,6 @@
 # test/test_package_layers.py runs ruff).
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$ROOT"
-exec python -m pytest -q "$@"
+# Two workers: many tests wait on subprocesses, DDS or disk, so two share the 2 cores well
+# (measured: 576 s against 930 s on one). Pass -n 0 to run on one.
+exec python -m pytest -q -n 2 "$@"

@@ -36,7 +36,10 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
     import os
     import random
 
-    domain = random.Random(os.getpid()).randint(1, 100)
+    # Parallel workers (pytest-xdist, gw0, gw1, ...) share a parent: one random base per run,
+    # then one domain per worker, so two workers' DDS tests never hear each other.
+    worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0').removeprefix('gw') or 0)
+    domain = (random.Random(os.getppid()).randint(0, 99) + worker) % 100 + 1
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain

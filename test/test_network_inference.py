@@ -10,6 +10,7 @@ import torch
 from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.network import FEFusionNet, NetworkError, build_model
+from fe_fusion_vpr_ros.network import inference as inference_module
 from fe_fusion_vpr_ros.network.checkpoint import save_checkpoint
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.inference import (
@@ -65,11 +66,22 @@ def test_bf16_frozen_stays_close_to_eager_and_retrieves_the_same_places(
         assert torch.equal((queries @ reference.T).argmax(dim=1), torch.arange(len(PLACES)))
 
 
+def test_auto_takes_openvino_on_a_cpu_without_bf16_units_and_fp32_frozen_without_openvino(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(inference_module, 'cpu_has_bf16_units', lambda: False)
+    monkeypatch.setitem(OPTIMIZATIONS, 'openvino', OPTIMIZATIONS['eager'])
+    assert select_optimization(torch.device('cpu')) == 'openvino'
+    monkeypatch.delitem(OPTIMIZATIONS, 'openvino')
+    assert select_optimization(torch.device('cpu')) == 'fp32_frozen'
+    monkeypatch.setattr(inference_module, 'cpu_has_bf16_units', lambda: True)
+    assert select_optimization(torch.device('cpu')) == 'bf16_frozen'
+
+
 def test_auto_choice_follows_the_device_and_cpu() -> None:
     assert select_device() == torch.device('cuda' if torch.cuda.is_available() else 'cpu')
     assert select_device('cpu') == torch.device('cpu')
     assert select_optimization(torch.device('cuda')) == 'eager'
-    expected = 'bf16_frozen' if cpu_has_bf16_units() else 'fp32_frozen'
+    expected = 'bf16_frozen' if cpu_has_bf16_units() else 'openvino' if 'openvino' in OPTIMIZATIONS else 'fp32_frozen'
     assert select_optimization(torch.device('cpu')) == expected
     from fe_fusion_vpr_ros.network.inference import OPENVINO_PATHS
     from fe_fusion_vpr_ros.network.runtime_export import openvino_installed

@@ -27,13 +27,14 @@ available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`:
   thread pool also degrades far less than torch's OpenMP one when other processes load
   the cores.
 
-``auto`` picks ``bf16_frozen`` on CPUs with bf16 units, ``fp32_frozen`` on other CPUs and
-``eager`` on CUDA (not measured here: the project machines have no GPU). Measured on a
-2-core Xeon with AMX (``bench/results/bench_network.md``, 256x256, batch 1, same run):
-eager 82 ms p50, fp32_frozen 72 ms, bf16_frozen 38 ms, openvino 43 ms, openvino_bf16
-14 ms; on a 2-core AVX2-only EPYC (``bench/results/bench_network_avx2.md``): eager 172 ms,
-fp32_frozen 170 ms, openvino 109 ms with the same descriptors. ``auto`` does not take
-``openvino`` there because every new model costs an export (5-20 s) on its first use.
+``auto`` picks ``bf16_frozen`` on CPUs with bf16 units; on other CPUs ``openvino`` where
+it is installed, else ``fp32_frozen``; and ``eager`` on CUDA (not measured here: the
+project machines have no GPU). Measured on a 2-core Xeon with AMX
+(``bench/results/bench_network.md``, 256x256, batch 1, same run): eager 82 ms p50,
+fp32_frozen 72 ms, bf16_frozen 38 ms, openvino 43 ms, openvino_bf16 14 ms; on a 2-core
+AVX2-only EPYC (``bench/results/bench_network_avx2.md``): eager 172 ms, fp32_frozen
+170 ms, openvino 109 ms, with the same descriptors. The price of ``openvino`` is one
+export (5-20 s) on the first use of each model; later starts read it from the cache.
 fp32_frozen and openvino match eager to ~1e-6, while
 bf16_frozen descriptors have a cosine similarity of about 0.98 to eager ones (random
 weights, NetVLAD fitted by k-means) and retrieve the same places in the tests.
@@ -107,7 +108,9 @@ def select_optimization(device: torch.device) -> str:
     """The ``auto`` choice for ``device`` (see the module docstring)."""
     if device.type != 'cpu':
         return 'eager'
-    return 'bf16_frozen' if cpu_has_bf16_units() else 'fp32_frozen'
+    if cpu_has_bf16_units():
+        return 'bf16_frozen'
+    return 'openvino' if 'openvino' in OPTIMIZATIONS else 'fp32_frozen'
 
 
 class _ShapeCache:
