@@ -63,6 +63,7 @@ from fe_fusion_vpr_ros.pipeline import Keyframe, LoopClosurePipeline, NewestKeyf
 from fe_fusion_vpr_ros.pipeline.components import with_fingerprint
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
+from fe_fusion_vpr_ros.verification import extract_features
 
 # Test-data generators shared with the test suite (not shipped in the package).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
@@ -164,7 +165,7 @@ def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[st
     extractor, database, config = pipeline.extractor, pipeline.database, pipeline.config
     height, width = keyframes[0].gray.shape
     preprocessor = InputPreprocessor.for_model(extractor.config, sensor_height=height, sensor_width=width)
-    pca, times = extractor.pca, {name: [] for name in ('preprocess', 'network', 'pca', 'search')}
+    pca, times = extractor.pca, {name: [] for name in ('preprocess', 'network', 'pca', 'search', 'features')}
     exclusion = TemporalExclusion(window_ns=round(config.exclude_recent_s * 1e9))
     for keyframe in keyframes:
         started = time.perf_counter()
@@ -184,6 +185,10 @@ def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[st
         started = time.perf_counter()
         database.search(descriptor.numpy(), config.k, exclusion=exclusion, query_stamps_ns=[keyframe.stamp_ns])
         times['search'].append(time.perf_counter() - started)
+        if config.verify and config.map_mode == 'slam':  # a slam map stores every keyframe's features
+            started = time.perf_counter()
+            extract_features(keyframe.gray, keyframe.event_frame.counts)
+            times['features'].append(time.perf_counter() - started)
     return {name: _percentile_ms(values, 50) for name, values in times.items() if values}
 
 
@@ -281,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
                      f'{max(values) * 1e3:.1f} | {baseline / p50:.2f}x |')
     if stages:
         lines += ['', f'Stages on the fastest path ({fastest}), p50 of {args.stage_keyframes} keyframes timed one '
-                  'stage at a time (add to the map not included; it is in the table above): '
+                  'stage at a time (verifying candidates and the add to the map not included; both are in the '
+                  'table above): '
                   + ', '.join(f'{name} {ms:.1f} ms' for name, ms in stages.items()) + '.']
     if sustained is not None:
         lines += ['', f'Sustained stream on the fastest path ({fastest}): {sustained["offered"]} keyframes offered '
