@@ -49,6 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from fe_fusion_vpr_ros.node.processes import ChildProcess, ProcessStartError, node_command
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results' / 'bench_soak.md'
 NODE_NAME = '/vpr_node'
@@ -240,34 +242,19 @@ def _publish(conn: Any, settings: dict[str, Any]) -> None:
 
 # --------------------------------------------------------------------------- node and monitor
 
-class NodeProcess:
-    """``python -m fe_fusion_vpr_ros.node.vpr_node`` with its output collected by a thread."""
+class NodeProcess(ChildProcess):
+    """``vpr_node`` as a :class:`ChildProcess`, stopped with a stack dump when it does not stop."""
 
     def __init__(self, parameters: dict[str, object]) -> None:
-        args = [item for name, value in parameters.items() for item in ('-p', f'{name}:={value}')]
-        self.command = [sys.executable, '-u', '-m', 'fe_fusion_vpr_ros.node.vpr_node', '--ros-args', *args]
+        self.command = node_command(parameters)
         # PYTHONFAULTHANDLER: a node that ignores SIGINT gets SIGABRT before SIGKILL and dumps
         # every thread's stack into its output (in the report), so a hang says where it is.
-        self.process = subprocess.Popen(self.command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                        text=True, cwd=REPO, env={**os.environ, 'PYTHONFAULTHANDLER': '1'})
-        self.lines: list[str] = []
+        super().__init__('vpr_node', self.command, env={**os.environ, 'PYTHONFAULTHANDLER': '1'})
         self.lines_at_sigint = 0
-        self._reader = threading.Thread(target=lambda: self.lines.extend(self.process.stdout), daemon=True)
-        self._reader.start()
 
     @property
     def pid(self) -> int:
         return self.process.pid
-
-    @property
-    def output(self) -> str:
-        return ''.join(self.lines)
-
-    def wait_for(self, text: str, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while text not in self.output and time.monotonic() < deadline and self.process.poll() is None:
-            time.sleep(0.05)
-        return text in self.output
 
     def stop(self, timeout_s: float) -> tuple[int | None, float]:
         """SIGINT; (exit code or None if it had to be killed, seconds to exit)."""
@@ -637,9 +624,10 @@ def main(argv: list[str] | None = None) -> int:
         samples: list[tuple[float, float, float, int]] = []
         publisher_result: dict[str, Any] = {'error': 'not started'}
         try:
-            if not node.wait_for('vpr_node ready', timeout_s=180):
-                print(node.output, file=sys.stderr)
-                print('vpr_node did not get ready', file=sys.stderr)
+            try:
+                node.wait_for('vpr_node ready', timeout_s=180)
+            except ProcessStartError as err:  # its message ends with the node's output
+                print(err, file=sys.stderr)
                 return 1
             monitor = Monitor()
             deadline = time.monotonic() + 30
