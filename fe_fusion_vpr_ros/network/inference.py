@@ -288,9 +288,7 @@ class DescriptorExtractor:
             return descriptors
         if self.optimization not in OPENVINO_PATHS:
             return pca.apply(descriptors)
-        if descriptors.ndim != 2 or descriptors.shape[1] != pca.input_dim:
-            msg = f'PCA: expected descriptors (B, {pca.input_dim}), got {tuple(descriptors.shape)}'
-            raise NetworkError(msg)
+        pca.check_input(descriptors)
         return torch.from_numpy(self._openvino_projection(pca)(descriptors.cpu().numpy()))
 
     def _openvino_projection(self, pca: PCAWhitening) -> Callable[[np.ndarray], np.ndarray]:

@@ -43,11 +43,15 @@ class PCAWhitening:
     def output_dim(self) -> int:
         return int(self.matrix.shape[0])
 
-    def apply(self, descriptors: torch.Tensor) -> torch.Tensor:
-        """Project (B, input_dim) descriptors to L2-normalized (B, output_dim)."""
+    def check_input(self, descriptors: torch.Tensor) -> None:
+        """Raise :class:`NetworkError` unless ``descriptors`` is (B, input_dim)."""
         if descriptors.ndim != 2 or descriptors.shape[1] != self.input_dim:
             msg = f'PCA: expected descriptors (B, {self.input_dim}), got {tuple(descriptors.shape)}'
             raise NetworkError(msg)
+
+    def apply(self, descriptors: torch.Tensor) -> torch.Tensor:
+        """Project (B, input_dim) descriptors to L2-normalized (B, output_dim)."""
+        self.check_input(descriptors)
         matrix = self.matrix.to(device=descriptors.device, dtype=descriptors.dtype)
         bias = self.bias.to(device=descriptors.device, dtype=descriptors.dtype)
         return normalize(torch.addmm(bias, descriptors, matrix.T), p=2, dim=1)

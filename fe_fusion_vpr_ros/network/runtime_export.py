@@ -181,7 +181,8 @@ def compile_projection(pca: PCAWhitening, threads: int) -> Callable[[np.ndarray]
     into the matrix product: 9-11 ms there. Per-row scales keep whitening's very different row
     norms exact up to rounding; the L2-normalized outputs have a cosine similarity of about
     0.99995 to the fp32 projection's (``test/test_network_runtime.py`` bounds it; bf16
-    network paths are at about 0.99). Quantizing here takes about 1 s for 4096 x 32768.
+    network paths are at about 0.99). Quantizing here takes about 2 s for 4096 x 32768, once per
+    extractor.
     NNCF's ``compress_weights`` makes the same int8_sym graph, but imports in 2.8 s and
     compresses in 3 s, at every start: not worth a dependency for six lines.
     """
