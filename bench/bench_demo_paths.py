@@ -23,6 +23,16 @@ from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.tools import demo
 
 
+def finished_demo(demo_output: Path, seed: int) -> tuple[dict, argparse.Namespace, dict[tuple[str, str], Path]]:
+    """A finished demo run's results.json, the arguments it ran with, and its bags (reused, not simulated again)."""
+    summary = json.loads((demo_output / 'results.json').read_text())
+    demo_args = demo._parser().parse_args(['--out', str(demo_output), '--seed', str(seed),
+                                           '--route-length', str(summary['route_length_m']),
+                                           '--spacing', str(summary['spacing_m']), '--radius', str(summary['radius_m']),
+                                           '--model', summary['network']])
+    return summary, demo_args, demo.simulate_drives(demo_output / 'bags', demo_args)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('demo_output', type=Path, help='the --out directory of a finished demo run')
@@ -32,12 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = shlex.join(['.venv/bin/python', 'bench/bench_demo_paths.py',
                           *(argv if argv is not None else sys.argv[1:])])
-    summary = json.loads((args.demo_output / 'results.json').read_text())
-    demo_args = demo._parser().parse_args(['--out', str(args.demo_output), '--seed', str(args.seed),
-                                           '--route-length', str(summary['route_length_m']),
-                                           '--spacing', str(summary['spacing_m']), '--radius', str(summary['radius_m']),
-                                           '--model', summary['network']])
-    bags = demo.simulate_drives(args.demo_output / 'bags', demo_args)  # reuses the demo's bags
+    summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
     lines = ['| network | path | query | queries | R@1 | R@5 | R@10 | F1-max | seconds |',
              '|---|---|---|---:|---:|---:|---:|---:|---:|']
     with tempfile.TemporaryDirectory(prefix='bench_demo_paths-') as scratch:

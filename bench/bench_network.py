@@ -139,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--warmup', type=int, default=5)
     parser.add_argument('--batch', type=int, default=8, help='batch size of the throughput rounds')
     parser.add_argument('--compile', action='store_true', help='also time torch.compile (about a minute)')
+    parser.add_argument('--paths', default='',
+                        help='inference paths, comma-separated, eager first (default: those this CPU runs natively; '
+                        'bf16 paths only with bf16 units)')
     parser.add_argument('--output', type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -161,8 +164,15 @@ def _run(args: argparse.Namespace, load_before: tuple[float, ...]) -> int:
         reference = model(frames[:8], events[:8])
 
     bf16 = cpu_has_bf16_units()
-    names = ['eager', 'fp32_frozen'] + (['bf16_frozen'] if bf16 else [])
-    names += [name for name in ('openvino', 'openvino_bf16') if name in OPTIMIZATIONS and (bf16 or name == 'openvino')]
+    if args.paths:
+        names = args.paths.split(',')
+        if names[0] != 'eager' or any(name not in OPTIMIZATIONS for name in names):
+            print(f'--paths {args.paths}: expected eager first, then paths of {sorted(OPTIMIZATIONS)}', file=sys.stderr)
+            return 2
+    else:
+        names = ['eager', 'fp32_frozen'] + (['bf16_frozen'] if bf16 else [])
+        names += [name for name in ('openvino', 'openvino_bf16')
+                  if name in OPTIMIZATIONS and (bf16 or name == 'openvino')]
     runners: dict[str, Callable[[], object]] = {}
     extractors: dict[str, DescriptorExtractor] = {}
     setup: dict[str, float] = {}

@@ -192,7 +192,8 @@ def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[st
     return {name: _percentile_ms(values, 50) for name, values in times.items() if values}
 
 
-def _notes(path: Path) -> str:
+def hand_written_notes(path: Path) -> str:
+    """The part of a results file from :data:`NOTES_MARKER` on ('' when absent): kept across reruns."""
     try:
         text = path.read_text()
     except OSError:
@@ -298,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                   f'max {sustained["max_ms"]:.1f} ms.']
     text = '\n'.join(lines) + '\n'
     print(text)
-    notes = _notes(args.output)
+    notes = hand_written_notes(args.output)
     atomic_write_text(args.output, text + ('\n' + notes if notes else ''))
     return 0
 

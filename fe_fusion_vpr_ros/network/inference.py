@@ -32,9 +32,10 @@ it is installed, else ``fp32_frozen``; and ``eager`` on CUDA (not measured here:
 project machines have no GPU). Measured on a 2-core Xeon with AMX
 (``bench/results/bench_network.md``, 256x256, batch 1, same run): eager 82 ms p50,
 fp32_frozen 72 ms, bf16_frozen 38 ms, openvino 43 ms, openvino_bf16 14 ms; on a 2-core
-AVX2-only EPYC (``bench/results/bench_network_avx2.md``): eager 172 ms, fp32_frozen
-170 ms, openvino 109 ms, with the same descriptors. The price of ``openvino`` is one
-export (5-20 s) on the first use of each model; later starts read it from the cache.
+AVX2-only EPYC (``bench/results/bench_network_avx2.md``): eager 153 ms, fp32_frozen
+156 ms, openvino 92.5 ms, with the same descriptors (bf16_frozen 702 ms: bf16 emulated).
+The price of ``openvino`` is one export (5-20 s) on the first use of each model; later
+starts read it from the cache.
 fp32_frozen and openvino match eager to ~1e-6, while
 bf16_frozen descriptors have a cosine similarity of about 0.98 to eager ones (random
 weights, NetVLAD fitted by k-means) and retrieve the same places in the tests.

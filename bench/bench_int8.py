@@ -1,0 +1,211 @@
+"""Benchmark: what post-training int8 quantization of the network would buy, against issue 14's bound.
+
+The experiment behind issue 14's verdict on CPUs without bf16 units, on the demo's data:
+after ``fe-fusion-vpr demo --out DIR``, for each of the demo's checkpoints (untrained and
+trained), the network's OpenVINO export (:func:`~fe_fusion_vpr_ros.network.runtime_export.load_or_export`)
+has its backbone (TSFE-Net + MSF-Net, ~99% of the FLOPs) quantized to int8 by NNCF's
+post-training quantization (``nncf.quantize``, default performance preset: symmetric int8
+weights per channel and activations per tensor), calibrated on the keyframes of the
+demo's training daytime drive. NetVLAD and DRW-Net stay fp32. It then measures, in one
+process:
+
+- **latency** (batch 1, ``--threads`` threads, interleaved rounds): the fp32 backbone, the
+  int8 backbone and the fp32 aggregation, each alone;
+- **descriptor cosine to fp32** on the held-out sunset and night keyframes, for int8 and for
+  ``bf16_frozen`` (the bound issue 14 sets: "within the accuracy bound of the existing bf16
+  path"). On a CPU without bf16 units torch emulates bf16 arithmetic: slow, but the
+  numbers are bf16's;
+- **Recall@N and F1-max on the demo** (its own evaluation: held-out daytime map, sunset
+  and night queries) with the ``openvino`` fp32 path and with the int8 backbone.
+
+NNCF is not a dependency of the package; this benchmark needs it (``pip install
+nncf==3.4.0``) and says so otherwise. The int8 network is not an inference path of the
+package: see ``bench/results/bench_int8.md`` for why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from bench_demo_paths import finished_demo
+from bench_pipeline import NOTES_MARKER, hand_written_notes
+
+from fe_fusion_vpr_ros.atomic import atomic_write_text
+from fe_fusion_vpr_ros.network import DescriptorExtractor
+from fe_fusion_vpr_ros.network.checkpoint import model_fingerprint
+from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS
+from fe_fusion_vpr_ros.network.model import FEFusionNet
+
+# _compile_latency: the package's CPU settings (one stream, LATENCY hint), so the parts time as the paths run them.
+from fe_fusion_vpr_ros.network.runtime_export import OpenVINONetwork, _compile_latency, load_or_export
+from fe_fusion_vpr_ros.recordings import GeoReference, network_inputs, open_recording, replay_bag
+from fe_fusion_vpr_ros.tools import demo
+
+Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) events, float32
+INT8_PATH = 'bench_nncf_int8'  # registered in OPTIMIZATIONS for this process only
+
+
+def _keyframe_inputs(bag: Path, spacing_m: float, extractor: DescriptorExtractor) -> list[Pair]:
+    """The network inputs of one keyframe per ``spacing_m`` of a demo drive (the demo's own keyframe rule)."""
+    topics, ingestion = open_recording(bag, demo.GROUND_TRUTH, demo._places_every(spacing_m), GeoReference())
+    keyframes = replay_bag(bag, ingestion, topics, reference=GeoReference())
+    return [(frame[None].astype(np.float32), events[None].astype(np.float32))
+            for _, frame, events in network_inputs(keyframes, extractor.config)]
+
+
+def _quantized(network: OpenVINONetwork, calibration: Sequence[Pair]) -> OpenVINONetwork:
+    """``network`` with its backbone quantized to int8 by NNCF, calibrated on ``calibration``."""
+    import nncf
+    backbone = network.backbone.clone()
+    shape = backbone.inputs[0].get_partial_shape()
+    height, width = shape[2].get_length(), shape[3].get_length()
+    backbone.reshape({backbone.inputs[0]: [1, 1, height, width], backbone.inputs[1]: [1, 2, height, width]})
+    quantized = nncf.quantize(backbone, nncf.Dataset(list(calibration)), subset_size=len(calibration))
+    quantized.reshape({quantized.inputs[0]: [-1, 1, height, width], quantized.inputs[1]: [-1, 2, height, width]})
+    return OpenVINONetwork(quantized, network.aggregation, path=network.path, exported=False)
+
+
+def _register_int8(networks: dict[str, OpenVINONetwork]) -> None:
+    """An inference path running the int8 network of the model being wrapped (by its fingerprint)."""
+    def build_path(model: FEFusionNet) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        network = networks[model_fingerprint(model.config, model.state_dict())]
+        compiled: dict[int, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {}
+
+        def run(frame: torch.Tensor, events: torch.Tensor) -> torch.Tensor:
+            batch = frame.shape[0]
+            if batch not in compiled:
+                compiled[batch] = network.compile(batch, 'f32', torch.get_num_threads())
+            return torch.from_numpy(compiled[batch](frame.numpy(), events.numpy()))
+        return run
+    OPTIMIZATIONS[INT8_PATH] = build_path  # type: ignore[assignment]
+
+
+def _cosines(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
+    return (reference * other).sum(1) / np.linalg.norm(reference, axis=1) / np.linalg.norm(other, axis=1)
+
+
+def _descriptors(extractor: DescriptorExtractor, pairs: Sequence[Pair]) -> np.ndarray:
+    return np.concatenate([extractor(frame, events).numpy() for frame, events in pairs])
+
+
+def _latencies(network: OpenVINONetwork, int8: OpenVINONetwork, pair: Pair, threads: int,
+               rounds: int) -> dict[str, list[float]]:
+    """Batch-1 ms per part, interleaved rounds after a warm-up."""
+    requests = {}
+    for name, part in (('backbone fp32', network.backbone), ('backbone int8', int8.backbone)):
+        model = part.clone()
+        shape = model.inputs[0].get_partial_shape()
+        model.reshape({model.inputs[0]: [1, 1, shape[2].get_length(), shape[3].get_length()],
+                       model.inputs[1]: [1, 2, shape[2].get_length(), shape[3].get_length()]})
+        requests[name] = _compile_latency(model, 'f32', threads).create_infer_request()
+    maps = [requests['backbone fp32'].infer(list(pair))[output] for output in requests['backbone fp32'].model_outputs]
+    aggregation = network.aggregation.clone()
+    aggregation.reshape({port: list(m.shape) for port, m in zip(aggregation.inputs, maps, strict=True)})
+    requests['aggregation fp32'] = _compile_latency(aggregation, 'f32', threads).create_infer_request()
+    inputs = {'backbone fp32': list(pair), 'backbone int8': list(pair), 'aggregation fp32': maps}
+    times: dict[str, list[float]] = {name: [] for name in requests}
+    for round_index in range(rounds + 3):
+        for name, request in requests.items():
+            started = time.perf_counter()
+            request.infer(inputs[name])
+            if round_index >= 3:  # warm-up rounds not counted
+                times[name].append(1000 * (time.perf_counter() - started))
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('demo_output', type=Path, help='the --out directory of a finished demo run')
+    parser.add_argument('--seed', type=int, default=7, help='world seed of the demo run (--seed of the demo)')
+    parser.add_argument('--calibration-spacing', type=float, default=8.0,
+                        help='one calibration keyframe per this many metres of the training daytime drive')
+    parser.add_argument('--threads', type=int, default=2)
+    parser.add_argument('--rounds', type=int, default=20, help='timed rounds per part')
+    parser.add_argument('--output', type=Path, default=None, help='also write the report here')
+    args = parser.parse_args(argv)
+    try:
+        import nncf  # noqa: F401
+    except ImportError:
+        print('bench_int8 needs NNCF, which the package does not depend on: pip install nncf==3.4.0', file=sys.stderr)
+        return 2
+    command = shlex.join(['.venv/bin/python', 'bench/bench_int8.py', *(argv if argv is not None else sys.argv[1:])])
+    torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    load_before = os.getloadavg()
+    summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
+    networks: dict[str, OpenVINONetwork] = {}
+    _register_int8(networks)
+    accuracy = ['| network | path | query | keyframes | cosine to fp32, mean | min |', '|---|---|---|---:|---:|---:|']
+    recall = ['| network | path | query | queries | R@1 | R@5 | R@10 | F1-max |',
+              '|---|---|---|---:|---:|---:|---:|---:|']
+    timing: list[str] = []
+    calibration_count = 0
+    with tempfile.TemporaryDirectory(prefix='bench_int8-') as scratch:
+        for network_name, checkpoint in summary['checkpoints'].items():
+            fp32 = DescriptorExtractor.from_checkpoint(checkpoint, optimization='openvino')
+            calibration = _keyframe_inputs(bags[('train', 'daytime')], args.calibration_spacing, fp32)
+            calibration_count = len(calibration)
+            network = load_or_export(fp32.model, fp32.config.input.height, fp32.config.input.width)
+            int8_network = _quantized(network, calibration)
+            networks[fp32.fingerprint] = int8_network
+            int8 = DescriptorExtractor.from_checkpoint(checkpoint, optimization=INT8_PATH)
+            bf16 = DescriptorExtractor.from_checkpoint(checkpoint, optimization='bf16_frozen')
+            for condition in demo.QUERIES:
+                pairs = _keyframe_inputs(bags[('test', condition)], demo_args.spacing, fp32)
+                reference = _descriptors(fp32, pairs)
+                for path_name, extractor in (('bf16_frozen', bf16), ('int8 (NNCF)', int8)):
+                    cosine = _cosines(reference, _descriptors(extractor, pairs))
+                    accuracy.append(f'| {network_name} | {path_name} | {condition} | {len(pairs)} | '
+                                    f'{cosine.mean():.4f} | {cosine.min():.4f} |')
+            for path_name, extractor in (('openvino (fp32)', fp32), ('int8 (NNCF)', int8)):
+                report, _, _ = demo._evaluate(extractor, bags, demo_args, Path(scratch) / f'{network_name}-{path_name}')
+                for condition, metrics in report.items():
+                    recall.append(f'| {network_name} | {path_name} | {condition} | {metrics["queries"]} | '
+                                  f'{metrics["recall@1"]:.3f} | {metrics["recall@5"]:.3f} | '
+                                  f'{metrics["recall@10"]:.3f} | {metrics["f1_max"]:.3f} |')
+            times = _latencies(network, int8_network, calibration[0], args.threads, args.rounds)
+            base = statistics.median(times['backbone fp32'])
+            timing.append(f'- {network_name}: ' + ', '.join(
+                f'{name} p50 {statistics.median(values):.1f} ms (p90 {np.percentile(values, 90):.1f})'
+                for name, values in times.items())
+                + f'; int8 backbone speed-up {base / statistics.median(times["backbone int8"]):.2f}x')
+    text = '\n'.join([
+        '# bench_int8: post-training int8 quantization of the backbone (NNCF), on the demo',
+        '', f'Command: `{command}`', '',
+        f'Machine: {platform.machine()}, {os.cpu_count()} CPUs, {_cpu_flags()}; {args.threads} threads; '
+        f'load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after; '
+        f'{time.perf_counter() - started:.0f} s. '
+        f'Calibration: {calibration_count} keyframes of the training daytime drive (one per '
+        f'{args.calibration_spacing:g} m); evaluation: the held-out drives.',
+        '', '## Latency (batch 1)', '', *timing,
+        '', '## Descriptor cosine to the fp32 path (openvino), held-out keyframes', '', *accuracy,
+        '', '## Demo Recall@N (held-out daytime map, correct within the demo radius)', '', *recall, ''])
+    print(text)
+    if args.output is not None:
+        atomic_write_text(args.output, text + '\n' + (hand_written_notes(args.output) or NOTES_MARKER + '\n'))
+    return 0
+
+
+def _cpu_flags() -> str:
+    try:
+        flags = next(line for line in Path('/proc/cpuinfo').read_text().splitlines() if line.startswith('flags'))
+    except (OSError, StopIteration):
+        return 'CPU flags unknown'
+    wanted = ('avx2', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16', 'amx_tile', 'amx_int8')
+    present = [flag for flag in wanted if f' {flag}' in flags]
+    return 'flags: ' + ', '.join(present)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
