@@ -6,11 +6,14 @@ trained), the network's OpenVINO export (:func:`~fe_fusion_vpr_ros.network.runti
 has its backbone (TSFE-Net + MSF-Net, ~99% of the FLOPs) quantized to int8 by NNCF's
 post-training quantization (``nncf.quantize``, default performance preset: symmetric int8
 weights per channel and activations per tensor), calibrated on the keyframes of the
-demo's training daytime drive. NetVLAD and DRW-Net stay fp32. It then measures, in one
-process:
+demo's training daytime drive. NetVLAD and DRW-Net stay fp32. With ``--accuracy-control
+MAX_DROP`` a second int8 network comes from ``nncf.quantize_with_accuracy_control``, which
+puts the layers that cost the most accuracy back in fp32 until the mean descriptor cosine
+to fp32 on keyframes of the demo's validation night drive is within MAX_DROP of 1. It then
+measures, in one process:
 
 - **latency** (batch 1, ``--threads`` threads, interleaved rounds): the fp32 backbone, the
-  int8 backbone and the fp32 aggregation, each alone;
+  int8 backbones and the fp32 aggregation, each alone;
 - **descriptor cosine to fp32** on the held-out sunset and night keyframes, for int8 and for
   ``bf16_frozen`` (the bound issue 14 sets: "within the accuracy bound of the existing bf16
   path"). On a CPU without bf16 units torch emulates bf16 arithmetic: slow, but the
@@ -35,6 +38,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -53,7 +57,6 @@ from fe_fusion_vpr_ros.recordings import GeoReference, network_inputs, open_reco
 from fe_fusion_vpr_ros.tools import demo
 
 Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) events, float32
-INT8_PATH = 'bench_nncf_int8'  # registered in OPTIMIZATIONS for this process only
 
 
 def _keyframe_inputs(bag: Path, spacing_m: float, extractor: DescriptorExtractor) -> list[Pair]:
@@ -64,20 +67,62 @@ def _keyframe_inputs(bag: Path, spacing_m: float, extractor: DescriptorExtractor
             for _, frame, events in network_inputs(keyframes, extractor.config)]
 
 
+def _batch_one(model: Any) -> Any:
+    """A copy of an OpenVINO backbone with its batch fixed to 1 (NNCF quantizes static shapes)."""
+    model = model.clone()
+    shape = model.inputs[0].get_partial_shape()
+    height, width = shape[2].get_length(), shape[3].get_length()
+    model.reshape({model.inputs[0]: [1, 1, height, width], model.inputs[1]: [1, 2, height, width]})
+    return model
+
+
+def _batch_dynamic(model: Any) -> Any:
+    shape = model.inputs[0].get_partial_shape()
+    height, width = shape[2].get_length(), shape[3].get_length()
+    model.reshape({model.inputs[0]: [-1, 1, height, width], model.inputs[1]: [-1, 2, height, width]})
+    return model
+
+
 def _quantized(network: OpenVINONetwork, calibration: Sequence[Pair]) -> OpenVINONetwork:
     """``network`` with its backbone quantized to int8 by NNCF, calibrated on ``calibration``."""
     import nncf
-    backbone = network.backbone.clone()
-    shape = backbone.inputs[0].get_partial_shape()
-    height, width = shape[2].get_length(), shape[3].get_length()
-    backbone.reshape({backbone.inputs[0]: [1, 1, height, width], backbone.inputs[1]: [1, 2, height, width]})
-    quantized = nncf.quantize(backbone, nncf.Dataset(list(calibration)), subset_size=len(calibration))
-    quantized.reshape({quantized.inputs[0]: [-1, 1, height, width], quantized.inputs[1]: [-1, 2, height, width]})
-    return OpenVINONetwork(quantized, network.aggregation, path=network.path, exported=False)
+    quantized = nncf.quantize(_batch_one(network.backbone), nncf.Dataset(list(calibration)),
+                              subset_size=len(calibration))
+    return OpenVINONetwork(_batch_dynamic(quantized), network.aggregation, path=network.path, exported=False)
 
 
-def _register_int8(networks: dict[str, OpenVINONetwork]) -> None:
-    """An inference path running the int8 network of the model being wrapped (by its fingerprint)."""
+def _accuracy_controlled(network: OpenVINONetwork, calibration: Sequence[Pair], validation: Sequence[Pair],
+                         max_drop: float, threads: int) -> OpenVINONetwork:
+    """``network`` quantized by NNCF with accuracy control: layers back in fp32 until the metric is within ``max_drop``.
+
+    The metric is the mean cosine of the descriptors (through the fp32 aggregation) to the
+    fp32 network's on ``validation``: 1.0 for the fp32 model itself.
+    """
+    import nncf
+    backbone = _batch_one(network.backbone)
+    aggregation = network.aggregation.clone()
+    aggregation.reshape({port: result.get_partial_shape()
+                         for port, result in zip(aggregation.inputs, backbone.outputs, strict=True)})
+    aggregation_request = _compile_latency(aggregation, 'f32', threads).create_infer_request()
+
+    def descriptors(compiled: Any, pairs: Sequence[Pair]) -> np.ndarray:
+        request, rows = compiled.create_infer_request(), []
+        for pair in pairs:
+            request.infer(list(pair))
+            aggregation_request.infer([request.get_output_tensor(i).data.copy() for i in range(len(compiled.outputs))])
+            rows.append(aggregation_request.get_output_tensor(0).data.copy()[0])
+        return np.stack(rows)
+
+    reference = descriptors(_compile_latency(backbone, 'f32', threads), validation)
+    quantized = nncf.quantize_with_accuracy_control(
+        backbone, nncf.Dataset(list(calibration)), nncf.Dataset(list(validation)),
+        validation_fn=lambda compiled, pairs: float(_cosines(reference, descriptors(compiled, list(pairs))).mean()),
+        max_drop=max_drop, drop_type=nncf.DropType.ABSOLUTE, subset_size=len(calibration))
+    return OpenVINONetwork(_batch_dynamic(quantized), network.aggregation, path=network.path, exported=False)
+
+
+def _register(path: str, networks: dict[str, OpenVINONetwork]) -> str:
+    """Inference path ``path`` (in OPTIMIZATIONS, this process only): the ``networks`` entry of the model."""
     def build_path(model: FEFusionNet) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
         network = networks[model_fingerprint(model.config, model.state_dict())]
         compiled: dict[int, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {}
@@ -88,7 +133,8 @@ def _register_int8(networks: dict[str, OpenVINONetwork]) -> None:
                 compiled[batch] = network.compile(batch, 'f32', torch.get_num_threads())
             return torch.from_numpy(compiled[batch](frame.numpy(), events.numpy()))
         return run
-    OPTIMIZATIONS[INT8_PATH] = build_path  # type: ignore[assignment]
+    OPTIMIZATIONS[path] = build_path  # type: ignore[assignment]
+    return path
 
 
 def _cosines(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
@@ -99,26 +145,21 @@ def _descriptors(extractor: DescriptorExtractor, pairs: Sequence[Pair]) -> np.nd
     return np.concatenate([extractor(frame, events).numpy() for frame, events in pairs])
 
 
-def _latencies(network: OpenVINONetwork, int8: OpenVINONetwork, pair: Pair, threads: int,
+def _latencies(network: OpenVINONetwork, backbones: dict[str, Any], pair: Pair, threads: int,
                rounds: int) -> dict[str, list[float]]:
-    """Batch-1 ms per part, interleaved rounds after a warm-up."""
-    requests = {}
-    for name, part in (('backbone fp32', network.backbone), ('backbone int8', int8.backbone)):
-        model = part.clone()
-        shape = model.inputs[0].get_partial_shape()
-        model.reshape({model.inputs[0]: [1, 1, shape[2].get_length(), shape[3].get_length()],
-                       model.inputs[1]: [1, 2, shape[2].get_length(), shape[3].get_length()]})
-        requests[name] = _compile_latency(model, 'f32', threads).create_infer_request()
-    maps = [requests['backbone fp32'].infer(list(pair))[output] for output in requests['backbone fp32'].model_outputs]
+    """Batch-1 ms of each backbone and of the fp32 aggregation, interleaved rounds after a warm-up."""
+    requests = {name: _compile_latency(_batch_one(model), 'f32', threads).create_infer_request()
+                for name, model in backbones.items()}
+    first = next(iter(requests.values()))
+    maps = [first.infer(list(pair))[output] for output in first.model_outputs]
     aggregation = network.aggregation.clone()
     aggregation.reshape({port: list(m.shape) for port, m in zip(aggregation.inputs, maps, strict=True)})
     requests['aggregation fp32'] = _compile_latency(aggregation, 'f32', threads).create_infer_request()
-    inputs = {'backbone fp32': list(pair), 'backbone int8': list(pair), 'aggregation fp32': maps}
     times: dict[str, list[float]] = {name: [] for name in requests}
     for round_index in range(rounds + 3):
         for name, request in requests.items():
             started = time.perf_counter()
-            request.infer(inputs[name])
+            request.infer(maps if name == 'aggregation fp32' else list(pair))
             if round_index >= 3:  # warm-up rounds not counted
                 times[name].append(1000 * (time.perf_counter() - started))
     return times
@@ -132,6 +173,11 @@ def main(argv: list[str] | None = None) -> int:
                         help='one calibration keyframe per this many metres of the training daytime drive')
     parser.add_argument('--threads', type=int, default=2)
     parser.add_argument('--rounds', type=int, default=20, help='timed rounds per part')
+    parser.add_argument('--accuracy-control', type=float, default=0.0, metavar='MAX_DROP',
+                        help='also quantize with accuracy control (nncf.quantize_with_accuracy_control) until the mean '
+                        'descriptor cosine to fp32 on the validation night drive is within MAX_DROP of 1 (about 15 min '
+                        'per network on 2 cores); 0 = skip')
+    parser.add_argument('--networks', default='untrained,trained', help="the demo's checkpoints to use")
     parser.add_argument('--output', type=Path, default=None, help='also write the report here')
     args = parser.parse_args(argv)
     try:
@@ -144,42 +190,53 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     load_before = os.getloadavg()
     summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
-    networks: dict[str, OpenVINONetwork] = {}
-    _register_int8(networks)
+    variants = {'int8 (NNCF)': {}} | ({'int8, accuracy control (NNCF)': {}} if args.accuracy_control else {})
+    paths = {name: _register(f'bench_int8_{index}', networks)
+             for index, (name, networks) in enumerate(variants.items())}
     accuracy = ['| network | path | query | keyframes | cosine to fp32, mean | min |', '|---|---|---|---:|---:|---:|']
     recall = ['| network | path | query | queries | R@1 | R@5 | R@10 | F1-max |',
               '|---|---|---|---:|---:|---:|---:|---:|']
     timing: list[str] = []
     calibration_count = 0
     with tempfile.TemporaryDirectory(prefix='bench_int8-') as scratch:
-        for network_name, checkpoint in summary['checkpoints'].items():
+        for network_name in args.networks.split(','):
+            checkpoint = summary['checkpoints'][network_name]
             fp32 = DescriptorExtractor.from_checkpoint(checkpoint, optimization='openvino')
             calibration = _keyframe_inputs(bags[('train', 'daytime')], args.calibration_spacing, fp32)
             calibration_count = len(calibration)
             network = load_or_export(fp32.model, fp32.config.input.height, fp32.config.input.width)
-            int8_network = _quantized(network, calibration)
-            networks[fp32.fingerprint] = int8_network
-            int8 = DescriptorExtractor.from_checkpoint(checkpoint, optimization=INT8_PATH)
-            bf16 = DescriptorExtractor.from_checkpoint(checkpoint, optimization='bf16_frozen')
+            variants['int8 (NNCF)'][fp32.fingerprint] = _quantized(network, calibration)
+            if args.accuracy_control:
+                validation = _keyframe_inputs(bags[('validation', 'night')], demo_args.spacing, fp32)
+                validation = validation[::max(1, len(validation) // 20)]
+                variants['int8, accuracy control (NNCF)'][fp32.fingerprint] = _accuracy_controlled(
+                    network, calibration, validation, args.accuracy_control, args.threads)
+            extractors = {'bf16_frozen': DescriptorExtractor.from_checkpoint(checkpoint, optimization='bf16_frozen')}
+            extractors |= {name: DescriptorExtractor.from_checkpoint(checkpoint, optimization=path)
+                           for name, path in paths.items()}
             for condition in demo.QUERIES:
                 pairs = _keyframe_inputs(bags[('test', condition)], demo_args.spacing, fp32)
                 reference = _descriptors(fp32, pairs)
-                for path_name, extractor in (('bf16_frozen', bf16), ('int8 (NNCF)', int8)):
+                for path_name, extractor in extractors.items():
                     cosine = _cosines(reference, _descriptors(extractor, pairs))
                     accuracy.append(f'| {network_name} | {path_name} | {condition} | {len(pairs)} | '
                                     f'{cosine.mean():.4f} | {cosine.min():.4f} |')
-            for path_name, extractor in (('openvino (fp32)', fp32), ('int8 (NNCF)', int8)):
+            del extractors['bf16_frozen']  # its Recall@N is the fp32 one within noise, and slow here (emulated)
+            for path_name, extractor in {'openvino (fp32)': fp32, **extractors}.items():
                 report, _, _ = demo._evaluate(extractor, bags, demo_args, Path(scratch) / f'{network_name}-{path_name}')
                 for condition, metrics in report.items():
                     recall.append(f'| {network_name} | {path_name} | {condition} | {metrics["queries"]} | '
                                   f'{metrics["recall@1"]:.3f} | {metrics["recall@5"]:.3f} | '
                                   f'{metrics["recall@10"]:.3f} | {metrics["f1_max"]:.3f} |')
-            times = _latencies(network, int8_network, calibration[0], args.threads, args.rounds)
+            backbones = {'backbone fp32': network.backbone}
+            backbones |= {f'backbone {name}': networks[fp32.fingerprint].backbone
+                          for name, networks in variants.items()}
+            times = _latencies(network, backbones, calibration[0], args.threads, args.rounds)
             base = statistics.median(times['backbone fp32'])
             timing.append(f'- {network_name}: ' + ', '.join(
-                f'{name} p50 {statistics.median(values):.1f} ms (p90 {np.percentile(values, 90):.1f})'
-                for name, values in times.items())
-                + f'; int8 backbone speed-up {base / statistics.median(times["backbone int8"]):.2f}x')
+                f'{name} p50 {statistics.median(values):.1f} ms (p90 {np.percentile(values, 90):.1f}'
+                + (f', {base / statistics.median(values):.2f}x fp32)' if name.startswith('backbone int8') else ')')
+                for name, values in times.items()))
     text = '\n'.join([
         '# bench_int8: post-training int8 quantization of the backbone (NNCF), on the demo',
         '', f'Command: `{command}`', '',
