@@ -1,11 +1,12 @@
 """Benchmark: what post-training int8 quantization of the network would buy, against issue 14's bound.
 
 The experiment behind issue 14's verdict on CPUs without bf16 units, on the demo's data:
-after ``fe-fusion-vpr demo --out DIR``, for each of the demo's checkpoints (untrained and
-trained), the network's OpenVINO export (:func:`~fe_fusion_vpr_ros.network.runtime_export.load_or_export`)
-has its backbone (TSFE-Net + MSF-Net, ~99% of the FLOPs) quantized to int8 by NNCF's
-post-training quantization (``nncf.quantize``, default performance preset: symmetric int8
-weights per channel and activations per tensor), calibrated on the keyframes of the
+after ``fe-fusion-vpr demo --out DIR``, for each of the demo's checkpoints that
+``--networks`` names (default: untrained and trained), the network's OpenVINO export
+(:func:`~fe_fusion_vpr_ros.network.runtime_export.load_or_export`) has its backbone
+(TSFE-Net + MSF-Net, ~99% of the FLOPs) quantized to int8 by NNCF's post-training
+quantization (``nncf.quantize``, default performance preset: symmetric int8 weights per
+channel and activations per tensor), calibrated on the keyframes of the
 demo's training daytime drive. NetVLAD and DRW-Net stay fp32. With ``--accuracy-control
 MAX_DROP`` a second int8 network comes from ``nncf.quantize_with_accuracy_control``, which
 puts the layers that cost the most accuracy back in fp32 until the mean descriptor cosine
@@ -29,6 +30,7 @@ package: see ``bench/results/bench_int8.md`` for why.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import shlex
@@ -53,42 +55,41 @@ from fe_fusion_vpr_ros.network.model import FEFusionNet
 
 # _compile_latency: the package's CPU settings (one stream, LATENCY hint), so the parts time as the paths run them.
 from fe_fusion_vpr_ros.network.runtime_export import OpenVINONetwork, _compile_latency, load_or_export
+from fe_fusion_vpr_ros.pipeline import Keyframe
 from fe_fusion_vpr_ros.recordings import GeoReference, network_inputs, open_recording, replay_bag
 from fe_fusion_vpr_ros.tools import demo
 
 Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) events, float32
 
 
-def _keyframe_inputs(bag: Path, spacing_m: float, extractor: DescriptorExtractor) -> list[Pair]:
-    """The network inputs of one keyframe per ``spacing_m`` of a demo drive (the demo's own keyframe rule)."""
+@functools.cache
+def _drive_keyframes(bag: Path, spacing_m: float) -> tuple[Keyframe, ...]:
+    """One keyframe per ``spacing_m`` of a demo drive (the demo's own keyframe rule); each drive is replayed once."""
     topics, ingestion = open_recording(bag, demo.GROUND_TRUTH, demo._places_every(spacing_m), GeoReference())
-    keyframes = replay_bag(bag, ingestion, topics, reference=GeoReference())
+    return tuple(replay_bag(bag, ingestion, topics, reference=GeoReference()))
+
+
+def _keyframe_inputs(bag: Path, spacing_m: float, extractor: DescriptorExtractor) -> list[Pair]:
+    """The network inputs of :func:`_drive_keyframes`, preprocessed for ``extractor``'s model."""
     return [(frame[None].astype(np.float32), events[None].astype(np.float32))
-            for _, frame, events in network_inputs(keyframes, extractor.config)]
+            for _, frame, events in network_inputs(_drive_keyframes(bag, spacing_m), extractor.config)]
 
 
-def _batch_one(model: Any) -> Any:
-    """A copy of an OpenVINO backbone with its batch fixed to 1 (NNCF quantizes static shapes)."""
+def _with_batch(model: Any, batch: int) -> Any:
+    """A copy of an OpenVINO backbone with batch ``batch`` (-1: dynamic); NNCF quantizes static shapes."""
     model = model.clone()
     shape = model.inputs[0].get_partial_shape()
     height, width = shape[2].get_length(), shape[3].get_length()
-    model.reshape({model.inputs[0]: [1, 1, height, width], model.inputs[1]: [1, 2, height, width]})
-    return model
-
-
-def _batch_dynamic(model: Any) -> Any:
-    shape = model.inputs[0].get_partial_shape()
-    height, width = shape[2].get_length(), shape[3].get_length()
-    model.reshape({model.inputs[0]: [-1, 1, height, width], model.inputs[1]: [-1, 2, height, width]})
+    model.reshape({model.inputs[0]: [batch, 1, height, width], model.inputs[1]: [batch, 2, height, width]})
     return model
 
 
 def _quantized(network: OpenVINONetwork, calibration: Sequence[Pair]) -> OpenVINONetwork:
     """``network`` with its backbone quantized to int8 by NNCF, calibrated on ``calibration``."""
     import nncf
-    quantized = nncf.quantize(_batch_one(network.backbone), nncf.Dataset(list(calibration)),
+    quantized = nncf.quantize(_with_batch(network.backbone, 1), nncf.Dataset(list(calibration)),
                               subset_size=len(calibration))
-    return OpenVINONetwork(_batch_dynamic(quantized), network.aggregation, path=network.path, exported=False)
+    return OpenVINONetwork(_with_batch(quantized, -1), network.aggregation, path=network.path, exported=False)
 
 
 def _accuracy_controlled(network: OpenVINONetwork, calibration: Sequence[Pair], validation: Sequence[Pair],
@@ -99,7 +100,7 @@ def _accuracy_controlled(network: OpenVINONetwork, calibration: Sequence[Pair], 
     fp32 network's on ``validation``: 1.0 for the fp32 model itself.
     """
     import nncf
-    backbone = _batch_one(network.backbone)
+    backbone = _with_batch(network.backbone, 1)
     aggregation = network.aggregation.clone()
     aggregation.reshape({port: result.get_partial_shape()
                          for port, result in zip(aggregation.inputs, backbone.outputs, strict=True)})
@@ -118,7 +119,7 @@ def _accuracy_controlled(network: OpenVINONetwork, calibration: Sequence[Pair], 
         backbone, nncf.Dataset(list(calibration)), nncf.Dataset(list(validation)),
         validation_fn=lambda compiled, pairs: float(_cosines(reference, descriptors(compiled, list(pairs))).mean()),
         max_drop=max_drop, drop_type=nncf.DropType.ABSOLUTE, subset_size=len(calibration))
-    return OpenVINONetwork(_batch_dynamic(quantized), network.aggregation, path=network.path, exported=False)
+    return OpenVINONetwork(_with_batch(quantized, -1), network.aggregation, path=network.path, exported=False)
 
 
 def _register(path: str, networks: dict[str, OpenVINONetwork]) -> str:
@@ -148,7 +149,7 @@ def _descriptors(extractor: DescriptorExtractor, pairs: Sequence[Pair]) -> np.nd
 def _latencies(network: OpenVINONetwork, backbones: dict[str, Any], pair: Pair, threads: int,
                rounds: int) -> dict[str, list[float]]:
     """Batch-1 ms of each backbone and of the fp32 aggregation, interleaved rounds after a warm-up."""
-    requests = {name: _compile_latency(_batch_one(model), 'f32', threads).create_infer_request()
+    requests = {name: _compile_latency(_with_batch(model, 1), 'f32', threads).create_infer_request()
                 for name, model in backbones.items()}
     first = next(iter(requests.values()))
     maps = [first.infer(list(pair))[output] for output in first.model_outputs]
@@ -221,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                     cosine = _cosines(reference, _descriptors(extractor, pairs))
                     accuracy.append(f'| {network_name} | {path_name} | {condition} | {len(pairs)} | '
                                     f'{cosine.mean():.4f} | {cosine.min():.4f} |')
-            del extractors['bf16_frozen']  # its Recall@N is the fp32 one within noise, and slow here (emulated)
+            # No Recall@N for bf16_frozen: without bf16 units it is emulated, minutes per drive.
+            del extractors['bf16_frozen']
             for path_name, extractor in {'openvino (fp32)': fp32, **extractors}.items():
                 report, _, _ = demo._evaluate(extractor, bags, demo_args, Path(scratch) / f'{network_name}-{path_name}')
                 for condition, metrics in report.items():
