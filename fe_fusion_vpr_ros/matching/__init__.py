@@ -1,0 +1,27 @@
+"""Matching beside the network: the SAD pixel baseline and sequence matching for any descriptor.
+
+:mod:`.sad` turns frames into patch-normalised thumbnails and compares them (the classic
+robotics VPR yardstick); :mod:`.sequence` scores straight lines through a difference matrix
+(SeqSLAM), for SAD and for network descriptors alike.
+"""
+
+from __future__ import annotations
+
+from fe_fusion_vpr_ros.matching.sad import (
+    SAD_PATCH,
+    SAD_SIZE,
+    THUMBNAIL_DIM,
+    sad_differences,
+    sad_thumbnail,
+    sad_thumbnails,
+)
+from fe_fusion_vpr_ros.matching.sequence import (
+    SequenceMatches,
+    SequenceSettings,
+    best_lines,
+    match_sequences,
+    traverse_labels,
+)
+
+__all__ = ['SAD_PATCH', 'SAD_SIZE', 'THUMBNAIL_DIM', 'SequenceMatches', 'SequenceSettings', 'best_lines',
+           'match_sequences', 'sad_differences', 'sad_thumbnail', 'sad_thumbnails', 'traverse_labels']
