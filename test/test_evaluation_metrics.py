@@ -67,3 +67,12 @@ def test_bad_inputs_are_named() -> None:
         recall_at_n(np.zeros((2, 3)), [np.array([0])])
     with pytest.raises(FeFusionVprError, match='no query has a positive'):
         recall_at_n(np.zeros((1, 3)), [np.array([], dtype=np.int64)])
+
+
+def test_recall_at_full_precision_is_the_recall_before_the_first_wrong_accepted_match() -> None:
+    positives = [np.array([i]) for i in range(6)]
+    top1 = np.array([0, 1, 9, 3, 4, 9])  # queries 2 and 5 are wrong
+    scores = np.array([0.9, 0.8, 0.5, 0.7, 0.4, 0.3])
+    # Sorted by score: 0 (ok), 1 (ok), 3 (ok), 2 (wrong), ...: 3 of 6 before the first error.
+    assert precision_recall(top1, scores, positives).recall_at_full_precision == pytest.approx(0.5)
+    assert precision_recall(top1, -scores, positives).recall_at_full_precision == 0.0

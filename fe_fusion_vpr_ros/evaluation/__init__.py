@@ -1,7 +1,8 @@
 """Place-recognition metrics of the paper: Recall@N, precision-recall curve, F1-max.
 
 :mod:`.metrics` computes them from ranked ids and positions; :mod:`.retrieval` queries a
-place database with a traverse and scores it.
+place database with a traverse and scores it, or scores any matcher's ranking
+(the SAD baseline, sequence matching) the same way.
 """
 
 from __future__ import annotations
@@ -12,7 +13,12 @@ from fe_fusion_vpr_ros.evaluation.metrics import (
     precision_recall,
     recall_at_n,
 )
-from fe_fusion_vpr_ros.evaluation.retrieval import RetrievalEvaluation, evaluate_retrieval
+from fe_fusion_vpr_ros.evaluation.retrieval import (
+    RetrievalEvaluation,
+    evaluate_retrieval,
+    map_positions,
+    score_rankings,
+)
 
-__all__ = ['PrecisionRecall', 'RetrievalEvaluation', 'evaluate_retrieval', 'positives_within', 'precision_recall',
-           'recall_at_n']
+__all__ = ['PrecisionRecall', 'RetrievalEvaluation', 'evaluate_retrieval', 'map_positions', 'positives_within',
+           'precision_recall', 'recall_at_n', 'score_rankings']

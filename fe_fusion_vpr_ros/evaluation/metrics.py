@@ -11,7 +11,9 @@ Conventions (as in the FE-Fusion-VPR paper and the VPR benchmarks it follows):
 * The precision-recall curve sweeps a threshold over the top-1 similarity: a query is
   accepted when its best similarity is at least the threshold; an accepted query is a true
   positive when its top-1 is correct. Precision = TP / accepted, recall = TP / queries with
-  a positive. F1-max is the best harmonic mean over the sweep.
+  a positive. F1-max is the best harmonic mean over the sweep. Recall at 100% precision is
+  the largest recall of a threshold that accepts no wrong match (0 when the best-scored
+  query is already wrong): what a loop-closure back end that trusts every accepted match gets.
 """
 
 from __future__ import annotations
@@ -95,6 +97,7 @@ class PrecisionRecall:
     f1_max: float
     f1_max_threshold: float
     queries_without_positive: int
+    recall_at_full_precision: float = 0.0
 
 
 def precision_recall(top1_ids: np.ndarray, top1_similarities: np.ndarray,
@@ -123,7 +126,9 @@ def precision_recall(top1_ids: np.ndarray, top1_similarities: np.ndarray,
     with np.errstate(invalid='ignore', divide='ignore'):
         f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall), 0.0)
     best = int(np.argmax(f1))
+    exact = precision >= 1.0
     return PrecisionRecall(
         thresholds=sorted_scores[last_of_run], precision=precision, recall=recall,
         f1_max=float(f1[best]), f1_max_threshold=float(sorted_scores[last_of_run][best]),
-        queries_without_positive=int((~has_positive).sum()))
+        queries_without_positive=int((~has_positive).sum()),
+        recall_at_full_precision=float(recall[exact].max()) if exact.any() else 0.0)

@@ -16,7 +16,7 @@ from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 from fe_fusion_vpr_ros.evaluation.metrics import PrecisionRecall, positives_within, precision_recall, recall_at_n
 
-__all__ = ['RetrievalEvaluation', 'evaluate_retrieval']
+__all__ = ['RetrievalEvaluation', 'evaluate_retrieval', 'map_positions', 'score_rankings']
 
 
 @dataclass(frozen=True)
@@ -32,16 +32,29 @@ class RetrievalEvaluation:
 
     def summary(self) -> dict[str, float | int]:
         return {**{f'recall@{n}': value for n, value in self.recall.items()}, 'f1_max': self.curve.f1_max,
+                'recall@100%precision': self.curve.recall_at_full_precision,
                 'queries': self.queries, 'queries_without_position': self.queries_without_position,
                 'queries_without_positive': self.curve.queries_without_positive}
 
 
-def evaluate_retrieval(database: PlaceDatabase, query_descriptors: np.ndarray, query_positions: np.ndarray, *,
-                       radius_m: float = 75.0, ns: tuple[int, ...] = (1, 5, 10, 20)) -> RetrievalEvaluation:
-    """Search ``database`` with every positioned query and score the ranked results."""
-    map_positions = np.array([p.position if p.position is not None else (np.nan,) * 3
-                              for p in database.places(np.arange(len(database)))], dtype=np.float64).reshape(-1, 3)
-    known_map = np.isfinite(map_positions).all(axis=1)
+def map_positions(database: PlaceDatabase) -> np.ndarray:
+    """(N, 3) place positions of ``database`` in id order; NaN rows for places without one."""
+    return np.array([p.position if p.position is not None else (np.nan,) * 3
+                     for p in database.places(np.arange(len(database)))], dtype=np.float64).reshape(-1, 3)
+
+
+def score_rankings(predictions: np.ndarray, top1_scores: np.ndarray, places_at: np.ndarray,
+                   query_positions: np.ndarray, *, radius_m: float = 75.0,
+                   ns: tuple[int, ...] = (1, 5, 10, 20)) -> RetrievalEvaluation:
+    """Score ranked place ids (queries, k), best first (-1 = none), and each query's top-1 score.
+
+    Any matcher's ranking is scored the same way: the network's search, the SAD baseline,
+    sequence matching. ``places_at`` holds the map's positions (NaN = unknown), row per id;
+    queries without a position are left out.
+    """
+    places_at = np.asarray(places_at, dtype=np.float64).reshape(-1, 3)
+    query_positions = np.asarray(query_positions, dtype=np.float64).reshape(-1, 3)
+    known_map = np.isfinite(places_at).all(axis=1)
     if not known_map.any():
         raise FeFusionVprError('the map has no place positions: evaluation needs positions (build it with --gps '
                                'or a position topic)')
@@ -49,16 +62,25 @@ def evaluate_retrieval(database: PlaceDatabase, query_descriptors: np.ndarray, q
     if not known.any():
         raise FeFusionVprError('no query keyframe has a position: evaluation needs positions (--gps or a position '
                                'topic)')
+    predictions = np.asarray(predictions, dtype=np.int64)[known]
+    scores = np.asarray(top1_scores, dtype=np.float64)[known]
+    # Places without a position are never positives: give them a point no query can reach.
+    reachable = np.where(known_map[:, None], places_at, np.inf)
+    positives = positives_within(np.nan_to_num(reachable, posinf=1e12), query_positions[known], radius_m)
+    recall = recall_at_n(predictions, positives, ns=ns)
+    curve = precision_recall(predictions[:, 0], scores, positives)
+    correct = np.array([row[0] in truth for row, truth in zip(predictions, positives, strict=True)], dtype=bool)
+    return RetrievalEvaluation(recall, curve, int(known.sum()), int((~known).sum()), correct, query_positions[known])
+
+
+def evaluate_retrieval(database: PlaceDatabase, query_descriptors: np.ndarray, query_positions: np.ndarray, *,
+                       radius_m: float = 75.0, ns: tuple[int, ...] = (1, 5, 10, 20)) -> RetrievalEvaluation:
+    """Search ``database`` with every query and score the ranked results (:func:`score_rankings`)."""
     k = max(ns)
-    results = database.search(query_descriptors[known], k=k)
+    results = database.search(query_descriptors, k=k) if len(query_descriptors) else []
     predictions = np.full((len(results), k), -1, dtype=np.int64)
     for row, result in zip(predictions, results, strict=True):
         row[:len(result.ids)] = result.ids
     similarities = np.array([r.similarities[0] if len(r.ids) else -1.0 for r in results])
-    # Places without a position are never positives: give them a point no query can reach.
-    reachable = np.where(known_map[:, None], map_positions, np.inf)
-    positives = positives_within(np.nan_to_num(reachable, posinf=1e12), query_positions[known], radius_m)
-    recall = recall_at_n(predictions, positives, ns=ns)
-    curve = precision_recall(predictions[:, 0], similarities, positives)
-    correct = np.array([row[0] in truth for row, truth in zip(predictions, positives, strict=True)], dtype=bool)
-    return RetrievalEvaluation(recall, curve, int(known.sum()), int((~known).sum()), correct, query_positions[known])
+    return score_rankings(predictions, similarities, map_positions(database), query_positions,
+                          radius_m=radius_m, ns=ns)
