@@ -37,12 +37,15 @@ Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.version
     MAP/v000003-1a2b3c4d/trained.faiss   the trained, empty index (for append/create_like)
     MAP/v000003-1a2b3c4d/places.sqlite   the place table
     MAP/v000003-1a2b3c4d/features.npz    geometric-verification features (only when some place has them)
+    MAP/v000003-1a2b3c4d/thumbnails.npz  SAD-baseline thumbnails (only when some place has them)
 
 Verification features (:class:`~fe_fusion_vpr_ros.verification.PlaceFeatures`, ORB
 keypoints and descriptors, about 50 KiB per place) are optional per place: ``add`` takes
 them beside the descriptors, :meth:`PlaceDatabase.features` returns them by id (``None``
 for a place added without). They are kept in memory and saved with the same digests as
-the other files.
+the other files. SAD thumbnails (:mod:`fe_fusion_vpr_ros.matching.sad`, 12 KiB per place)
+are optional per place in the same way, so a map can be scored against the pixel baseline
+without its reference bag.
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ from fe_fusion_vpr_ros.database.stamps import StampLog
 from fe_fusion_vpr_ros.database.storage import read_version, resolve_version, write_version
 from fe_fusion_vpr_ros.database.validation import as_descriptors
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM
 from fe_fusion_vpr_ros.verification import PlaceFeatures
 
 __all__ = ['PlaceDatabase', 'SearchResult']
@@ -125,7 +129,8 @@ class PlaceDatabase:
 
     def __init__(self, *, dimension: int, model_fingerprint: str, spec: IndexSpec,
                  index: faiss.Index, trained: bytes, table: PlaceTable, stamps: StampLog,
-                 features: list[PlaceFeatures | None] | None = None) -> None:
+                 features: list[PlaceFeatures | None] | None = None,
+                 thumbnails: list[np.ndarray | None] | None = None) -> None:
         self._dimension = dimension
         self._fingerprint = model_fingerprint
         self._spec = spec
@@ -134,6 +139,8 @@ class PlaceDatabase:
         self._table = table
         self._stamps = stamps
         self._features: list[PlaceFeatures | None] = features if features is not None else [None] * index.ntotal
+        self._thumbnails: list[np.ndarray | None] = (thumbnails if thumbnails is not None
+                                                     else [None] * index.ntotal)
         self.reference_frame: dict[str, Any] = {}  # see Manifest.reference_frame
         self._lock = ReadWriteLock()
         self._save_mutex = threading.Lock()
@@ -218,11 +225,13 @@ class PlaceDatabase:
 
     # ---------------------------------------------------------------- writing
     def add(self, descriptors: np.ndarray, places: Sequence[Place],
-            features: Sequence[PlaceFeatures | None] | None = None) -> np.ndarray:
+            features: Sequence[PlaceFeatures | None] | None = None,
+            thumbnails: Sequence[np.ndarray | None] | np.ndarray | None = None) -> np.ndarray:
         """Add descriptors (n, d) or (d,) with one :class:`Place` each; returns their ids.
 
         ``features``: one :class:`PlaceFeatures` (or ``None``) per place, for geometric
-        verification; omitted, the places have none.
+        verification; ``thumbnails``: one SAD thumbnail (or ``None``) per place, for the
+        pixel baseline; omitted, the places have none.
         """
         vectors = as_descriptors(descriptors, self._dimension, 'descriptors')
         places = list(places)
@@ -239,6 +248,7 @@ class PlaceDatabase:
         if not all(item is None or isinstance(item, PlaceFeatures) for item in features):
             msg = 'add: features must be fe_fusion_vpr_ros.verification.PlaceFeatures objects or None'
             raise DatabaseError(msg)
+        thumbnails = _checked_thumbnails(thumbnails, len(places))
         stamps = np.fromiter((place.stamp_ns for place in places), dtype=np.int64, count=len(places))
         with self._lock.write():
             first = self._index.ntotal
@@ -250,6 +260,7 @@ class PlaceDatabase:
                 raise
             self._stamps.extend(stamps)
             self._features.extend(features)
+            self._thumbnails.extend(thumbnails)
         return np.arange(first, first + len(vectors), dtype=np.int64)
 
     def append(self, other: PlaceDatabase) -> np.ndarray:
@@ -268,6 +279,7 @@ class PlaceDatabase:
                 raise
             self._stamps.extend(other._stamps.view())
             self._features.extend(other._features)
+            self._thumbnails.extend(other._thumbnails)
             return np.arange(first, self._index.ntotal, dtype=np.int64)
 
     def _check_compatible(self, other: PlaceDatabase) -> None:
@@ -294,18 +306,18 @@ class PlaceDatabase:
         spec = index if isinstance(index, IndexSpec) else IndexSpec(kind=index)
         with self._lock.read():
             count = self._index.ntotal
-            vectors = self._stored_vectors(0, count)
+            vectors = self._stored_vectors(0, count, 'rebuild_index')
         fresh = PlaceDatabase.create(self._dimension, self._fingerprint, spec,
                                      training_descriptors=vectors if spec.min_training else None)
         fresh._index.add(vectors)
         with self._lock.write():
             if self._index.ntotal > count:
-                fresh._index.add(self._stored_vectors(count, self._index.ntotal))
+                fresh._index.add(self._stored_vectors(count, self._index.ntotal, 'rebuild_index'))
             self._index, self._spec, self._trained = fresh._index, fresh._spec, fresh._trained
 
-    def _stored_vectors(self, start: int, stop: int) -> np.ndarray:
+    def _stored_vectors(self, start: int, stop: int, caller: str) -> np.ndarray:
         if self._spec.kind not in ('exact', 'hnsw') or self._spec.params.get('pca_dim'):
-            msg = f'rebuild_index: a {self._spec.factory_string} index does not keep the full vectors to move'
+            msg = f'{caller}: a {self._spec.factory_string} index does not keep the full vectors to read back'
             raise DatabaseError(msg)
         if stop <= start:
             return np.empty((0, self._dimension), dtype=np.float32)
@@ -332,6 +344,40 @@ class PlaceDatabase:
                 msg = f'features: place ids {bad[:5]} are not in this map of {count} places'
                 raise DatabaseError(msg)
             return [self._features[row] for row in rows]
+
+    def thumbnails(self, ids: Sequence[int] | np.ndarray) -> np.ndarray:
+        """(len(ids), 3072) SAD thumbnails of the places ``ids``; raises when one has none."""
+        rows = np.asarray(ids, dtype=np.int64).ravel().tolist()
+        with self._lock.read():
+            count = len(self._thumbnails)
+            bad = [row for row in rows if not 0 <= row < count]
+            if bad:
+                msg = f'thumbnails: place ids {bad[:5]} are not in this map of {count} places'
+                raise DatabaseError(msg)
+            missing = [row for row in rows if self._thumbnails[row] is None]
+            if missing:
+                msg = (f'thumbnails: {len(missing)} of the {len(rows)} places asked for (e.g. {missing[:5]}) have no '
+                       'SAD thumbnail; build the map with build-map --thumbnails')
+                raise DatabaseError(msg)
+            if not rows:
+                return np.zeros((0, THUMBNAIL_DIM), dtype=np.float32)
+            return np.stack([self._thumbnails[row] for row in rows])
+
+    @property
+    def places_with_thumbnails(self) -> int:
+        """How many places carry a SAD thumbnail."""
+        with self._lock.read():
+            return sum(item is not None for item in self._thumbnails)
+
+    def descriptors(self) -> np.ndarray:
+        """(N, d) float32 descriptors of every place in id order, read back from the index.
+
+        For matchers that need the whole single-frame similarity matrix (sequence matching);
+        only indexes that keep the full vectors (``exact``, ``hnsw`` without ``pca_dim``) can
+        give them.
+        """
+        with self._lock.read():
+            return self._stored_vectors(0, self._index.ntotal, 'descriptors')
 
     @property
     def places_with_features(self) -> int:
@@ -414,7 +460,7 @@ class PlaceDatabase:
                                'save this database elsewhere and merge the two with PlaceDatabase.append')
                         raise ConcurrentWriteError(msg)
                     write_version(build.path, self.manifest(), self._index, self._trained, self._table,
-                                  self._features)
+                                  self._features, self._thumbnails)
                 self._seen_versions[key] = build.version
             return root / build.version
         except (AtomicWriteError, OSError, RuntimeError) as err:
@@ -450,9 +496,32 @@ class PlaceDatabase:
             database = cls(dimension=manifest.dimension, model_fingerprint=manifest.model_fingerprint,
                            spec=manifest.index, index=stored.index, trained=stored.trained,
                            table=stored.table, stamps=StampLog(stored.table.stamps_ns()),
-                           features=stored.features)
+                           features=stored.features, thumbnails=stored.thumbnails)
             database.reference_frame = dict(manifest.reference_frame)
             database._seen_versions[root.resolve()] = version.name
             return database
         msg = f'{root}: changed during {_LOAD_ATTEMPTS} load attempts'
         raise CorruptDatabaseError(msg)
+
+
+def _checked_thumbnails(thumbnails: Sequence[np.ndarray | None] | np.ndarray | None,
+                        count: int) -> list[np.ndarray | None]:
+    """One float32 (3072,) thumbnail or None per place, or a DatabaseError saying what is wrong."""
+    if thumbnails is None:
+        return [None] * count
+    rows = list(thumbnails)
+    if len(rows) != count:
+        msg = f'add: got {count} places but {len(rows)} thumbnail entries'
+        raise DatabaseError(msg)
+    checked: list[np.ndarray | None] = []
+    for row in rows:
+        if row is None:
+            checked.append(None)
+            continue
+        values = np.asarray(row, dtype=np.float32).reshape(-1)
+        if values.size != THUMBNAIL_DIM or not np.isfinite(values).all():
+            msg = (f'add: a thumbnail must hold {THUMBNAIL_DIM} finite values (fe_fusion_vpr_ros.matching.'
+                   f'sad_thumbnail), got shape {np.shape(row)}')
+            raise DatabaseError(msg)
+        checked.append(values.copy())
+    return checked

@@ -24,16 +24,19 @@ from fe_fusion_vpr_ros.database.errors import (
 from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
 from fe_fusion_vpr_ros.database.metadata import PlaceTable
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM
 from fe_fusion_vpr_ros.verification import FeatureFormatError, PlaceFeatures, pack_features, unpack_features
 
-__all__ = ['FEATURES_NAME', 'INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'TRAINED_NAME', 'read_manifest',
-           'read_version', 'resolve_version', 'write_version']
+__all__ = ['FEATURES_NAME', 'INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'THUMBNAILS_NAME', 'TRAINED_NAME',
+           'read_manifest', 'read_version', 'resolve_version', 'write_version']
 
 INDEX_NAME = 'index.faiss'
 TRAINED_NAME = 'trained.faiss'
 TABLE_NAME = 'places.sqlite'
 #: Geometric-verification features of the places (:func:`pack_features`); only in maps that have any.
 FEATURES_NAME = 'features.npz'
+#: SAD-baseline thumbnails (``ids`` int64, ``values`` float32 (m, 3072)); only in maps that have any.
+THUMBNAILS_NAME = 'thumbnails.npz'
 _DATA_FILES = (INDEX_NAME, TRAINED_NAME, TABLE_NAME)
 
 
@@ -46,14 +49,17 @@ class StoredDatabase:
     trained: bytes
     table: PlaceTable
     features: list[PlaceFeatures | None]  # one per place; all None when the map stores none
+    thumbnails: list[np.ndarray | None]  # one per place; all None when the map stores none
 
 
 def write_version(build: Path, manifest: Manifest, index: faiss.Index, trained: bytes,
-                  table: PlaceTable, features: list[PlaceFeatures | None]) -> None:
+                  table: PlaceTable, features: list[PlaceFeatures | None],
+                  thumbnails: list[np.ndarray | None]) -> None:
     """Write all files into ``build``; the manifest, with the files' digests, comes last.
 
-    ``features.npz`` is written only when some place has features, so a map without
-    verification data stays byte-for-byte what it was before verification existed.
+    ``features.npz`` and ``thumbnails.npz`` are written only when some place has them, so
+    a map without verification data or thumbnails stays byte-for-byte what it was before
+    either existed.
     """
     faiss.write_index(index, str(build / INDEX_NAME))
     (build / TRAINED_NAME).write_bytes(trained)
@@ -63,6 +69,12 @@ def write_version(build: Path, manifest: Manifest, index: faiss.Index, trained: 
         with open(build / FEATURES_NAME, 'wb') as stream:  # a file object: np.savez adds no suffix
             np.savez(stream, **pack_features(features))
         names = (*names, FEATURES_NAME)
+    stored = [place for place, thumbnail in enumerate(thumbnails) if thumbnail is not None]
+    if stored:
+        with open(build / THUMBNAILS_NAME, 'wb') as stream:
+            np.savez(stream, ids=np.asarray(stored, dtype=np.int64),
+                     values=np.stack([thumbnails[place] for place in stored]).astype(np.float32))
+        names = (*names, THUMBNAILS_NAME)
     digests = tuple(file_digest(build / name) for name in names)
     (build / MANIFEST_NAME).write_text(manifest.with_files(digests).to_json(), encoding='utf-8')
 
@@ -130,8 +142,10 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     manifest_path = version / MANIFEST_NAME
     manifest = read_manifest(version)
     _check_expected(manifest, manifest_path, model_fingerprint, dimension)
-    has_features = any(digest.name == FEATURES_NAME for digest in manifest.files)
-    for name in (*_DATA_FILES, FEATURES_NAME) if has_features else _DATA_FILES:
+    listed = {digest.name for digest in manifest.files}
+    has_features, has_thumbnails = FEATURES_NAME in listed, THUMBNAILS_NAME in listed
+    optional = (FEATURES_NAME,) * has_features + (THUMBNAILS_NAME,) * has_thumbnails
+    for name in (*_DATA_FILES, *optional):
         _verify_file(manifest, version / name, manifest_path)
     index_path = version / INDEX_NAME
     try:
@@ -159,4 +173,27 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
         except (FeatureFormatError, OSError, ValueError) as err:
             msg = f'{features_path}: unreadable place features ({err})'
             raise CorruptDatabaseError(msg) from err
-    return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table, features=features)
+    thumbnails = _read_thumbnails(version / THUMBNAILS_NAME, index.ntotal) if has_thumbnails else [None] * index.ntotal
+    return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table, features=features,
+                          thumbnails=thumbnails)
+
+
+def _read_thumbnails(path: Path, count: int) -> list[np.ndarray | None]:
+    """The per-place thumbnails of ``path``, checked against the place count before use."""
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            ids, values = arrays['ids'], arrays['values']
+    except (KeyError, OSError, ValueError) as err:
+        msg = f'{path}: unreadable place thumbnails ({err})'
+        raise CorruptDatabaseError(msg) from err
+    valid = (ids.ndim == 1 and ids.dtype == np.int64 and values.shape == (len(ids), THUMBNAIL_DIM)
+             and values.dtype == np.float32 and len(np.unique(ids)) == len(ids)
+             and (len(ids) == 0 or (ids.min() >= 0 and ids.max() < count)) and np.isfinite(values).all())
+    if not valid:
+        msg = (f'{path}: expected unique int64 place ids below {count} and finite float32 thumbnails of '
+               f'{THUMBNAIL_DIM} values, got ids {ids.dtype} {ids.shape} and values {values.dtype} {values.shape}')
+        raise CorruptDatabaseError(msg)
+    thumbnails: list[np.ndarray | None] = [None] * count
+    for place, thumbnail in zip(ids.tolist(), values, strict=True):
+        thumbnails[place] = thumbnail
+    return thumbnails
