@@ -7,6 +7,7 @@ place database with a traverse and scores it, or scores any matcher's ranking
 
 from __future__ import annotations
 
+from fe_fusion_vpr_ros.evaluation.comparison import MatcherScores, compare_matchers, descriptor_differences
 from fe_fusion_vpr_ros.evaluation.metrics import (
     PrecisionRecall,
     positives_within,
@@ -20,5 +21,6 @@ from fe_fusion_vpr_ros.evaluation.retrieval import (
     score_rankings,
 )
 
-__all__ = ['PrecisionRecall', 'RetrievalEvaluation', 'evaluate_retrieval', 'map_positions', 'positives_within',
-           'precision_recall', 'recall_at_n', 'score_rankings']
+__all__ = ['MatcherScores', 'PrecisionRecall', 'RetrievalEvaluation', 'compare_matchers', 'descriptor_differences',
+           'evaluate_retrieval', 'map_positions', 'positives_within', 'precision_recall', 'recall_at_n',
+           'score_rankings']

@@ -20,8 +20,9 @@ from fe_fusion_vpr_ros.matching.sequence import (
     SequenceSettings,
     best_lines,
     match_sequences,
+    rank_places,
     traverse_labels,
 )
 
 __all__ = ['SAD_PATCH', 'SAD_SIZE', 'THUMBNAIL_DIM', 'SequenceMatches', 'SequenceSettings', 'best_lines',
-           'match_sequences', 'sad_differences', 'sad_thumbnail', 'sad_thumbnails', 'traverse_labels']
+           'match_sequences', 'rank_places', 'sad_differences', 'sad_thumbnail', 'sad_thumbnails', 'traverse_labels']

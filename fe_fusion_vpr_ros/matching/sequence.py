@@ -30,7 +30,7 @@ import numpy as np
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 
-__all__ = ['SequenceMatches', 'SequenceSettings', 'best_lines', 'match_sequences', 'traverse_labels']
+__all__ = ['SequenceMatches', 'SequenceSettings', 'best_lines', 'match_sequences', 'rank_places', 'traverse_labels']
 
 #: lookup(steps_back, place_ids) -> single-frame differences of query ``i - steps_back`` to those places.
 DifferenceLookup = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -71,9 +71,15 @@ class SequenceMatches:
 
     def ranked(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` best place ids per query and their sequence differences, best first."""
-        k = min(k, self.differences.shape[1])
-        order = np.argsort(self.differences, axis=1, kind='stable')[:, :k]
-        return order, np.take_along_axis(self.differences, order, axis=1)
+        return rank_places(self.differences, k)
+
+
+def rank_places(differences: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` least different place ids per query row (ties by id) and their differences, best first."""
+    matrix = np.asarray(differences)
+    k = min(k, matrix.shape[1])
+    order = np.argsort(matrix, axis=1, kind='stable')[:, :k]
+    return order, np.take_along_axis(matrix, order, axis=1)
 
 
 def traverse_labels(sources: Sequence[Hashable]) -> np.ndarray:
