@@ -9,6 +9,7 @@ import pytest
 
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
 from fe_fusion_vpr_ros.matching import (
+    LiveSequenceMatcher,
     SequenceSettings,
     match_sequences,
     sad_differences,
@@ -142,3 +143,64 @@ def test_length_one_is_single_frame_matching() -> None:
 def test_bad_sequence_settings_are_refused(changes: dict) -> None:
     with pytest.raises(ConfigError):
         SequenceSettings(**changes)
+
+
+def _noisy_descriptors(places: int, queries: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    reference = rng.normal(size=(places, 24))
+    reference /= np.linalg.norm(reference, axis=1, keepdims=True)
+    truth = np.arange(queries) + 3
+    query = reference[truth] + rng.normal(scale=0.6, size=(queries, 24))
+    query /= np.linalg.norm(query, axis=1, keepdims=True)
+    return reference.astype(np.float32), query.astype(np.float32)
+
+
+def _run_live(reference: np.ndarray, queries: np.ndarray, settings: SequenceSettings, top: int,
+              traverses: np.ndarray) -> list:
+    matcher = LiveSequenceMatcher(settings)
+    out = []
+    for query in queries:
+        single = np.argsort(1 - reference @ query, kind='stable')[:top]
+        out.append(matcher.match(query, single, vectors=lambda ids: reference[ids], map_traverses=traverses,
+                                 mean_descriptor=reference.mean(axis=0), k=5))
+    return out
+
+
+def test_live_sequences_equal_offline_ones_when_every_place_is_a_candidate() -> None:
+    rng = np.random.default_rng(7)
+    reference, queries = _noisy_descriptors(30, 12, rng)
+    traverses = traverse_labels(['a'] * 18 + ['b'] * 12)
+    settings = SequenceSettings(length=5)
+    offline = match_sequences(1 - queries @ reference.T, settings, map_traverses=traverses)
+    for index, live in enumerate(_run_live(reference, queries, settings, 30, traverses)):
+        ids, differences = offline.ranked(5)
+        np.testing.assert_array_equal(live.ids, ids[index])
+        np.testing.assert_allclose(live.differences, differences[index], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(live.frame_differences, 1 - reference[live.ids] @ queries[index], atol=1e-5)
+        assert live.length == min(5, index + 1)
+
+
+def test_live_sequences_find_the_true_place_from_a_small_top_k() -> None:
+    rng = np.random.default_rng(8)
+    reference, queries = _noisy_descriptors(400, 40, rng)
+    truth = np.arange(40) + 3
+    live = _run_live(reference, queries, SequenceSettings(length=10), 5, np.zeros(400, dtype=np.int64))
+    single_top1 = np.array([np.argmax(reference @ q) for q in queries])
+    sequence_top1 = np.array([result.ids[0] for result in live])
+    settled = slice(9, None)
+    assert (single_top1[settled] == truth[settled]).mean() < 0.8
+    assert (sequence_top1[settled] == truth[settled]).mean() == 1.0
+    assert max(result.scored_places for result in live) < 400  # a band, not the whole map
+
+
+def test_live_sequences_return_only_eligible_places() -> None:
+    rng = np.random.default_rng(9)
+    reference, queries = _noisy_descriptors(50, 8, rng)
+    eligible = np.arange(50) % 2 == 0
+    matcher = LiveSequenceMatcher(SequenceSettings(length=4))
+    for query in queries:
+        result = matcher.match(query, np.flatnonzero(eligible)[:5], vectors=lambda ids: reference[ids],
+                               map_traverses=np.zeros(50, dtype=np.int64), mean_descriptor=reference.mean(axis=0),
+                               k=5, eligible=eligible)
+        assert eligible[result.ids].all()
+    matcher.reset()
+    assert matcher.history_length == 0
