@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fe_fusion_vpr_ros.database import CorruptDatabaseError, DatabaseError, Place, PlaceDatabase
+from fe_fusion_vpr_ros.database import CorruptDatabaseError, DatabaseError, IndexSpec, Place, PlaceDatabase
 from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
 from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM, sad_thumbnail
 
@@ -69,3 +69,18 @@ def test_forged_thumbnails_that_pass_the_digests_are_refused_at_load(tmp_path: P
     assert json.loads(manifest_path.read_text())['place_count'] == 5
     with pytest.raises(CorruptDatabaseError, match=r'thumbnails\.npz: expected unique int64 place ids below 5'):
         PlaceDatabase.load(tmp_path / 'map', model_fingerprint=FINGERPRINT, dimension=16)
+
+
+def test_descriptors_by_id_are_the_indexed_vectors_and_compressed_indexes_refuse() -> None:
+    database, _ = _map(6)
+    every = database.descriptors()
+    np.testing.assert_array_equal(database.descriptors([5, 1, 1]), every[[5, 1, 1]])
+    with pytest.raises(DatabaseError, match='outside this map of 6 places'):
+        database.descriptors([6])
+    rng = np.random.default_rng(3)
+    training = rng.normal(size=(200, 16)).astype(np.float32)
+    compressed = PlaceDatabase.create(16, FINGERPRINT, IndexSpec('hnsw', {'m': 16, 'pca_dim': 8}),
+                                      training_descriptors=training)
+    compressed.add(training[:3], [Place(stamp_ns=i) for i in range(3)])
+    with pytest.raises(DatabaseError, match='does not keep the full vectors'):
+        compressed.descriptors([0])

@@ -315,10 +315,13 @@ class PlaceDatabase:
                 fresh._index.add(self._stored_vectors(count, self._index.ntotal, 'rebuild_index'))
             self._index, self._spec, self._trained = fresh._index, fresh._spec, fresh._trained
 
-    def _stored_vectors(self, start: int, stop: int, caller: str) -> np.ndarray:
+    def _require_full_vectors(self, caller: str) -> None:
         if self._spec.kind not in ('exact', 'hnsw') or self._spec.params.get('pca_dim'):
             msg = f'{caller}: a {self._spec.factory_string} index does not keep the full vectors to read back'
             raise DatabaseError(msg)
+
+    def _stored_vectors(self, start: int, stop: int, caller: str) -> np.ndarray:
+        self._require_full_vectors(caller)
         if stop <= start:
             return np.empty((0, self._dimension), dtype=np.float32)
         return self._index.reconstruct_n(start, stop - start)
@@ -369,15 +372,24 @@ class PlaceDatabase:
         with self._lock.read():
             return sum(item is not None for item in self._thumbnails)
 
-    def descriptors(self) -> np.ndarray:
-        """(N, d) float32 descriptors of every place in id order, read back from the index.
+    def descriptors(self, ids: Sequence[int] | np.ndarray | None = None) -> np.ndarray:
+        """(len(ids), d) float32 descriptors of the places ``ids`` (default: all, in id order), read from the index.
 
-        For matchers that need the whole single-frame similarity matrix (sequence matching);
-        only indexes that keep the full vectors (``exact``, ``hnsw`` without ``pca_dim``) can
-        give them.
+        For matchers that compare a query with places the search did not return (sequence
+        matching); only indexes that keep the full vectors (``exact``, ``hnsw`` without
+        ``pca_dim``) can give them.
         """
         with self._lock.read():
-            return self._stored_vectors(0, self._index.ntotal, 'descriptors')
+            if ids is None:
+                return self._stored_vectors(0, self._index.ntotal, 'descriptors')
+            rows = np.asarray(ids, dtype=np.int64).ravel()
+            self._require_full_vectors('descriptors')
+            if rows.size and (rows.min() < 0 or rows.max() >= self._index.ntotal):
+                msg = f'descriptors: place ids outside this map of {self._index.ntotal} places'
+                raise DatabaseError(msg)
+            if not rows.size:
+                return np.empty((0, self._dimension), dtype=np.float32)
+            return self._index.reconstruct_batch(rows)
 
     @property
     def places_with_features(self) -> int:
