@@ -1,25 +1,27 @@
 """``vpr_node``: live loop-closure candidates from a frame + event camera.
 
 The node only wires ROS to :class:`fe_fusion_vpr_ros.pipeline.LoopClosurePipeline`: it
-declares one typed parameter per :class:`PipelineConfig` / :class:`NodeConfig` field,
-converts each message to plain data at its boundary (:mod:`msg_adapters`: images to
-grayscale arrays, odometry to stamped poses; event messages are taken raw, as the
-serialized bytes the pipeline decodes the same way as a bag record), feeds the pipeline
-with the node clock, hands keyframes to a :class:`NewestKeyframeWorker` (so the network
-never blocks a subscription) and publishes what comes back: the candidates cloud and its
-pose array, in localize mode a ``~/pose`` from the best verified match, and a line marker
-from each query to its verified matches. A ``sensor_msgs/CameraInfo`` topic, when one is
-published, gives verification its intrinsics and fixes the image size. A bad message is logged
-(throttled), counted by the pipeline and skipped; the node keeps running. A map that
-does not fit the network, or an invalid parameter, is fatal at start-up (exit code 1).
+declares one typed parameter per :class:`PipelineConfig` / :class:`NodeConfig` field
+(:mod:`fe_fusion_vpr_ros.node.parameters`), converts each message to plain data at its
+boundary (:mod:`msg_adapters`: images to grayscale arrays, odometry to stamped poses; event
+messages are taken raw, as the serialized bytes the pipeline decodes the same way as a bag
+record), feeds the pipeline with the node clock, hands keyframes to a
+:class:`NewestKeyframeWorker` (so the network never blocks a subscription) and publishes what
+comes back: the candidates cloud and its pose array, in localize mode a ``~/pose`` from the
+best verified match, a line marker from each query to its verified matches, and the
+pipeline's health (:class:`~fe_fusion_vpr_ros.pipeline.HealthMonitor`) on ``/diagnostics``.
+A ``sensor_msgs/CameraInfo`` topic, when one is published, gives verification its
+intrinsics and fixes the image size. A bad message is logged (throttled), counted by the
+pipeline and skipped; the node keeps running. A map that does not fit the network, or an
+invalid parameter, is fatal at start-up (exit code 1).
 """
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import importlib
 import importlib.util
-import math
+import logging
 import signal
 import sys
 import threading
@@ -32,10 +34,9 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -47,14 +48,20 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
+from fe_fusion_vpr_ros.node.parameters import apply_parameter_changes, declare_config
 from fe_fusion_vpr_ros.node.qos import sensor_qos
 from fe_fusion_vpr_ros.pipeline import (
+    CallerCounters,
+    HealthLevel,
+    HealthMonitor,
     Keyframe,
     LoopClosurePipeline,
     LoopClosureResult,
     NewestKeyframeWorker,
+    Note,
     PipelineConfig,
-    estimate_pose,
+    startup_notes,
+    verification_notes,
 )
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 from msg_adapters import (
@@ -76,6 +83,8 @@ _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least 
 # A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
 _DRAIN_BUDGET_S = _POLL_PERIOD_S
 _LOG_THROTTLE_S = 5.0
+_DIAGNOSTIC_LEVELS = {HealthLevel.OK: DiagnosticStatus.OK, HealthLevel.WARN: DiagnosticStatus.WARN,
+                      HealthLevel.ERROR: DiagnosticStatus.ERROR}
 
 
 def event_message_class(name: str) -> type:
@@ -133,25 +142,13 @@ class VprNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('vpr_node', **kwargs)
-        self.settings = self._read_config(NodeConfig)
+        self.settings = declare_config(self, NodeConfig)
         event_class = event_message_class(self.settings.event_msg_type)
-        self.pipeline = LoopClosurePipeline(self._read_config(PipelineConfig),
+        self.pipeline = LoopClosurePipeline(declare_config(self, PipelineConfig),
                                             live_poses=bool(self.settings.odom_topic))
-        if self.pipeline.untrained:
-            config = self.pipeline.config
-            source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
-                      f'{self.pipeline.extractor.metadata.get("trained")!r})' if config.checkpoint
-                      else f'{config.model!r} with random weights (seed {config.seed})')
-            self.get_logger().warning(f'UNTRAINED network: {source}; pass a trained checkpoint '
-                                      '(fe-fusion-vpr train) for real loop closures')
-        if self.pipeline.extractor.pca is None:
-            self.get_logger().info(f'descriptors are {self.pipeline.extractor.descriptor_dim}-d: the network has no '
-                                   'PCA-whitening (fe-fusion-vpr train fits one), so the map costs '
-                                   f'{self.pipeline.extractor.descriptor_dim * 4 // 1024} KiB per place')
-        if self.pipeline.config.min_travel_m > 0 and not self.settings.odom_topic:
-            self.get_logger().warning('min_travel_m has no effect without odom_topic: keyframes follow time only')
+        self._log_notes(startup_notes(self.pipeline, odometry=bool(self.settings.odom_topic)))
         self.pipeline.extractor.warm_up()
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(functools.partial(apply_parameter_changes, self.pipeline))
         self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)
         self._poses = self.create_publisher(PoseArray, '~/candidate_poses', 10)
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -167,14 +164,14 @@ class VprNode(Node):
         self._worker = self._start_worker()
         self.internal_errors = 0  # exceptions that are not the package's (bugs): counted, logged, survived
         self.worker_restarts = 0
-        self._rate_base: tuple[float, dict[str, int]] = (time.monotonic(), {})
         # Without a frame camera (event_frame_period_s > 0) event frames follow event time: no image topic.
         frames_from_images = self.pipeline.config.event_frame_period_s == 0
-        self._last_input = {'images': None, 'events': None} if frames_from_images else {'events': None}
+        self._health = HealthMonitor(['images', 'events'] if frames_from_images else ['events'],
+                                     stale_input_s=self.settings.stale_input_s)
         settings = self.settings
         overrides = QoSOverridingOptions.with_default_policies()
         # Messages DDS reports lost (a lossy link). A full keep-last queue overwrites its oldest
-        # message without a report (bench/bench_executor.py): those are not counted here.
+        # message without a report (see bench/results/bench_executor.md): those are not counted here.
         self.dds_lost = {'images': 0, 'events': 0}
         # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
         self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
@@ -192,7 +189,7 @@ class VprNode(Node):
         if settings.camera_info_topic:
             self.create_subscription(CameraInfo, settings.camera_info_topic, self._on_camera_info, sensor_qos(10),
                                      qos_overriding_options=overrides)
-        self._log_verification()
+        self._log_notes(verification_notes(self.pipeline, camera_info_topic=settings.camera_info_topic))
         self.create_timer(_POLL_PERIOD_S, self._poll)
         self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
         config = self.pipeline.config
@@ -203,55 +200,10 @@ class VprNode(Node):
             f'{settings.event_topic}; {config.map_mode} mode, {len(self.pipeline.database)} places, '
             f'network {self.pipeline.extractor.fingerprint[:12]} ({self.pipeline.extractor.optimization})')
 
-    def _log_verification(self) -> None:
-        config, logger = self.pipeline.config, self.get_logger()
-        if not config.verify:
-            logger.info('geometric verification is off (verify false): candidates are never verified')
-            return
-        if config.map_mode == 'localize' and self.pipeline.database.places_with_features == 0:
-            logger.warning(f'the map {config.map_path} stores no verification features (built with --no-features?): '
-                           'its candidates can never be verified; rebuild it with fe-fusion-vpr build-map')
-        if config.camera_fx > 0:
-            logger.info(f'verification intrinsics from the camera_fx.. parameters (fx {config.camera_fx:g})')
-        else:
-            topic = self.settings.camera_info_topic or '(no camera_info_topic)'
-            logger.info(f'verification waits for CameraInfo on {topic} for intrinsics; until then it counts '
-                        'inliers of a fundamental matrix or homography, with no relative pose')
-
-    def _read_config(self, cls: type) -> Any:
-        values = {}
-        for item in dataclasses.fields(cls):
-            dynamic = item.metadata['dynamic']
-            descriptor = ParameterDescriptor(description=item.metadata['description'], read_only=not dynamic)
-            bounds = item.metadata.get('range')
-            if isinstance(item.default, float):
-                # `-p exclude_recent_s:=30` is an integer to ROS: accept it (the config makes it a float).
-                descriptor.dynamic_typing = True
-                if bounds:
-                    descriptor.floating_point_range = [FloatingPointRange(
-                        from_value=float(bounds[0]), to_value=float(bounds[1]), step=0.0)]
-            elif isinstance(item.default, int) and not isinstance(item.default, bool) and bounds:
-                descriptor.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]), step=1)]
-            try:
-                values[item.name] = self.declare_parameter(item.name, item.default, descriptor).value
-            except InvalidParameterTypeException as err:
-                msg = f'parameter {item.name}: expected {type(item.default).__name__} (e.g. {item.default!r}): {err}'
-                raise ConfigError(msg) from err
-            except InvalidParameterValueException as err:  # outside its range
-                bounds = item.metadata.get('range')
-                msg = f'parameter {item.name}: expected a value in [{bounds[0]:g}, {bounds[1]:g}]: {err}'
-                raise ConfigError(msg) from err
-        return cls(**values)
-
-    def _on_set_parameters(self, parameters: Sequence[Any]) -> SetParametersResult:
-        # Only the pipeline's settings are ours to check; rclpy's own (qos_overrides.*,
-        # use_sim_time) and the node's read-only wiring are declared and guarded by rclpy.
-        ours = {p.name: p.value for p in parameters if p.name in PipelineConfig.__dataclass_fields__}
-        try:
-            self.pipeline.reconfigure(**ours)
-        except Exception as err:  # refuse the change, whatever went wrong; the node goes on
-            return SetParametersResult(successful=False, reason=str(err))
-        return SetParametersResult(successful=True)
+    def _log_notes(self, notes: list[Note]) -> None:
+        logger = self.get_logger()
+        for level, text in notes:
+            (logger.warning if level >= logging.WARNING else logger.info)(text)
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -270,8 +222,7 @@ class VprNode(Node):
         Nothing a message does ends the node: the package's errors are bad input (a warning),
         anything else is a bug (an error with its type); both are counted and the message skipped.
         """
-        if role in self._last_input:
-            self._last_input[role] = time.monotonic()
+        self._health.note_input(role)
         try:
             with self.pipeline.ingestion.ingesting(role):
                 keyframes = add()
@@ -307,7 +258,7 @@ class VprNode(Node):
         """Take the messages queued on the input subscriptions, round-robin, for up to ``_DRAIN_BUDGET_S``.
 
         An rclpy executor costs a few hundred microseconds per message, about as much as
-        decoding a packet of 5000 events (bench/bench_executor.py). Taken here, a backlog pays
+        decoding a packet of 5000 events (see bench/results/bench_executor.md). Taken here, a backlog pays
         it once per batch; round-robin, so events never starve the images; within the budget,
         so the timers get their turn. Each message is handled, counted and guarded as one the
         executor gave.
@@ -346,9 +297,7 @@ class VprNode(Node):
     def _add_odometry(self, msg: Odometry) -> None:
         def add() -> list[Keyframe]:
             pose = pose_message_to_pose(msg)
-            if pose.frame_id and not self.pipeline.database.reference_frame.get('frame_id'):
-                # Place positions are odometry positions: the map records their frame (saved with it).
-                self.pipeline.database.reference_frame['frame_id'] = pose.frame_id
+            self.pipeline.note_positions_frame(pose.frame_id)  # place positions are odometry positions
             return self.pipeline.ingestion.add_pose(pose.stamp_ns, pose.position, pose.orientation)
         self._ingest('odometry', self.settings.odom_topic, add)
 
@@ -382,15 +331,13 @@ class VprNode(Node):
             translations=[c.translation for c in candidates])
         cloud = fill_candidate_pointcloud(PointCloud2(), rows, PointField)
         cloud.header.stamp = rclpy.time.Time(nanoseconds=result.stamp_ns).to_msg()
-        cloud.header.frame_id = self._positions_frame()
+        cloud.header.frame_id = self.pipeline.positions_frame(self.settings.map_frame)
         poses = fill_candidate_pose_array(PoseArray(header=cloud.header), Pose, [c.position for c in candidates],
                                           [c.orientation for c in candidates])
         self._candidates.publish(cloud)
         self._poses.publish(poses)
-        config = self.pipeline.config
         if self._pose is not None:
-            estimate = estimate_pose(candidates, min_inliers=config.min_inliers, sigma_m=config.pose_sigma_m,
-                                     sigma_rad=config.pose_sigma_rad)
+            estimate = self.pipeline.pose_estimate(result)
             if estimate is not None:
                 self._pose.publish(fill_pose_with_covariance(PoseWithCovarianceStamped(header=cloud.header),
                                                              estimate.position, estimate.orientation,
@@ -401,10 +348,6 @@ class VprNode(Node):
                                               marker_id=self._marker_id)
             self._marker_id += 1
             self._markers.publish(MarkerArray(markers=[marker]))
-
-    def _positions_frame(self) -> str:
-        """The frame the place positions are in: the map's, the odometry's, else ``map_frame``."""
-        return self.pipeline.database.reference_frame.get('frame_id') or self.settings.map_frame
 
     def _on_query_error(self, err: Exception) -> None:
         if isinstance(err, FeFusionVprError):
@@ -422,54 +365,24 @@ class VprNode(Node):
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _diagnostic_array(self) -> DiagnosticArray:
-        """Every counter, the input ages, and one level: ERROR worker down, WARN losses or stale input."""
+        """The pipeline's health as one status; a dead keyframe worker is restarted first (ERROR)."""
         worker_restarted = False
         if not self._worker.alive:
             self.get_logger().error('the keyframe worker thread had died: restarted')
             self._worker = self._start_worker()
             self.worker_restarts += 1
             worker_restarted = True
-        stats = self.pipeline.stats
         settings = self.settings
-        now = time.monotonic()
-        ages = {role: (now - arrived if arrived is not None else math.inf)
-                for role, arrived in self._last_input.items()}
-        stale = [role for role, age in ages.items() if age > settings.stale_input_s]
-        # Input rates over the last diagnostics period (messages accepted or rejected per second).
-        totals = {'images': stats.images + stats.rejected_images,
-                  'event_messages': stats.event_messages + stats.rejected_events}
-        previous_time, previous = self._rate_base
-        elapsed = max(now - previous_time, 1e-9)
-        rates = {f'{name}_hz': f'{(count - previous.get(name, 0)) / elapsed:.1f}' for name, count in totals.items()}
-        self._rate_base = (now, totals)
-        values = {**dataclasses.asdict(stats), **self.pipeline.ingestion.stream_counters,
-                  'dropped_keyframes': self._worker.dropped, 'internal_errors': self.internal_errors,
-                  **{f'dds_lost_{role}': count for role, count in self.dds_lost.items()},
-                  'worker_restarts': self.worker_restarts,
-                  **{f'{role}_age_s': f'{age:.2f}' for role, age in ages.items()}, **rates,
-                  'map_mode': self.pipeline.config.map_mode, 'untrained_network': self.pipeline.untrained,
-                  'verification_intrinsics': self.pipeline.intrinsics_source,
-                  'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
-                  'odom_topic': settings.odom_topic}
-        rejected = stats.rejected_images + stats.rejected_events + stats.rejected_odometry + stats.rejected_camera_info
-        counters = self.pipeline.ingestion.stream_counters
-        lost = {'messages lost in DDS': sum(self.dds_lost.values()),
-                'event packets lost (seq gaps)': counters.get('decoder_lost_packets', 0),
-                'images discarded by event-stream restarts': counters.get('frames_reset_images', 0)}
-        problems = ([f'no {role} for over {settings.stale_input_s:g} s' for role in stale]
-                    + ([f'{rejected} messages rejected'] if rejected else [])
-                    + [f'{count} {what}' for what, count in lost.items() if count]
-                    + (['untrained network'] if self.pipeline.untrained else [])
-                    + ([f'{self.internal_errors} internal errors'] if self.internal_errors else []))
-        if worker_restarted:
-            level, problems = DiagnosticStatus.ERROR, ['keyframe worker died and was restarted', *problems]
-        else:
-            level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        summary = '; '.join([f'{stats.map_size} places, {stats.queries} queries, last '
-                             f'{stats.last_latency_s * 1e3:.0f} ms', *problems])
-        status = DiagnosticStatus(level=level, name=f'{self.get_fully_qualified_name()}: loop closure',
-                                  message=summary, hardware_id=settings.image_topic,
-                                  values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])
+        counters = CallerCounters(dropped_keyframes=self._worker.dropped, internal_errors=self.internal_errors,
+                                  dds_lost=dict(self.dds_lost), worker_restarts=self.worker_restarts,
+                                  worker_restarted=worker_restarted)
+        health = self._health.check(self.pipeline, counters, context={
+            'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
+            'odom_topic': settings.odom_topic})
+        status = DiagnosticStatus(level=_DIAGNOSTIC_LEVELS[health.level],
+                                  name=f'{self.get_fully_qualified_name()}: loop closure',
+                                  message=health.message, hardware_id=settings.image_topic,
+                                  values=[KeyValue(key=key, value=value) for key, value in health.values.items()])
         return DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[status])
 
     async def _on_save_map(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -536,10 +449,9 @@ def main(args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     # An executor of our own, shut down before the context: rclpy's global one is destroyed at
-    # interpreter exit, after the context, which can crash the process on Ctrl-C. Single-threaded:
-    # rclpy 7.1's MultiThreadedExecutor(2) took 300-500 event packets/s of 1000 with the node's
-    # decode path where this one takes 630-890, and 850-940 with _drain (bench/bench_executor.py);
-    # the map save has a thread of its own (_on_save_map).
+    # interpreter exit, after the context, which can crash the process on Ctrl-C.
+    # Single-threaded: it keeps up with more event packets than a multi-threaded one (see
+    # bench/results/bench_executor.md); the map save has a thread of its own (_on_save_map).
     executor = SingleThreadedExecutor()
     node = None
     try:

@@ -6,6 +6,9 @@
 - :mod:`.ingestion`: :class:`KeyframeIngestion`, messages to keyframes, live and offline alike.
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the best verified match.
+- :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
+  every counter (the node's ``/diagnostics``).
+- :mod:`.notes`: :func:`startup_notes` and :func:`verification_notes`, what to know before it runs.
 - :mod:`.components`: the network and the map a config names.
 - :mod:`.worker`: :class:`NewestKeyframeWorker`, the processing thread.
 """
@@ -15,27 +18,37 @@ from __future__ import annotations
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map
 from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, PipelineConfig
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
+from fe_fusion_vpr_ros.pipeline.health import CallerCounters, Health, HealthLevel, HealthMonitor, assess_health
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
+from fe_fusion_vpr_ros.pipeline.notes import Note, startup_notes, verification_notes
 from fe_fusion_vpr_ros.pipeline.worker import NewestKeyframeWorker
 
 __all__ = [
     'MAP_MODES',
     'VERIFY_FAILED',
+    'CallerCounters',
     'Candidate',
+    'Health',
+    'HealthLevel',
+    'HealthMonitor',
     'IngestionStats',
     'Keyframe',
     'KeyframeIngestion',
     'LoopClosurePipeline',
     'LoopClosureResult',
     'NewestKeyframeWorker',
+    'Note',
     'PipelineConfig',
     'PipelineError',
     'PipelineStats',
     'PoseEstimate',
+    'assess_health',
     'build_extractor',
     'estimate_pose',
     'open_map',
+    'startup_notes',
+    'verification_notes',
 ]

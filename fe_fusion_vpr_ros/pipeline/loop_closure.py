@@ -43,6 +43,7 @@ from fe_fusion_vpr_ros.pipeline.config import PipelineConfig
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
+from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 from fe_fusion_vpr_ros.verification import (
@@ -164,6 +165,29 @@ class LoopClosurePipeline:
         self._config = dataclasses.replace(self._config, **changes)
         self.ingestion.reconfigure(self._config)
         return self._config
+
+    def note_positions_frame(self, frame_id: str) -> None:
+        """The frame of the live poses (odometry ``header.frame_id``): the map records the first one given.
+
+        Place positions are those poses, so a map saved later names their frame; a map that
+        already names one (loaded, or noted before) keeps it.
+        """
+        if frame_id and not self.database.reference_frame.get('frame_id'):
+            self.database.reference_frame['frame_id'] = frame_id
+
+    def positions_frame(self, default: str) -> str:
+        """The frame the place positions are in: the map's (or the noted odometry's), else ``default``."""
+        return self.database.reference_frame.get('frame_id') or default
+
+    def pose_estimate(self, result: LoopClosureResult) -> PoseEstimate | None:
+        """Localize mode's pose of the query from ``result``'s best verified candidate (:func:`estimate_pose`).
+
+        ``min_inliers``, ``pose_sigma_m`` and ``pose_sigma_rad`` are the current settings;
+        None when no candidate was verified with a position.
+        """
+        config = self._config
+        return estimate_pose(result.candidates, min_inliers=config.min_inliers, sigma_m=config.pose_sigma_m,
+                             sigma_rad=config.pose_sigma_rad)
 
     # ------------------------------------------------------------ processing (worker thread)
     def process(self, keyframe: Keyframe) -> LoopClosureResult:

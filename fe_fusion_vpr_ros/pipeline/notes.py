@@ -1,0 +1,59 @@
+"""What a user should know about a pipeline before it runs, as ``(level, text)`` notes.
+
+The levels are :mod:`logging`'s (``INFO``, ``WARNING``), so any caller logs them as they
+come: ``vpr_node`` with its ROS logger, an offline tool with :func:`logging.log`. The
+texts name the settings to change.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
+
+__all__ = ['Note', 'startup_notes', 'verification_notes']
+
+#: A note: its :mod:`logging` level and its text.
+Note = tuple[int, str]
+
+
+def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note]:
+    """The network (untrained, without PCA) and keyframe selection (``min_travel_m`` without ``odometry``)."""
+    config, extractor = pipeline.config, pipeline.extractor
+    notes: list[Note] = []
+    if pipeline.untrained:
+        source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
+                  f'{extractor.metadata.get("trained")!r})' if config.checkpoint
+                  else f'{config.model!r} with random weights (seed {config.seed})')
+        notes.append((logging.WARNING, f'UNTRAINED network: {source}; pass a trained checkpoint '
+                                       '(fe-fusion-vpr train) for real loop closures'))
+    if extractor.pca is None:
+        notes.append((logging.INFO, f'descriptors are {extractor.descriptor_dim}-d: the network has no '
+                                    'PCA-whitening (fe-fusion-vpr train fits one), so the map costs '
+                                    f'{extractor.descriptor_dim * 4 // 1024} KiB per place'))
+    if config.min_travel_m > 0 and not odometry:
+        notes.append((logging.WARNING, 'min_travel_m has no effect without odom_topic: keyframes follow time only'))
+    return notes
+
+
+def verification_notes(pipeline: LoopClosurePipeline, *, camera_info_topic: str) -> list[Note]:
+    """Whether geometric verification can run, and where its intrinsics come from.
+
+    ``camera_info_topic`` is where the caller reads ``sensor_msgs/CameraInfo`` (empty: nowhere).
+    """
+    config = pipeline.config
+    if not config.verify:
+        return [(logging.INFO, 'geometric verification is off (verify false): candidates are never verified')]
+    notes: list[Note] = []
+    if config.map_mode == 'localize' and pipeline.database.places_with_features == 0:
+        notes.append((logging.WARNING, f'the map {config.map_path} stores no verification features (built with '
+                                       '--no-features?): its candidates can never be verified; rebuild it with '
+                                       'fe-fusion-vpr build-map'))
+    if config.camera_fx > 0:
+        notes.append((logging.INFO, 'verification intrinsics from the camera_fx.. parameters '
+                                    f'(fx {config.camera_fx:g})'))
+    else:
+        topic = camera_info_topic or '(no camera_info_topic)'
+        notes.append((logging.INFO, f'verification waits for CameraInfo on {topic} for intrinsics; until then it '
+                                    'counts inliers of a fundamental matrix or homography, with no relative pose'))
+    return notes
