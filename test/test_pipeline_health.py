@@ -1,0 +1,197 @@
+"""The pipeline's health, start-up notes, pose estimate and positions frame, without ROS.
+
+What ``vpr_node`` publishes on ``/diagnostics`` and logs at start-up is decided here, from
+plain numbers; every expected level, text and value below is worked out by hand from the
+inputs (see the module docstring of :mod:`fe_fusion_vpr_ros.pipeline.health`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.network import build_model, save_checkpoint
+from fe_fusion_vpr_ros.pipeline import (
+    CallerCounters,
+    Candidate,
+    Health,
+    HealthLevel,
+    HealthMonitor,
+    LoopClosurePipeline,
+    LoopClosureResult,
+    PipelineConfig,
+    PipelineStats,
+    assess_health,
+    startup_notes,
+    verification_notes,
+)
+from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
+
+TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
+TINY_DIM = 8 * 32  # netvlad_clusters x fusion_channels: 256-d descriptors, 1 KiB of float32 per place
+
+
+def _assess(stats: PipelineStats, counters: CallerCounters | None = None, **overrides: object) -> Health:
+    arguments = {'stream_counters': {}, 'ages_s': {'images': 0.5, 'events': 0.25},
+                 'rates_hz': {'images_hz': 10.0, 'event_messages_hz': 100.04}, 'stale_input_s': 2.0,
+                 'map_mode': 'slam', 'untrained': False, 'intrinsics_source': 'none', **overrides}
+    return assess_health(stats, arguments.pop('stream_counters'), counters or CallerCounters(), **arguments)
+
+
+def test_a_healthy_pipeline_is_ok_with_every_value_as_text() -> None:
+    stats = PipelineStats(images=10, event_messages=100, map_size=3, queries=7, last_latency_s=0.0123)
+    health = _assess(stats, CallerCounters(dropped_keyframes=4, dds_lost={'images': 0, 'events': 0}),
+                     stream_counters={'decoder_messages': 100}, context={'image_topic': '/cam'})
+    assert health.level is HealthLevel.OK and health.level == 0  # DiagnosticStatus.OK
+    assert health.message == '3 places, 7 queries, last 12 ms'
+    values = health.values
+    assert list(values)[:len(dataclasses.fields(PipelineStats))] == [f.name for f in dataclasses.fields(stats)]
+    assert (values['images'], values['map_size'], values['last_latency_s']) == ('10', '3', '0.0123')
+    assert (values['decoder_messages'], values['dropped_keyframes'], values['internal_errors']) == ('100', '4', '0')
+    assert (values['dds_lost_images'], values['dds_lost_events'], values['worker_restarts']) == ('0', '0', '0')
+    assert (values['images_age_s'], values['events_age_s']) == ('0.50', '0.25')
+    assert (values['images_hz'], values['event_messages_hz']) == ('10.0', '100.0')
+    assert (values['map_mode'], values['untrained_network'], values['verification_intrinsics']) == \
+        ('slam', 'False', 'none')
+    assert list(values)[-1] == 'image_topic' and values['image_topic'] == '/cam'
+
+
+def test_every_problem_is_a_warning_listed_in_the_summary() -> None:
+    stats = PipelineStats(rejected_images=2, rejected_events=1, rejected_camera_info=1)  # 4 rejected
+    counters = CallerCounters(internal_errors=2, dds_lost={'images': 1, 'events': 2})
+    health = _assess(stats, counters, ages_s={'images': math.inf, 'events': 3.0}, untrained=True,
+                     stream_counters={'decoder_lost_packets': 5, 'frames_reset_images': 0})
+    assert health.level is HealthLevel.WARN
+    assert health.message == ('0 places, 0 queries, last nan ms; no images for over 2 s; no events for over 2 s; '
+                              '4 messages rejected; 3 messages lost in DDS; 5 event packets lost (seq gaps); '
+                              'untrained network; 2 internal errors')
+    assert (health.values['images_age_s'], health.values['events_age_s']) == ('inf', '3.00')
+    assert health.values['untrained_network'] == 'True' and health.values['dds_lost_events'] == '2'
+    reset = _assess(stats, CallerCounters(), stream_counters={'frames_reset_images': 3}, ages_s={})
+    assert reset.level is HealthLevel.WARN
+    assert reset.message == ('0 places, 0 queries, last nan ms; 4 messages rejected; '
+                                 '3 images discarded by event-stream restarts')
+
+
+def test_a_restarted_worker_is_an_error_and_comes_first() -> None:
+    counters = CallerCounters(worker_restarts=1, worker_restarted=True)
+    health = _assess(PipelineStats(map_size=1), counters)
+    assert health.level is HealthLevel.ERROR and health.level == 2  # DiagnosticStatus.ERROR
+    assert health.message == '1 places, 0 queries, last nan ms; keyframe worker died and was restarted'
+    health = _assess(PipelineStats(rejected_odometry=1), counters)
+    assert health.level is HealthLevel.ERROR
+    assert health.message.endswith('; keyframe worker died and was restarted; 1 messages rejected')
+    assert health.values['worker_restarts'] == '1'
+
+
+def test_the_monitor_keeps_input_ages_and_rates_between_checks() -> None:
+    monitor = HealthMonitor(['images', 'events'], stale_input_s=1.0, now=100.0)
+    monitor.note_input('images', now=101.0)
+    monitor.note_input('odometry', now=101.0)  # not watched: no age, never stale
+    assert monitor.ages(now=102.5) == {'images': 1.5, 'events': math.inf}
+    # First period: since the monitor was made (2 s): 8 + 2 images, 40 + 10 event messages.
+    first = PipelineStats(images=8, rejected_images=2, event_messages=40, rejected_events=10)
+    assert monitor.rates(first, now=102.0) == {'images_hz': 5.0, 'event_messages_hz': 25.0}
+    second = dataclasses.replace(first, images=18, event_messages=50)  # +10 images, +10 event messages in 4 s
+    assert monitor.rates(second, now=106.0) == {'images_hz': 2.5, 'event_messages_hz': 2.5}
+
+
+# ----------------------------------------------------------------------------- with a (tiny) pipeline
+@pytest.fixture(scope='module')
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    path = tmp_path_factory.mktemp('health_checkpoint') / 'tiny.pt'
+    return path, save_checkpoint(path, build_model(TINY_MODEL, seed=0))
+
+
+def _pipeline(checkpoint: Path | None, **settings: object) -> LoopClosurePipeline:
+    values = {'optimization': 'eager', 'torch_threads': 1, **settings}
+    if checkpoint is not None:
+        values['checkpoint'] = str(checkpoint)
+    return LoopClosurePipeline(PipelineConfig(**values))
+
+
+def test_the_monitor_checks_a_pipeline(checkpoint: tuple[Path, str]) -> None:
+    pipeline = _pipeline(checkpoint[0])  # slam, no input yet
+    monitor = HealthMonitor(['events'], stale_input_s=2.0, now=10.0)
+    health = monitor.check(pipeline, CallerCounters(dds_lost={'events': 0}), context={'odom_topic': ''}, now=13.0)
+    # A checkpoint without metadata ``trained: true`` is an untrained network: a problem too.
+    assert health.level is HealthLevel.WARN
+    assert health.message == '0 places, 0 queries, last nan ms; no events for over 2 s; untrained network'
+    values = health.values
+    assert (values['events_age_s'], values['images_hz'], values['event_messages_hz']) == ('inf', '0.0', '0.0')
+    assert (values['map_mode'], values['untrained_network'], values['verification_intrinsics']) == \
+        ('slam', 'True', 'none')
+    assert 'decoder_messages' in values and values['odom_topic'] == ''
+
+
+def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_path: Path) -> None:
+    model = tmp_path / 'tiny.yaml'
+    model.write_text(yaml.safe_dump(TINY_MODEL))
+    pca_note = (logging.INFO, f'descriptors are {TINY_DIM}-d: the network has no PCA-whitening (fe-fusion-vpr '
+                              'train fits one), so the map costs 1 KiB per place')
+    travel_note = (logging.WARNING, 'min_travel_m has no effect without odom_topic: keyframes follow time only')
+    untrained = _pipeline(None, model=str(model), seed=3, min_travel_m=2.0)
+    assert startup_notes(untrained, odometry=False) == [
+        (logging.WARNING, f"UNTRAINED network: '{model}' with random weights (seed 3); pass a trained checkpoint "
+                          '(fe-fusion-vpr train) for real loop closures'), pca_note, travel_note]
+    assert startup_notes(untrained, odometry=True)[-1] == pca_note  # min_travel_m works with odometry
+    unmarked = _pipeline(checkpoint[0])
+    assert startup_notes(unmarked, odometry=False) == [
+        (logging.WARNING, f'UNTRAINED network: checkpoint {checkpoint[0]} is not marked trained (metadata trained: '
+                          'None); pass a trained checkpoint (fe-fusion-vpr train) for real loop closures'), pca_note]
+
+
+def test_verification_notes_say_whether_and_how_candidates_are_verified(checkpoint: tuple[Path, str],
+                                                                        tmp_path: Path) -> None:
+    assert verification_notes(_pipeline(checkpoint[0], verify=False), camera_info_topic='/cam/info') == [
+        (logging.INFO, 'geometric verification is off (verify false): candidates are never verified')]
+    waits = 'for intrinsics; until then it counts inliers of a fundamental matrix or homography, with no relative pose'
+    assert verification_notes(_pipeline(checkpoint[0]), camera_info_topic='/cam/info') == [
+        (logging.INFO, f'verification waits for CameraInfo on /cam/info {waits}')]
+    assert verification_notes(_pipeline(checkpoint[0]), camera_info_topic='') == [
+        (logging.INFO, f'verification waits for CameraInfo on (no camera_info_topic) {waits}')]
+    map_path = tmp_path / 'map'
+    PlaceDatabase.create(TINY_DIM, checkpoint[1]).save(map_path)  # no places, so none with features
+    localize = _pipeline(checkpoint[0], map_mode='localize', map_path=str(map_path), camera_fx=400.0)
+    assert verification_notes(localize, camera_info_topic='/cam/info') == [
+        (logging.WARNING, f'the map {map_path} stores no verification features (built with --no-features?): its '
+                          'candidates can never be verified; rebuild it with fe-fusion-vpr build-map'),
+        (logging.INFO, 'verification intrinsics from the camera_fx.. parameters (fx 400)')]
+
+
+def test_the_pose_estimate_follows_the_current_settings(checkpoint: tuple[Path, str]) -> None:
+    pipeline = _pipeline(checkpoint[0])
+    pipeline.reconfigure(min_inliers=10, pose_sigma_m=2.0)
+    unverified = Candidate(1, 0.9, 100, (9.0, 9.0, 0.0), None)
+    verified = Candidate(2, 0.8, 200, (1.0, 2.0, 3.0), None, verified=True, inliers=40)
+    assert pipeline.pose_estimate(LoopClosureResult(300, (unverified,), None, 0.01)) is None
+    estimate = pipeline.pose_estimate(LoopClosureResult(300, (unverified, verified), None, 0.01))
+    # 40 inliers, 4 times min_inliers: scale sqrt(10 / 40) = 0.5, position sigma 2 m * 0.5 = 1 m.
+    assert (estimate.place_id, estimate.place_stamp_ns, estimate.inliers) == (2, 200, 40)
+    assert estimate.position == (1.0, 2.0, 3.0) and estimate.orientation == (0.0, 0.0, 0.0, 1.0)
+    assert [estimate.covariance[i * 7] for i in range(6)] == [1.0] * 3 + [UNKNOWN_VARIANCE] * 3
+    assert not estimate.orientation_known
+
+
+def test_the_positions_frame_is_the_maps_then_the_first_odometry_frame(checkpoint: tuple[Path, str],
+                                                                       tmp_path: Path) -> None:
+    pipeline = _pipeline(checkpoint[0])
+    assert pipeline.positions_frame('map') == 'map'
+    pipeline.note_positions_frame('')  # odometry without a frame_id names nothing
+    assert pipeline.positions_frame('map') == 'map'
+    pipeline.note_positions_frame('odom')
+    pipeline.note_positions_frame('other')  # the first one stays: the places already stored are in odom
+    assert pipeline.positions_frame('map') == 'odom' and pipeline.database.reference_frame == {'frame_id': 'odom'}
+    map_path = tmp_path / 'map'
+    database = PlaceDatabase.create(TINY_DIM, checkpoint[1])
+    database.reference_frame['frame_id'] = 'enu'
+    database.save(map_path)
+    loaded = _pipeline(checkpoint[0], map_path=str(map_path))  # a slam map continued
+    loaded.note_positions_frame('odom')
+    assert loaded.positions_frame('map') == 'enu'
