@@ -201,9 +201,13 @@ class VprNode(Node):
             f'network {self.pipeline.extractor.fingerprint[:12]} ({self.pipeline.extractor.optimization})')
 
     def _log_notes(self, notes: list[Note]) -> None:
+        # One call site per severity: rclpy's logger refuses two severities from one line.
         logger = self.get_logger()
         for level, text in notes:
-            (logger.warning if level >= logging.WARNING else logger.info)(text)
+            if level >= logging.WARNING:
+                logger.warning(text)
+            else:
+                logger.info(text)
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
