@@ -51,8 +51,7 @@ from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import Place, PlaceDatabase
 from fe_fusion_vpr_ros.evaluation.metrics import positives_within, precision_recall
 from fe_fusion_vpr_ros.events import EventFrame, accumulate_counts
-from fe_fusion_vpr_ros.pipeline import Keyframe, PipelineConfig, build_extractor
-from fe_fusion_vpr_ros.recordings import network_inputs
+from fe_fusion_vpr_ros.pipeline import Keyframe, PipelineConfig, build_extractor, network_inputs
 from fe_fusion_vpr_ros.sim import CameraModel, TraverseSimulation
 from fe_fusion_vpr_ros.verification import (
     MIN_INLIERS,

@@ -4,6 +4,8 @@
 - :mod:`.keyframes`: the data that flows (:class:`Keyframe`, :class:`Candidate`,
   :class:`LoopClosureResult`, :class:`PipelineStats`).
 - :mod:`.ingestion`: :class:`KeyframeIngestion`, messages to keyframes, live and offline alike.
+- :mod:`.describer`: :class:`KeyframeDescriber`, keyframes to network inputs, descriptors and
+  verification features, live and offline alike (one preprocessor cache, one small-frame policy).
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the best verified match.
 - :mod:`.components`: the network and the map a config names.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map
 from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, PipelineConfig
+from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber, NetworkInputs, network_inputs
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
@@ -27,9 +30,11 @@ __all__ = [
     'Candidate',
     'IngestionStats',
     'Keyframe',
+    'KeyframeDescriber',
     'KeyframeIngestion',
     'LoopClosurePipeline',
     'LoopClosureResult',
+    'NetworkInputs',
     'NewestKeyframeWorker',
     'PipelineConfig',
     'PipelineError',
@@ -37,5 +42,6 @@ __all__ = [
     'PoseEstimate',
     'build_extractor',
     'estimate_pose',
+    'network_inputs',
     'open_map',
 ]

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from fe_fusion_vpr_ros.database import IndexSpec
 from fe_fusion_vpr_ros.errors import ConfigError
-from fe_fusion_vpr_ros.network import OPTIMIZATIONS
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, OPTIMIZATIONS
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 from fe_fusion_vpr_ros.verification import MIN_INLIERS
 from msg_adapters import MAX_IMAGE_PIXELS
@@ -34,7 +35,8 @@ class PipelineConfig:
 
     checkpoint: str = setting(
         '', 'network checkpoint (.pt); empty = the "model" config with seeded random weights (untrained)')
-    model: str = setting('fe_fusion', 'model variant name in models/ or YAML path, used only when checkpoint is empty')
+    model: str = setting(DEFAULT_MODEL,
+                         'model variant name in models/ or YAML path, used only when checkpoint is empty')
     seed: int = setting(0, 'weight seed of the untrained network', bounds=(0, 2**31 - 1))
     optimization: str = setting('auto', f'inference path: auto or one of {", ".join(sorted(OPTIMIZATIONS))}')
     torch_threads: int = setting(0, 'torch intra-op threads; 0 = torch default', bounds=(0, 256))
@@ -127,3 +129,16 @@ class PipelineConfig:
     def dynamic_fields(cls) -> frozenset[str]:
         """Names of the settings that may change while the pipeline runs."""
         return frozenset(item.name for item in dataclasses.fields(cls) if item.metadata.get('dynamic'))
+
+    @classmethod
+    def distance_keyframes(cls, spacing_m: float, **overrides: Any) -> PipelineConfig:
+        """Settings whose keyframes are one per ``spacing_m`` metres of travel, whatever the time between.
+
+        The ingestion keeps an image as a keyframe when both ``keyframe_interval_s`` has
+        passed and ``min_travel_m`` was travelled since the last one. Maps and training
+        samples spaced by distance (``--spacing-m``) want travel alone to decide, so the
+        interval is set to its smallest allowed value (1 ns: every image passes it), and
+        an image without a position is kept. ``spacing_m`` 0 keeps every image;
+        ``overrides`` set any other field.
+        """
+        return cls(**{'keyframe_interval_s': 1e-9, 'min_travel_m': spacing_m, **overrides})

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fe_fusion_vpr_ros.events import EventFrame
+from msg_adapters import make_candidates
 
 __all__ = ['Candidate', 'IngestionStats', 'Keyframe', 'LoopClosureResult', 'PipelineStats']
 
@@ -53,6 +54,21 @@ class LoopClosureResult:
     latency_s: float  # preprocess + network + search + verification + add
     position: tuple[float, float, float] | None = None  # the query keyframe's own (from odometry or GPS)
     verification_ran: bool = False  # False: verify off, or a localize map without features
+
+    def candidate_rows(self) -> np.ndarray:
+        """The candidates as ``vpr_node`` publishes them: a ``msg_adapters.CANDIDATE_DTYPE`` array, best first.
+
+        ``run-bag`` writes these very rows (:func:`msg_adapters.candidate_record`), so its
+        lines hold what the node's ``~/candidates`` carries, float32 included.
+        """
+        candidates = self.candidates
+        return make_candidates(
+            [c.place_id for c in candidates], [c.similarity for c in candidates], [c.stamp_ns for c in candidates],
+            [c.position for c in candidates],
+            query_place_id=-1 if self.added_place_id is None else self.added_place_id,
+            orientations=[c.orientation for c in candidates], verified=[c.verified for c in candidates],
+            inliers=[c.inliers for c in candidates], rotations=[c.rotation for c in candidates],
+            translations=[c.translation for c in candidates])
 
 
 @dataclass(frozen=True)

@@ -40,19 +40,12 @@ from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map, with_fingerprint
 from fe_fusion_vpr_ros.pipeline.config import PipelineConfig
+from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.positions import PositionTrack
-from fe_fusion_vpr_ros.preprocess import InputPreprocessor
-from fe_fusion_vpr_ros.verification import (
-    CameraIntrinsics,
-    IntrinsicsError,
-    PlaceFeatures,
-    VerificationError,
-    extract_features,
-    verify_candidates,
-)
+from fe_fusion_vpr_ros.verification import CameraIntrinsics, IntrinsicsError, PlaceFeatures, verify_candidates
 from msg_adapters import NS_PER_S
 from msg_adapters.counters import Counters
 
@@ -77,7 +70,7 @@ class LoopClosurePipeline:
         self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
         #: The ingestion (one thread): ``add_image``/``add_events``/``add_pose`` inside ``ingesting``.
         self.ingestion = KeyframeIngestion(config, track=track, live_poses=live_poses)
-        self._preprocessor: InputPreprocessor | None = None
+        self._describer = KeyframeDescriber(self.extractor)
         self._counts = Counters(PipelineStats)
         self._upgrade: threading.Thread | None = None  # the background index rebuild, once started
         self._camera_intrinsics: CameraIntrinsics | None = None  # from set_intrinsics (CameraInfo)
@@ -172,12 +165,7 @@ class LoopClosurePipeline:
         config = self._config
         try:
             height, width = keyframe.gray.shape
-            geometry = self._preprocessor.geometry if self._preprocessor else None
-            if geometry is None or (geometry.sensor_height, geometry.sensor_width) != (height, width):
-                self._preprocessor = InputPreprocessor.for_model(self.extractor.config, sensor_height=height,
-                                                                 sensor_width=width)
-            descriptor = self.extractor(self._preprocessor.frame(keyframe.gray),
-                                        self._preprocessor.events(keyframe.event_frame.counts)).numpy()
+            descriptor = self._describer.descriptor(keyframe)
             exclusion = TemporalExclusion(window_ns=round(config.exclude_recent_s * NS_PER_S))
             found = self.database.search(descriptor, config.k, min_similarity=config.min_similarity,
                                          exclusion=exclusion, query_stamps_ns=[keyframe.stamp_ns])[0]
@@ -204,11 +192,10 @@ class LoopClosurePipeline:
                                  verification_ran=features is not None)
 
     def _features(self, keyframe: Keyframe) -> PlaceFeatures | None:
-        try:
-            return extract_features(keyframe.gray, keyframe.event_frame.counts)
-        except VerificationError:  # e.g. a frame smaller than ORB's patch: searched, not verified
+        features = self._describer.features(keyframe)
+        if features is None:  # the describer's small-frame policy: searched, not verified
             self._counts.add('failed_feature_extractions')
-            return None
+        return features
 
     def _verified(self, candidates: tuple[Candidate, ...], features: PlaceFeatures, width: int,
                   height: int) -> tuple[Candidate, ...]:

@@ -13,7 +13,7 @@ and live maps of the same recording hold the same places:
 
 from __future__ import annotations
 
-from fe_fusion_vpr_ros.recordings.describe import DescribedPlaces, describe_keyframes, network_inputs
+from fe_fusion_vpr_ros.recordings.describe import DescribedPlaces, describe_keyframes
 from fe_fusion_vpr_ros.recordings.errors import RecordingError
 from fe_fusion_vpr_ros.recordings.mapping import (
     DescribedRecording,
@@ -44,7 +44,6 @@ __all__ = [
     'describe_recording',
     'find_topics',
     'load_position_files',
-    'network_inputs',
     'open_recording',
     'replay_bag',
 ]

@@ -1,11 +1,12 @@
 """Keyframes -> place descriptors and :class:`~fe_fusion_vpr_ros.database.Place` rows, in batches.
 
-The network input of a keyframe is made by the one preprocessor that maps sensor frames
-to network input (:class:`~fe_fusion_vpr_ros.preprocess.InputPreprocessor`), as in the
-live pipeline; batching only changes how many go through the network at once. Nothing is
-held per frame beyond the current batch, so a long bag costs memory only for its
-descriptors (and, with ``features=True``, each place's geometric-verification features,
-extracted as the live pipeline does, about 50 KiB per place).
+Keyframes are described by the live pipeline's own
+:class:`~fe_fusion_vpr_ros.pipeline.KeyframeDescriber` (the same network inputs, and
+the same small-frame policy for verification features: a keyframe too small for them
+becomes a place without features, counted in :attr:`DescribedPlaces.without_features`);
+batching only changes how many go through the network at once. Nothing is held per frame
+beyond the current batch, so a long bag costs memory only for its descriptors (and, with
+``features=True``, each place's geometric-verification features, about 50 KiB per place).
 """
 
 from __future__ import annotations
@@ -16,13 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fe_fusion_vpr_ros.database import Place
-from fe_fusion_vpr_ros.network import DescriptorExtractor, ModelConfig
-from fe_fusion_vpr_ros.pipeline import Keyframe
+from fe_fusion_vpr_ros.network import DescriptorExtractor
+from fe_fusion_vpr_ros.pipeline import Keyframe, KeyframeDescriber
 from fe_fusion_vpr_ros.positions import LocalEnuFrame
-from fe_fusion_vpr_ros.preprocess import InputPreprocessor
-from fe_fusion_vpr_ros.verification import PlaceFeatures, extract_features
+from fe_fusion_vpr_ros.verification import PlaceFeatures
 
-__all__ = ['DescribedPlaces', 'describe_keyframes', 'network_inputs']
+__all__ = ['DescribedPlaces', 'describe_keyframes']
 
 
 @dataclass(frozen=True)
@@ -44,17 +44,10 @@ class DescribedPlaces:
     def stamps_ns(self) -> np.ndarray:
         return np.array([p.stamp_ns for p in self.places], dtype=np.int64)
 
-
-def network_inputs(keyframes: Iterable[Keyframe], model: ModelConfig,
-                   ) -> Iterator[tuple[Keyframe, np.ndarray, np.ndarray]]:
-    """(keyframe, frame input, event input) for each keyframe, preprocessed for the ``model`` config."""
-    preprocessor: InputPreprocessor | None = None
-    for keyframe in keyframes:
-        height, width = keyframe.gray.shape
-        geometry = preprocessor.geometry if preprocessor else None
-        if geometry is None or (geometry.sensor_height, geometry.sensor_width) != (height, width):
-            preprocessor = InputPreprocessor.for_model(model, sensor_height=height, sensor_width=width)
-        yield keyframe, preprocessor.frame(keyframe.gray), preprocessor.events(keyframe.event_frame.counts)
+    @property
+    def without_features(self) -> int:
+        """Places whose features were asked for but could not be extracted (e.g. frames under 64 px)."""
+        return sum(item is None for item in self.features)
 
 
 def describe_keyframes(keyframes: Iterable[Keyframe], extractor: DescriptorExtractor, *, source_bag: str | None = None,
@@ -63,13 +56,15 @@ def describe_keyframes(keyframes: Iterable[Keyframe], extractor: DescriptorExtra
     """Descriptors and Place rows of ``keyframes`` (consumed once, in order).
 
     With ``frame`` (the map's ENU origin) each place also gets its latitude, longitude and
-    altitude; with ``features``, its verification features (:func:`extract_features`).
+    altitude; with ``features``, its verification features (:meth:`KeyframeDescriber.features`:
+    None for a keyframe too small for them, as in the node).
     """
+    describer = KeyframeDescriber(extractor)
     places: list[Place] = []
     place_features: list[PlaceFeatures | None] = []
 
-    def pairs() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        for keyframe, frame_input, event_input in network_inputs(keyframes, extractor.config):
+    def described() -> Iterator[Keyframe]:
+        for keyframe in keyframes:
             geodetic = (None,) * 3
             if frame is not None and keyframe.position is not None:
                 geodetic = tuple(float(v[0]) for v in frame.to_geodetic(np.asarray([keyframe.position])))
@@ -77,9 +72,8 @@ def describe_keyframes(keyframes: Iterable[Keyframe], extractor: DescriptorExtra
                                 position=keyframe.position, orientation=keyframe.orientation,
                                 latitude=geodetic[0], longitude=geodetic[1], altitude=geodetic[2]))
             if features:
-                place_features.append(extract_features(keyframe.gray, keyframe.event_frame.counts))
-            yield frame_input, event_input
+                place_features.append(describer.features(keyframe))
+            yield keyframe
 
-    descriptors = extractor.describe_batches(pairs(), batch_size=batch_size, progress=progress)
-    return DescribedPlaces(descriptors=descriptors.reshape(len(places), extractor.descriptor_dim), places=tuple(places),
-                           features=tuple(place_features))
+    descriptors = describer.descriptors(described(), batch_size=batch_size, progress=progress)
+    return DescribedPlaces(descriptors=descriptors, places=tuple(places), features=tuple(place_features))

@@ -43,11 +43,19 @@ class DescribedRecording:
 
 
 def open_recording(bag: str | os.PathLike[str], options: RecordingOptions, config: PipelineConfig,
-                   reference: GeoReference) -> tuple[RecordingTopics, KeyframeIngestion]:
-    """The topics of ``bag`` and an ingestion with its position source (GPS files win over a topic)."""
+                   reference: GeoReference, *, ingestion: KeyframeIngestion | None = None,
+                   ) -> tuple[RecordingTopics, KeyframeIngestion]:
+    """The topics of ``bag`` and an ingestion with its position source (GPS files win over a topic).
+
+    ``ingestion``: one to continue instead (several bags replayed as one run, as
+    ``run-bag`` does); it keeps the position source the first bag gave it, so the GPS
+    files are read once.
+    """
     with BagReader(bag) as reader:
         topics = find_topics(Path(bag), reader.topics, image=options.image_topic, events=options.event_topic,
                              position=options.position_topic, use_position_topic=not options.gps_files)
+    if ingestion is not None:
+        return topics, ingestion
     track = load_position_files(options.gps_files, reference)
     return topics, KeyframeIngestion(config, track=track, live_poses=topics.position is not None)
 

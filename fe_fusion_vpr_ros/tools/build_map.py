@@ -6,7 +6,8 @@ batches, and the places are saved atomically, with the map's local ENU origin in
 manifest so later traverses land in the same frame. Positions come from ``--gps`` files
 (NMEA 0183, CSV) or a position topic; without any, places are kept by time only. Each
 place keeps its geometric-verification features (ORB, for the node's ``verify``) unless
-``--no-features``.
+``--no-features``; a keyframe too small for them (under 64 px) is mapped without features,
+as the node does, and the summary counts it.
 """
 
 from __future__ import annotations
@@ -68,9 +69,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             database.add(recording.described.descriptors, list(recording.described.places),
                          features=recording.described.features or None)
         stats = recording.stats
+        # The node's small-frame policy: such a place is searched but can never be verified.
+        unverifiable = recording.described.without_features
         lines.append(f'  {bag}: {stats.keyframes} places from {stats.images} images '
                      f'({stats.keyframes_without_position} without position; rejected: {stats.rejected_images} '
                      f'images, {stats.rejected_events} event messages, {stats.rejected_odometry} poses)'
+                     + (f'; {unverifiable} without verification features (frames too small or featureless)'
+                        if unverifiable else '')
                      + (f'; {recording.report.stopped}' if recording.report.stopped else ''))
         stopped += [f'{bag} {recording.report.stopped}'] if recording.report.stopped else []
     if len(database) == 0:

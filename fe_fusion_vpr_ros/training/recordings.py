@@ -24,13 +24,12 @@ import numpy as np
 
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.network import ModelConfig
-from fe_fusion_vpr_ros.pipeline import PipelineConfig
+from fe_fusion_vpr_ros.pipeline import PipelineConfig, network_inputs
 from fe_fusion_vpr_ros.recordings import (
     GeoReference,
     RecordingOptions,
     find_topics,
     load_position_files,
-    network_inputs,
     open_recording,
     replay_bag,
 )
