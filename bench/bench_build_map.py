@@ -52,7 +52,7 @@ import torch
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
-from fe_fusion_vpr_ros.network import DescriptorExtractor
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, DescriptorExtractor
 from fe_fusion_vpr_ros.network.inference import cpu_has_bf16_units
 from fe_fusion_vpr_ros.recordings import mapping
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--batch-size', type=int, default=8, help="build-map's --batch-size")
     parser.add_argument('--rounds', type=int, default=3, help='interleaved rounds (every path once per round)')
     parser.add_argument('--threads', type=int, default=2, help='torch and FAISS threads')
-    parser.add_argument('--model', default='fe_fusion', help='model variant or YAML (default: the full network)')
+    parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant or YAML (default: the full network)')
     parser.add_argument('--format', default='mcap', choices=('mcap', 'sqlite3', 'ros1'), help='bag format')
     parser.add_argument('--speed-mps', type=float, default=10.0, help='assumed speed of the target recording')
     args = parser.parse_args(argv)

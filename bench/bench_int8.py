@@ -55,8 +55,8 @@ from fe_fusion_vpr_ros.network.model import FEFusionNet
 
 # _compile_latency: the package's CPU settings (one stream, LATENCY hint), so the parts time as the paths run them.
 from fe_fusion_vpr_ros.network.runtime_export import OpenVINONetwork, _compile_latency, load_or_export
-from fe_fusion_vpr_ros.pipeline import Keyframe
-from fe_fusion_vpr_ros.recordings import GeoReference, network_inputs, open_recording, replay_bag
+from fe_fusion_vpr_ros.pipeline import Keyframe, PipelineConfig, network_inputs
+from fe_fusion_vpr_ros.recordings import GeoReference, open_recording, replay_bag
 from fe_fusion_vpr_ros.tools import demo
 
 Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) events, float32
@@ -65,7 +65,8 @@ Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) even
 @functools.cache
 def _drive_keyframes(bag: Path, spacing_m: float) -> tuple[Keyframe, ...]:
     """One keyframe per ``spacing_m`` of a demo drive (the demo's own keyframe rule); each drive is replayed once."""
-    topics, ingestion = open_recording(bag, demo.GROUND_TRUTH, demo._places_every(spacing_m), GeoReference())
+    topics, ingestion = open_recording(bag, demo.GROUND_TRUTH, PipelineConfig.distance_keyframes(spacing_m),
+                                       GeoReference())
     return tuple(replay_bag(bag, ingestion, topics, reference=GeoReference()))
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from msg_adapters.candidates import (
     CANDIDATE_DTYPE,
     candidate_pointcloud_fields,
+    candidate_record,
     decode_candidate_pointcloud,
     fill_candidate_pointcloud,
     fill_candidate_pose_array,
@@ -75,6 +76,7 @@ __all__ = [
     'StampedPose',
     'TRIGGER_DTYPE',
     'candidate_pointcloud_fields',
+    'candidate_record',
     'compressed_image_size',
     'compressed_image_to_array',
     'decode_candidate_pointcloud',

@@ -27,6 +27,7 @@ reads it by field name. Every field is 4 bytes, little-endian, 88 bytes per poin
 In memory candidates are a numpy structured array of :data:`CANDIDATE_DTYPE`. The decoder
 reads fields by name, so extra fields or another order are accepted; clouds written before
 the fields after ``place_stamp_nanosec`` existed decode with those at their defaults.
+:func:`candidate_record` is the one JSON form of a row (``run-bag`` and ``listen`` write it).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ __all__ = [
     'CANDIDATE_DTYPE',
     'CANDIDATE_POINT_FIELDS',
     'candidate_pointcloud_fields',
+    'candidate_record',
     'decode_candidate_pointcloud',
     'fill_candidate_pointcloud',
     'fill_candidate_pose_array',
@@ -130,6 +132,29 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
         for name, column in zip(names, _rows(values, len(names), count, what).T, strict=True):
             candidates[name] = column
     return candidates
+
+
+def _known(row: np.void, names: tuple[str, ...]) -> list[float] | None:
+    values = [float(row[name]) for name in names]
+    return None if np.isnan(values).any() else values
+
+
+def candidate_record(row: np.void) -> dict[str, Any]:
+    """One :data:`CANDIDATE_DTYPE` row as a JSON-ready dict: the candidate in ``run-bag`` and ``listen`` lines.
+
+    Keys: ``rank``, ``place_id``, ``stamp_ns`` and ``place_stamp_ns`` (both the matched
+    place's stamp: run-bag wrote the one, listen the other), ``similarity`` (rounded to 6
+    decimals), ``verified`` (bool), ``inliers``, and ``position`` [x, y, z],
+    ``orientation`` and ``rotation`` [x, y, z, w], ``translation`` [x, y, z], each None when
+    unknown (NaN in the row). The query's own stamp and place id are the caller's envelope.
+    """
+    stamp = int(row['stamp_ns'])
+    return {'rank': int(row['rank']), 'place_id': int(row['place_id']), 'stamp_ns': stamp, 'place_stamp_ns': stamp,
+            'similarity': round(float(row['similarity']), 6), 'verified': bool(row['verified']),
+            'inliers': int(row['inliers']), 'position': _known(row, ('x', 'y', 'z')),
+            'orientation': _known(row, tuple(f'o{a}' for a in _QUATERNION)),
+            'rotation': _known(row, tuple(f'q{a}' for a in _QUATERNION)),
+            'translation': _known(row, ('tx', 'ty', 'tz'))}
 
 
 def candidate_pointcloud_fields(candidates: np.ndarray) -> dict[str, Any]:

@@ -16,16 +16,15 @@ import pytest
 import torch
 
 from fe_fusion_vpr_ros.database import IndexSpec, Place, PlaceDatabase
-from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, initialize_netvlad, load_model_config
-from fe_fusion_vpr_ros.pipeline import PipelineConfig
-from fe_fusion_vpr_ros.recordings import (
-    GeoReference,
-    RecordingOptions,
-    describe_recording,
-    network_inputs,
-    open_recording,
-    replay_bag,
+from fe_fusion_vpr_ros.network import (
+    DEFAULT_MODEL,
+    DescriptorExtractor,
+    build_model,
+    initialize_netvlad,
+    load_model_config,
 )
+from fe_fusion_vpr_ros.pipeline import PipelineConfig, network_inputs
+from fe_fusion_vpr_ros.recordings import GeoReference, RecordingOptions, describe_recording, open_recording, replay_bag
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
 
 
@@ -35,13 +34,12 @@ def real_descriptors(tmp_path_factory: pytest.TempPathFactory) -> tuple[np.ndarr
     config = SimulationConfig(duration_s=8.0)
     bags = [write_traverse_bag(TraverseSimulation(11, condition, seed, route_length=60.0, config=config), out).bag
             for condition, seed in (('daytime', 1), ('sunset', 2))]
-    model_config = load_model_config('fe_fusion').to_dict()
+    model_config = load_model_config(DEFAULT_MODEL).to_dict()
     model_config['input'] = {'height': 128, 'width': 128}
     model = build_model(model_config, seed=0)
     probe = DescriptorExtractor(model, optimization='eager')
     options = RecordingOptions(position_topic='/ground_truth/pose')
-    topics, ingestion = open_recording(bags[0], options, PipelineConfig(min_travel_m=0.5, keyframe_interval_s=1e-9),
-                                       GeoReference())
+    topics, ingestion = open_recording(bags[0], options, PipelineConfig.distance_keyframes(0.5), GeoReference())
     samples = itertools.islice(replay_bag(bags[0], ingestion, topics, reference=GeoReference()), 24)
     initialize_netvlad(model, [(torch.as_tensor(f)[None], torch.as_tensor(e)[None])
                                for _, f, e in network_inputs(samples, probe.config)], per_image=40)

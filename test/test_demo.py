@@ -9,14 +9,15 @@ import yaml
 
 from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
-from fe_fusion_vpr_ros.network import load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_checkpoint, load_model_config
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 
 
 def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -> None:
     model = tmp_path / 'tiny.yaml'
-    model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+    tiny = load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY})
+    model.write_text(yaml.safe_dump(tiny.to_dict()))
     out = tmp_path / 'demo'
     assert main(['demo', '--out', str(out), '--route-length', '40', '--duration', '12', '--spacing', '1',
                  '--radius', '2', '--train-seconds', '5', '--model', str(model)]) == 0

@@ -19,14 +19,15 @@ import yaml
 
 pytest.importorskip('rclpy')
 from fe_fusion_vpr_ros.database import PlaceDatabase
-from fe_fusion_vpr_ros.network import load_model_config
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 
 
 def test_live_demo_runs_the_node_on_the_played_drive_and_stops_it_cleanly(tmp_path: Path, ros_domain: int) -> None:
     model = tmp_path / 'tiny.yaml'
-    model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+    tiny = load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY})
+    model.write_text(yaml.safe_dump(tiny.to_dict()))
     out = tmp_path / 'demo'
     run = subprocess.run([sys.executable, '-m', 'fe_fusion_vpr_ros.cli', 'live-demo', '--out', str(out),
                           '--route-length', '40', '--duration', '6', '--spacing', '1', '--radius', '2',

@@ -30,10 +30,10 @@ FAST = ['--optimization', 'eager', '--batch-size', '4']
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
     import yaml
 
-    from fe_fusion_vpr_ros.network import load_model_config
+    from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
 
     path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
-    path.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+    path.write_text(yaml.safe_dump(load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY}).to_dict()))
     return str(path)
 
 

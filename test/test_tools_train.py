@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from fe_fusion_vpr_ros.cli import main
-from fe_fusion_vpr_ros.network import load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_checkpoint, load_model_config
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
 from fe_fusion_vpr_ros.training import TrainingConfig
@@ -31,7 +31,8 @@ QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_di
 def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
     folder = tmp_path_factory.mktemp('train')
     model = folder / 'tiny.yaml'
-    model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+    tiny = load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY})
+    model.write_text(yaml.safe_dump(tiny.to_dict()))
     config = SimulationConfig(duration_s=14.0)
     bags = {name: write_traverse_bag(TraverseSimulation(9, condition, seed, route_length=40.0, config=config),
                                      folder).bag

@@ -1,9 +1,10 @@
 """``fe-fusion-vpr listen``: print vpr_node's loop-closure candidates as they arrive.
 
-One line per candidate row of ``~/candidates`` in the documented schema (query stamp and
-place id, rank, matched place id and stamp, similarity, verified, inliers, position,
-orientation, relative rotation and translation direction; null where unknown), as JSON,
-until ``--count`` clouds or ``--seconds`` have passed (or Ctrl-C).
+One JSON line per candidate row of ``~/candidates``: the query's stamp, place id and
+frame, then the candidate as run-bag writes it (rank, matched place id and stamp,
+similarity, verified, inliers, position, orientation, relative rotation and translation
+direction; null where unknown), until ``--count`` clouds or ``--seconds`` have passed
+(or Ctrl-C).
 """
 
 from __future__ import annotations
@@ -13,33 +14,24 @@ import json
 import time
 from collections.abc import Sequence
 
-import numpy as np
 import rclpy
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2
 
-from msg_adapters import decode_candidate_pointcloud, stamp_to_ns
+from msg_adapters import candidate_record, decode_candidate_pointcloud, stamp_to_ns
 
 __all__ = ['candidate_lines', 'main']
 
 
 def candidate_lines(cloud: PointCloud2) -> list[str]:
-    """The JSON lines of one candidates cloud."""
-    query_stamp = stamp_to_ns(cloud.header.stamp)
-    lines = []
-    def known(names: tuple[str, ...], row: np.void) -> list[float] | None:
-        values = [float(row[name]) for name in names]
-        return None if np.isnan(values).any() else values
+    """The JSON lines of one candidates cloud: the query's stamp, place id and frame, and one candidate each.
 
-    for row in decode_candidate_pointcloud(cloud):
-        lines.append(json.dumps({
-            'query_stamp_ns': query_stamp, 'query_place_id': int(row['query_place_id']), 'rank': int(row['rank']),
-            'place_id': int(row['place_id']), 'place_stamp_ns': int(row['stamp_ns']),
-            'similarity': round(float(row['similarity']), 6), 'verified': bool(row['verified']),
-            'inliers': int(row['inliers']), 'frame_id': cloud.header.frame_id,
-            'position': known(('x', 'y', 'z'), row), 'orientation': known(('ox', 'oy', 'oz', 'ow'), row),
-            'rotation': known(('qx', 'qy', 'qz', 'qw'), row), 'translation': known(('tx', 'ty', 'tz'), row)}))
-    return lines
+    The candidate keys are :func:`msg_adapters.candidate_record`'s, the objects of run-bag's ``candidates``.
+    """
+    query_stamp = stamp_to_ns(cloud.header.stamp)
+    return [json.dumps({'query_stamp_ns': query_stamp, 'query_place_id': int(row['query_place_id']),
+                        'frame_id': cloud.header.frame_id, **candidate_record(row)})
+            for row in decode_candidate_pointcloud(cloud)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

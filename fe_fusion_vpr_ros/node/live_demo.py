@@ -34,7 +34,7 @@ from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.errors import FeFusionVprError
-from fe_fusion_vpr_ros.network import DescriptorExtractor
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, DescriptorExtractor
 from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.sim.writer import manifest_path
@@ -63,7 +63,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--duration', type=float, default=None, help='cut each traverse after this many seconds')
     parser.add_argument('--spacing', type=float, default=4.0, help='one map place per this many metres')
     parser.add_argument('--radius', type=float, default=10.0, help='a loop closure is correct within this many metres')
-    parser.add_argument('--model', default='fe_fusion', help='model variant of the untrained network')
+    parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant of the untrained network')
     parser.add_argument('--optimization', default='auto', help="the node's inference path")
     return parser
 

@@ -62,7 +62,6 @@ from msg_adapters import (
     fill_candidate_pose_array,
     fill_loop_closure_marker,
     fill_pose_with_covariance,
-    make_candidates,
     message_to_gray,
     pose_message_to_pose,
     stamp_to_ns,
@@ -373,14 +372,7 @@ class VprNode(Node):
         if not self.context.ok():
             return  # shutting down: publishers are gone
         candidates = result.candidates
-        rows = make_candidates(
-            [c.place_id for c in candidates], [c.similarity for c in candidates], [c.stamp_ns for c in candidates],
-            [c.position for c in candidates],
-            query_place_id=-1 if result.added_place_id is None else result.added_place_id,
-            orientations=[c.orientation for c in candidates], verified=[c.verified for c in candidates],
-            inliers=[c.inliers for c in candidates], rotations=[c.rotation for c in candidates],
-            translations=[c.translation for c in candidates])
-        cloud = fill_candidate_pointcloud(PointCloud2(), rows, PointField)
+        cloud = fill_candidate_pointcloud(PointCloud2(), result.candidate_rows(), PointField)
         cloud.header.stamp = rclpy.time.Time(nanoseconds=result.stamp_ns).to_msg()
         cloud.header.frame_id = self._positions_frame()
         poses = fill_candidate_pose_array(PoseArray(header=cloud.header), Pose, [c.position for c in candidates],

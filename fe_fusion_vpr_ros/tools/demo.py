@@ -22,7 +22,6 @@ live node's own ingestion). The radii are scaled to the 240 m loop: positives wi
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import time
@@ -35,19 +34,19 @@ from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.evaluation import PrecisionRecall, evaluate_retrieval
 from fe_fusion_vpr_ros.network import (
+    DEFAULT_MODEL,
     OPTIMIZATIONS,
     DescriptorExtractor,
     build_model,
     initialize_netvlad,
     save_checkpoint,
 )
-from fe_fusion_vpr_ros.pipeline import PipelineConfig
+from fe_fusion_vpr_ros.pipeline import PipelineConfig, network_inputs
 from fe_fusion_vpr_ros.recordings import (
     DescribedPlaces,
     GeoReference,
     RecordingOptions,
     describe_recording,
-    network_inputs,
     open_recording,
     replay_bag,
 )
@@ -79,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--radius', type=float, default=10.0,
                         help='a match is correct within this many metres (the paper uses 75 m on km-long routes)')
     parser.add_argument('--train-seconds', type=float, default=180.0, help='time budget of the training epochs')
-    parser.add_argument('--model', default='fe_fusion', help='model variant from models/ or a YAML path')
+    parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant from models/ or a YAML path')
     parser.add_argument('--optimization', default='auto', choices=('auto', *sorted(OPTIMIZATIONS)),
                         help='inference path of the maps and queries (training always runs eager)')
     return parser
@@ -107,17 +106,12 @@ def simulate_drives(out: Path, args: argparse.Namespace) -> dict[tuple[str, str]
     return bags
 
 
-def _places_every(spacing_m: float) -> PipelineConfig:
-    """The node's ingestion settings that keep one place per ``spacing_m`` metres (distance alone)."""
-    return PipelineConfig(min_travel_m=spacing_m, keyframe_interval_s=1e-9)
-
-
 def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> DescriptorExtractor:
     """Random weights with NetVLAD centroids by k-means on ``bag``'s frames, saved to ``checkpoint``."""
     torch.manual_seed(args.seed)
     model = build_model(args.model)
-    topics, ingestion = open_recording(bag, GROUND_TRUTH, _places_every(args.route_length / _INIT_IMAGES),
-                                       GeoReference())
+    spacing = PipelineConfig.distance_keyframes(args.route_length / _INIT_IMAGES)
+    topics, ingestion = open_recording(bag, GROUND_TRUTH, spacing, GeoReference())
     keyframes = replay_bag(bag, ingestion, topics, reference=GeoReference())
     inputs = [(torch.as_tensor(frame)[None], torch.as_tensor(events)[None])
               for _, frame, events in network_inputs(keyframes, model.config)]
@@ -127,7 +121,7 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> 
 
 
 def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path) -> tuple[Path, dict]:
-    spacing = _places_every(args.spacing)
+    spacing = PipelineConfig.distance_keyframes(args.spacing)
     daytime = Traverse(bags[('train', 'daytime')], name='0-daytime')
     sets = {'train': [daytime, *(Traverse(bags[('train', c)], name=f'1-{c}') for c in QUERIES)],
             'validation': [daytime, Traverse(bags[('validation', 'night')], name='1-night')]}
@@ -158,7 +152,7 @@ def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float, 
 
     ``features``: each place also gets its verification features (for a map, not for queries).
     """
-    config = dataclasses.replace(_places_every(spacing_m), verify=features)
+    config = PipelineConfig.distance_keyframes(spacing_m, verify=features)
     return describe_recording(bag, extractor, config, GROUND_TRUTH, GeoReference(),
                               progress=True).described
 

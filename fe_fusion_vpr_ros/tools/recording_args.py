@@ -1,25 +1,33 @@
-"""Command-line options shared by the tools that read recordings (build-map, evaluate, run-bag)."""
+"""Command-line options shared by the tools that read recordings (build-map, evaluate, run-bag, train)."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import RecordingOptions
 
-__all__ = ['add_network_options', 'add_recording_options', 'pipeline_config', 'recording_options']
+__all__ = ['add_network_options', 'add_recording_options', 'add_topic_options', 'pipeline_config',
+           'recording_options']
 
 
-def add_recording_options(parser: argparse.ArgumentParser) -> None:
-    """Topics, GPS files and keyframe selection."""
-    group = parser.add_argument_group('recordings')
-    group.add_argument('--gps', nargs='+', default=[], metavar='FILE',
-                       help='NMEA 0183 (.nmea, .txt, ...) or CSV position files beside the bags (UTC stamps)')
+def add_topic_options(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--position-topic``, ``--image-topic`` and ``--event-topic`` (each found by type when not given)."""
     group.add_argument('--position-topic', help='NavSatFix, Odometry or PoseStamped topic (default: found by type)')
     group.add_argument('--image-topic', help='Image or CompressedImage topic (default: found by type)')
     group.add_argument('--event-topic', help='event topic (default: found by type)')
+
+
+def add_recording_options(parser: argparse.ArgumentParser, *, keyframes: bool = True) -> None:
+    """GPS files and topics; with ``keyframes``, keyframe selection too (run-bag takes it from ``-p``)."""
+    group = parser.add_argument_group('recordings')
+    group.add_argument('--gps', nargs='+', default=[], metavar='FILE',
+                       help='NMEA 0183 (.nmea, .txt, ...) or CSV position files beside the bags (UTC stamps)')
+    add_topic_options(group)
+    if not keyframes:
+        return
     spacing = group.add_mutually_exclusive_group()
     spacing.add_argument('--spacing-m', type=float, help='one place per this many metres travelled (needs positions)')
     spacing.add_argument('--interval-s', type=float, help='one place per this many seconds (default 1)')
@@ -42,13 +50,15 @@ def pipeline_config(args: argparse.Namespace, **overrides: Any) -> PipelineConfi
     """The one ingestion and network config the node would use with these flags."""
     values: dict[str, Any] = {'checkpoint': args.checkpoint, 'model': args.model, 'seed': args.seed,
                               'optimization': args.optimization, 'max_pose_gap_s': args.max_pose_gap_s}
-    if args.spacing_m is not None:
-        values.update(min_travel_m=args.spacing_m, keyframe_interval_s=1e-9)  # distance alone selects
-    elif args.interval_s is not None:
+    if args.interval_s is not None:
         values['keyframe_interval_s'] = args.interval_s
-    return dataclasses.replace(PipelineConfig(), **{**values, **overrides})
+    if args.spacing_m is not None:
+        return PipelineConfig.distance_keyframes(args.spacing_m, **{**values, **overrides})
+    return PipelineConfig(**{**values, **overrides})
 
 
-def recording_options(args: argparse.Namespace) -> RecordingOptions:
+def recording_options(args: argparse.Namespace, *, gps_files: Sequence[str] | None = None) -> RecordingOptions:
+    """The topics of :func:`add_topic_options` and the GPS files (``--gps``, unless ``gps_files`` gives them)."""
     return RecordingOptions(image_topic=args.image_topic, event_topic=args.event_topic,
-                            position_topic=args.position_topic, gps_files=tuple(args.gps))
+                            position_topic=args.position_topic,
+                            gps_files=tuple(args.gps if gps_files is None else gps_files))

@@ -21,10 +21,10 @@ from typing import Any
 import yaml
 
 from fe_fusion_vpr_ros.errors import ConfigError
-from fe_fusion_vpr_ros.network import build_model
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
-from fe_fusion_vpr_ros.recordings import RecordingOptions
 from fe_fusion_vpr_ros.resources import config_dir
+from fe_fusion_vpr_ros.tools.recording_args import add_topic_options, recording_options
 from fe_fusion_vpr_ros.training import TrainingConfig, init_distributed, init_from_resnet34, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, shared_reference, traverse_samples
 
@@ -85,11 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='held-out database bag, then query bags')
     parser.add_argument('--out', type=Path, required=True, help='output directory (checkpoints, logs, cache)')
     parser.add_argument('--gps', action='append', default=[], metavar='BAG=FILE', help='GPS file of a bag')
-    parser.add_argument('--position-topic', help='NavSatFix, Odometry or PoseStamped topic (default: by type)')
-    parser.add_argument('--image-topic', help='image topic (default: by type)')
-    parser.add_argument('--event-topic', help='event topic (default: by type)')
+    add_topic_options(parser)
     parser.add_argument('--spacing-m', type=float, default=5.0, help='one sample per this many metres')
-    parser.add_argument('--model', default='fe_fusion', help='model variant in models/ or a YAML path')
+    parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant in models/ or a YAML path')
     parser.add_argument('--init-resnet34', help='torchvision resnet34 state dict for the ResNet stages')
     parser.add_argument('--config', help='training settings YAML (default: config/training.yaml)')
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE')
@@ -98,8 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = training_config(args.config, args.overrides)
     gps = _gps(args.gps)
     sets = {'train': _traverses(args.train, gps, '--train'), 'validation': _traverses(args.validate, gps, '--validate')}
-    options = RecordingOptions(args.image_topic, args.event_topic, args.position_topic)
-    ingestion = PipelineConfig(min_travel_m=args.spacing_m, keyframe_interval_s=1e-9)
+    options = recording_options(args, gps_files=())  # --gps names each bag's files: given per traverse
+    ingestion = PipelineConfig.distance_keyframes(args.spacing_m)
     model = build_model(args.model, seed=settings.seed)
     if args.init_resnet34:
         report = init_from_resnet34(model, args.init_resnet34)
