@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
+from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.network import DescriptorExtractor
-from fe_fusion_vpr_ros.tools import demo
 
 
 def finished_demo(demo_output: Path, seed: int) -> tuple[dict, argparse.Namespace, dict[tuple[str, str], Path]]:

@@ -48,6 +48,7 @@ from bench_demo_paths import finished_demo
 from bench_pipeline import NOTES_MARKER, hand_written_notes
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
+from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.network.checkpoint import model_fingerprint
 from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS
@@ -57,7 +58,6 @@ from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.runtime_export import OpenVINONetwork, _compile_latency, load_or_export
 from fe_fusion_vpr_ros.pipeline import Keyframe, PipelineConfig, network_inputs
 from fe_fusion_vpr_ros.recordings import GeoReference, open_recording, replay_bag
-from fe_fusion_vpr_ros.tools import demo
 
 Pair = tuple[np.ndarray, np.ndarray]  # (1, 1, H, W) frame and (1, 2, H, W) events, float32
 

@@ -1,7 +1,8 @@
 """fe_fusion_vpr_ros: frame + event fusion visual place recognition (FE-Fusion-VPR).
 
 The ROS-free core: event frames, the FE-Fusion network, the place database, training,
-evaluation and bag tools. Nothing here imports rclpy except :mod:`fe_fusion_vpr_ros.node`.
+evaluation and bag tools. Nothing here imports rclpy except :mod:`fe_fusion_vpr_ros.node` and
+the demo wing on top (:mod:`fe_fusion_vpr_ros.demo`).
 """
 
 from __future__ import annotations

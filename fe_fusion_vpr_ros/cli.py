@@ -20,11 +20,11 @@ __all__ = ['COMMANDS', 'main']
 COMMANDS: dict[str, tuple[str, str]] = {
     'build-map': ('fe_fusion_vpr_ros.tools.build_map:main', 'build a place database from bags (+ GPS files)'),
     'db-info': ('fe_fusion_vpr_ros.tools.db_info:main', 'print a place database manifest and counts'),
-    'demo': ('fe_fusion_vpr_ros.tools.demo:main', 'run the end-to-end demo on built-in data'),
+    'demo': ('fe_fusion_vpr_ros.demo.demo:main', 'run the end-to-end demo on built-in data'),
     'evaluate': ('fe_fusion_vpr_ros.tools.evaluate:main', 'Recall@N, PR curve and F1-max of query bags on a map'),
     'events-info': ('fe_fusion_vpr_ros.tools.events_info:main', 'decode the event topics of a bag and summarize them'),
     'listen': ('fe_fusion_vpr_ros.node.listen:main', "print vpr_node's loop-closure candidates as they arrive"),
-    'live-demo': ('fe_fusion_vpr_ros.node.live_demo:main',
+    'live-demo': ('fe_fusion_vpr_ros.demo.live_demo:main',
                   'vpr_node live on the simulated drives (play -> node -> listen), judged against ground truth'),
     'model-info': ('fe_fusion_vpr_ros.tools.model_info:main', 'describe a model config or verify a checkpoint'),
     'play': ('fe_fusion_vpr_ros.node.play:main', 'publish a bag into DDS (images, events, positions, /clock)'),

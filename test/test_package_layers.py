@@ -1,10 +1,11 @@
 """Layering and lint: the core stays ROS-free, msg_adapters stays numpy-only, code is clean.
 
 Layers, bottom up: ``msg_adapters`` (ROS messages <-> numpy), the core (every
-``fe_fusion_vpr_ros`` subpackage and module but the three below), then the tools
-(``fe_fusion_vpr_ros.tools``, ``fe_fusion_vpr_ros.cli``) and the rclpy node
-(``fe_fusion_vpr_ros.node``). A module imports only its own layer or those below, and the
-core's subpackages import each other without cycles.
+``fe_fusion_vpr_ros`` subpackage and module but those below), the rclpy node
+(``fe_fusion_vpr_ros.node``), the tools (``fe_fusion_vpr_ros.tools``,
+``fe_fusion_vpr_ros.cli``) and the demo wing (``fe_fusion_vpr_ros.demo``). A module imports
+only its own layer or those below, and the core's subpackages import each other without
+cycles. Only the node and the demo wing may import rclpy.
 """
 
 from __future__ import annotations
@@ -20,8 +21,15 @@ import pytest
 
 import fe_fusion_vpr_ros
 
-CORE_EXCLUDED = ('fe_fusion_vpr_ros.node',)
-ABOVE_CORE = ('fe_fusion_vpr_ros.node', 'fe_fusion_vpr_ros.tools', 'fe_fusion_vpr_ros.cli')
+#: The packages that may import rclpy (left out of the ROS-free import check).
+CORE_EXCLUDED = ('fe_fusion_vpr_ros.node', 'fe_fusion_vpr_ros.demo')
+#: The layers above the core, bottom up.
+LAYERS_ABOVE_CORE: tuple[tuple[str, ...], ...] = (
+    ('fe_fusion_vpr_ros.node',),
+    ('fe_fusion_vpr_ros.tools', 'fe_fusion_vpr_ros.cli'),
+    ('fe_fusion_vpr_ros.demo',),
+)
+ABOVE_CORE = tuple(package for layer in LAYERS_ABOVE_CORE for package in layer)
 
 
 def _imports(repo_root: Path) -> dict[str, set[str]]:
@@ -38,6 +46,14 @@ def _imports(repo_root: Path) -> dict[str, set[str]]:
                 found.add(node.module)
         graph[name] = {module for module in found if module.split('.')[0] == 'fe_fusion_vpr_ros'}
     return graph
+
+
+def _layer(module: str) -> int:
+    """0 for the core, else 1 + the index of the module's layer in :data:`LAYERS_ABOVE_CORE`."""
+    for level, packages in enumerate(LAYERS_ABOVE_CORE, start=1):
+        if any(module == package or module.startswith(f'{package}.') for package in packages):
+            return level
+    return 0
 
 
 def _unit(module: str) -> str:
@@ -79,12 +95,17 @@ def test_core_subpackages_import_each_other_without_cycles(repo_root: Path) -> N
 
 
 def test_no_module_imports_a_layer_above_its_own(repo_root: Path) -> None:
+    names = ('the core', *(' / '.join(layer) for layer in LAYERS_ABOVE_CORE))
     for module, imported in _imports(repo_root).items():
-        if module.startswith('fe_fusion_vpr_ros.node'):
-            continue  # the top layer
-        above = ABOVE_CORE if not module.startswith(ABOVE_CORE[1:]) else ('fe_fusion_vpr_ros.node',)
-        wrong = sorted(target for target in imported if target.startswith(above))
-        assert not wrong, f'{module} imports {wrong}: the core never imports the tools or the node'
+        level = _layer(module)
+        wrong = sorted(target for target in imported if _layer(target) > level)
+        assert not wrong, f'{module} ({names[level]}) imports {wrong} from a layer above its own'
+
+
+def test_the_layers_are_node_then_tools_then_demo() -> None:
+    assert [_layer(m) for m in ('fe_fusion_vpr_ros.pipeline.loop_closure', 'fe_fusion_vpr_ros.node.vpr_node',
+                                'fe_fusion_vpr_ros.tools.run_bag', 'fe_fusion_vpr_ros.cli',
+                                'fe_fusion_vpr_ros.demo.live_demo', 'fe_fusion_vpr_ros.nodes')] == [0, 1, 2, 2, 3, 0]
 
 
 def test_the_layer_checks_find_a_cycle() -> None:

@@ -33,12 +33,12 @@ import numpy as np
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, DescriptorExtractor
 from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.sim.writer import manifest_path
-from fe_fusion_vpr_ros.tools import demo
 from fe_fusion_vpr_ros.verification import CameraIntrinsics
 from msg_adapters import NS_PER_S, decode_candidate_pointcloud, pose_message_to_pose, stamp_to_ns
 
