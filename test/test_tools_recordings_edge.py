@@ -271,13 +271,13 @@ def test_csv_positions_give_the_map_an_enu_origin_and_queries_land_in_it(travers
 IMAGE_TOPIC, EVENT_TOPIC = '/edge/image', '/edge/events'
 
 
-def _pointcloud_bag(path: Path) -> list[int]:
+def _pointcloud_bag(path: Path, camera: CameraModel | None = None) -> list[int]:
     """A small camera's images and one PointCloud2 of events per frame interval; returns the image stamps.
 
     The events of frame i (stamps in (t_{i-1}, t_i]) are logged just before image i, as a
-    driver publishing per frame would.
+    driver publishing per frame would. ``camera``: 120 x 90 px unless given.
     """
-    camera = CameraModel(width=120, height=90, focal_px=84.0, cx=59.5, cy=44.5)
+    camera = camera or CameraModel(width=120, height=90, focal_px=84.0, cx=59.5, cy=44.5)
     simulation = TraverseSimulation(3, 'daytime', 1, route_length=60.0,
                                     config=SimulationConfig(frame_rate_hz=10.0, duration_s=4.0, camera=camera))
     stamps = []
@@ -370,3 +370,38 @@ def test_run_bag_writes_what_vpr_node_publishes_over_dds(tmp_path: Path, ros_dom
     for (_, _, similarities), record in zip(published, records, strict=True):
         np.testing.assert_allclose(similarities, [c['similarity'] for c in record['candidates']], atol=1e-4)
     assert sum(bool(r['candidates']) for r in records) == len(records) - 1  # all but the first found places
+
+
+# ----------------------------------------------------------------------------- frames under 64 px
+def test_build_map_maps_frames_too_small_for_features_without_them_as_the_node_does(
+        tiny_model: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 56 x 42 camera: every frame is under the 64 px ORB needs for verification features.
+
+    The node describes and searches such keyframes, counts ``failed_feature_extractions``
+    and goes on; build-map (features on, the default) must do the same, not fail: the same
+    places (one per 0.5 s of image time, no positions), every one without features, and
+    its summary says how many.
+    """
+    bag = tmp_path / 'small.mcap'
+    stamps = _pointcloud_bag(bag, CameraModel(width=56, height=42, focal_px=39.0, cx=27.5, cy=20.5))
+    capsys.readouterr()
+    assert main(['build-map', str(bag), '--out', str(tmp_path / 'map'), '--model', tiny_model, '--interval-s', '0.5',
+                 *FAST]) == 0
+    expected = _by_interval(tuple(stamps), _INTERVAL_NS)
+    assert f'{len(expected)} without verification features' in capsys.readouterr().out
+    offline = PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None)
+    assert offline.stamps_ns.tolist() == expected and len(expected) >= 5
+    assert offline.places_with_features == 0
+
+    pipeline = LoopClosurePipeline(PipelineConfig(model=tiny_model, optimization='eager', keyframe_interval_s=0.5,
+                                                  exclude_recent_s=0.0))
+    with BagReader(bag) as reader:
+        topics = find_topics(bag, reader.topics)
+    results = [pipeline.process(keyframe)
+               for keyframe in replay_bag(bag, pipeline.ingestion, topics, reference=GeoReference())]
+    assert pipeline.database.stamps_ns.tolist() == expected
+    assert pipeline.stats.failed_feature_extractions == len(expected) and pipeline.stats.failed_queries == 0
+    assert not any(r.verification_ran for r in results) and all(r.candidates for r in results[1:])
+    node_vectors = pipeline.database._index.reconstruct_n(0, len(expected))
+    offline_vectors = offline._index.reconstruct_n(0, len(expected))
+    assert np.sum(node_vectors * offline_vectors, axis=1).min() > 0.999  # the same descriptors, as for large frames
