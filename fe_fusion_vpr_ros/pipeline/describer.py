@@ -13,7 +13,9 @@ a map built offline holds the descriptors the node would compute:
   features cannot be extracted (a frame smaller than ORB's patch, 64 px, or one with
   nothing to detect) is still described and searched, only without features. The caller
   counts it (the node's ``failed_feature_extractions``, ``build-map``'s summary line); it is
-  never fatal, so the node and the offline tools accept the same recordings.
+  never fatal, so the node and the offline tools accept the same recordings; and, when
+  asked, its SAD-baseline thumbnail (:func:`~fe_fusion_vpr_ros.matching.sad_thumbnail`),
+  so the pixel baseline is scored on the very keyframes the network sees.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
+from fe_fusion_vpr_ros.matching import sad_thumbnail
 from fe_fusion_vpr_ros.network import DescriptorExtractor, ModelConfig
 from fe_fusion_vpr_ros.pipeline.keyframes import Keyframe
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
@@ -87,3 +90,8 @@ class KeyframeDescriber:
             return extract_features(keyframe.gray, keyframe.event_frame.counts)
         except VerificationError:  # e.g. a frame smaller than ORB's patch: described and searched, not verified
             return None
+
+    @staticmethod
+    def thumbnail(keyframe: Keyframe) -> np.ndarray:
+        """The keyframe's (3072,) SAD-baseline thumbnail: its frame, 64 x 48, patch-normalised."""
+        return sad_thumbnail(keyframe.gray).reshape(-1)

@@ -8,7 +8,8 @@ and live maps of the same recording hold the same places:
 - :mod:`.replay`: one bag through the ingestion, positions from topics or NMEA / CSV files
   in one local ENU frame per map;
 - :mod:`.describe`: keyframes to descriptors and place rows, in batches;
-- :mod:`.mapping`: both, for one recording (what ``build-map`` and ``evaluate`` share).
+- :mod:`.mapping`: both, for one recording (what ``build-map`` and ``evaluate`` share), and
+  a recording's SAD-baseline thumbnails alone.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from fe_fusion_vpr_ros.recordings.mapping import (
     RecordingOptions,
     describe_recording,
     open_recording,
+    recording_thumbnails,
 )
 from fe_fusion_vpr_ros.recordings.replay import (
     GeoReference,
@@ -45,5 +47,6 @@ __all__ = [
     'find_topics',
     'load_position_files',
     'open_recording',
+    'recording_thumbnails',
     'replay_bag',
 ]

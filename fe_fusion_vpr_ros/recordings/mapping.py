@@ -6,9 +6,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.network import DescriptorExtractor
-from fe_fusion_vpr_ros.pipeline import IngestionStats, KeyframeIngestion, PipelineConfig
+from fe_fusion_vpr_ros.pipeline import IngestionStats, KeyframeDescriber, KeyframeIngestion, PipelineConfig
 from fe_fusion_vpr_ros.recordings.describe import DescribedPlaces, describe_keyframes
 from fe_fusion_vpr_ros.recordings.replay import (
     GeoReference,
@@ -19,7 +21,7 @@ from fe_fusion_vpr_ros.recordings.replay import (
 )
 from fe_fusion_vpr_ros.recordings.topics import RecordingTopics, find_topics
 
-__all__ = ['DescribedRecording', 'RecordingOptions', 'describe_recording', 'open_recording']
+__all__ = ['DescribedRecording', 'RecordingOptions', 'describe_recording', 'open_recording', 'recording_thumbnails']
 
 
 @dataclass(frozen=True)
@@ -62,16 +64,29 @@ def open_recording(bag: str | os.PathLike[str], options: RecordingOptions, confi
 
 def describe_recording(bag: str | os.PathLike[str], extractor: DescriptorExtractor, config: PipelineConfig,
                        options: RecordingOptions, reference: GeoReference, *, batch_size: int = 8,
-                       progress: bool = False) -> DescribedRecording:
+                       progress: bool = False, thumbnails: bool = False) -> DescribedRecording:
     """Replay ``bag`` through a :class:`KeyframeIngestion` and describe its keyframes in batches.
 
-    With ``config.verify`` (the default) each place also gets its verification features.
+    With ``config.verify`` (the default) each place also gets its verification features;
+    with ``thumbnails``, its SAD-baseline thumbnail.
     """
     topics, ingestion = open_recording(bag, options, config, reference)
     report = ReplayReport(Path(bag))
     keyframes = replay_bag(bag, ingestion, topics, reference=reference, report=report)
     described = describe_keyframes(keyframes, extractor, source_bag=str(bag), topic=topics.image,
                                    sequence=Path(bag).name, frame=reference.frame, batch_size=batch_size,
-                                   progress=progress, features=config.verify)
+                                   progress=progress, features=config.verify, thumbnails=thumbnails)
     check_overlap(ingestion.track, report, options.gps_files)
     return DescribedRecording(described, topics, report, ingestion.stats)
+
+
+def recording_thumbnails(bag: str | os.PathLike[str], config: PipelineConfig, options: RecordingOptions,
+                         reference: GeoReference) -> dict[int, np.ndarray]:
+    """The SAD thumbnails of ``bag``'s keyframes by stamp, without the network (for a map built without them).
+
+    The keyframes are those ``build-map`` keeps with the same ``config``, so their stamps
+    are the map's place stamps for this bag.
+    """
+    topics, ingestion = open_recording(bag, options, config, reference)
+    return {keyframe.stamp_ns: KeyframeDescriber.thumbnail(keyframe)
+            for keyframe in replay_bag(bag, ingestion, topics, reference=reference)}

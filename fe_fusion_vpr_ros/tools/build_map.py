@@ -7,7 +7,9 @@ manifest so later traverses land in the same frame. Positions come from ``--gps`
 (NMEA 0183, CSV) or a position topic; without any, places are kept by time only. Each
 place keeps its geometric-verification features (ORB, for the node's ``verify``) unless
 ``--no-features``; a keyframe too small for them (under 64 px) is mapped without features,
-as the node does, and the summary counts it.
+as the node does, and the summary counts it. ``--thumbnails`` also keeps each place's
+SAD-baseline thumbnail (12 KiB per place), so ``evaluate --baseline sad`` can score the map
+against the pixel baseline without its reference bags.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-features', action='store_true',
                         help='store no geometric-verification features (about 50 KiB per place); the node then '
                         'cannot verify candidates from this map')
+    parser.add_argument('--thumbnails', action='store_true',
+                        help='also store each place\'s 64x48 SAD-baseline thumbnail (12 KiB per place), for '
+                        'evaluate --baseline sad')
     add_recording_options(parser)
     add_network_options(parser)
     return parser
@@ -64,10 +69,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     lines, stopped = [], []
     for bag in args.bags:
         recording = describe_recording(bag, extractor, config, options, reference, batch_size=args.batch_size,
-                                       progress=True)
+                                       progress=True, thumbnails=args.thumbnails)
         if len(recording.described.places):
             database.add(recording.described.descriptors, list(recording.described.places),
-                         features=recording.described.features or None)
+                         features=recording.described.features or None, thumbnails=recording.described.thumbnails)
         stats = recording.stats
         # The node's small-frame policy: such a place is searched but can never be verified.
         unverifiable = recording.described.without_features

@@ -5,6 +5,15 @@ ENU frame, its keyframes are searched in the map, and a retrieval counts as corr
 within ``--radius-m`` (the paper's 75 m). Writes ``results.json``, ``results.md``,
 ``pr_curve.png``, ``recall_at_n.png`` and ``success_map.png`` (the query trajectory,
 each keyframe correct, wrong or without position).
+
+``--baseline sad`` adds the pixel baseline (patch-normalised SAD of 64 x 48 thumbnails)
+computed on the very same query keyframes, against the map's thumbnails (``build-map
+--thumbnails``) or, for a map built without them, those of its reference bags
+(``--map-bags``, replayed with the same keyframe settings). ``--sequence-length 10``
+(comma-separated lengths) adds sequence matching of each matcher
+(:mod:`fe_fusion_vpr_ros.matching.sequence`); its lines stay within one traverse of the
+map. Every row has Recall@N, F1-max and recall at 100% precision, and the report says what
+the network was trained on and whether the query bag was among it.
 """
 
 from __future__ import annotations
@@ -18,11 +27,19 @@ from pathlib import Path
 import numpy as np
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
-from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.database import DatabaseError, PlaceDatabase
 from fe_fusion_vpr_ros.errors import ConfigError
-from fe_fusion_vpr_ros.evaluation import RetrievalEvaluation, evaluate_retrieval
-from fe_fusion_vpr_ros.pipeline import build_extractor
-from fe_fusion_vpr_ros.recordings import GeoReference, RecordingError, describe_recording
+from fe_fusion_vpr_ros.evaluation import (
+    MatcherScores,
+    RetrievalEvaluation,
+    compare_matchers,
+    descriptor_differences,
+    evaluate_retrieval,
+    map_positions,
+)
+from fe_fusion_vpr_ros.matching import sad_differences, traverse_labels
+from fe_fusion_vpr_ros.pipeline import PipelineConfig, build_extractor
+from fe_fusion_vpr_ros.recordings import GeoReference, RecordingError, describe_recording, recording_thumbnails
 from fe_fusion_vpr_ros.tools.recording_args import (
     add_network_options,
     add_recording_options,
@@ -40,19 +57,69 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', type=Path, required=True, help='results directory')
     parser.add_argument('--radius-m', type=float, default=75.0, help='a match is correct within this distance')
     parser.add_argument('--k', default='1,5,10,20', help='the N of Recall@N, comma separated')
+    parser.add_argument('--baseline', choices=('sad',), help='also score the pixel baseline on the same keyframes')
+    parser.add_argument('--map-bags', nargs='+', type=Path, default=[], metavar='BAG',
+                        help='the map\'s reference bags, for --baseline sad on a map built without --thumbnails '
+                        '(replayed with the same keyframe flags as build-map)')
+    parser.add_argument('--sequence-length', default='1', metavar='L[,L...]',
+                        help='also score sequence matching over the last L query keyframes (1 = single frames)')
     add_recording_options(parser)
     add_network_options(parser)
     return parser
 
 
-def _ns(text: str) -> tuple[int, ...]:
+def _positive_integers(text: str, flag: str) -> tuple[int, ...]:
     try:
-        ns = tuple(sorted({int(part) for part in text.split(',') if part.strip()}))
+        values = tuple(sorted({int(part) for part in text.split(',') if part.strip()}))
     except ValueError as err:
-        raise ConfigError(f'--k {text!r}: expected comma-separated positive integers') from err
-    if not ns or ns[0] < 1:
-        raise ConfigError(f'--k {text!r}: expected comma-separated positive integers')
-    return ns
+        raise ConfigError(f'{flag} {text!r}: expected comma-separated positive integers') from err
+    if not values or values[0] < 1:
+        raise ConfigError(f'{flag} {text!r}: expected comma-separated positive integers')
+    return values
+
+
+def _map_thumbnails(database: PlaceDatabase, args: argparse.Namespace, config: PipelineConfig,
+                    reference: GeoReference) -> np.ndarray:
+    """The map's SAD thumbnails: stored in it, or made again from its reference bags."""
+    if database.places_with_thumbnails == len(database):
+        return database.thumbnails(np.arange(len(database)))
+    if not args.map_bags:
+        msg = (f'--baseline sad: map {args.map} stores SAD thumbnails for {database.places_with_thumbnails} of its '
+               f'{len(database)} places; rebuild it with build-map --thumbnails, or pass its reference bags with '
+               '--map-bags')
+        raise ConfigError(msg)
+    by_stamp: dict[int, np.ndarray] = {}
+    for bag in args.map_bags:
+        by_stamp.update(recording_thumbnails(bag, config, recording_options(args, gps_files=()), reference))
+    stamps = database.stamps_ns
+    missing = [int(stamp) for stamp in stamps if int(stamp) not in by_stamp]
+    if missing:
+        msg = (f'--map-bags {" ".join(map(str, args.map_bags))}: {len(missing)} of the map\'s {len(stamps)} places '
+               f'(e.g. stamp {missing[0]} ns) are not keyframes of these bags with these keyframe flags; pass the '
+               'bags and the --spacing-m / --interval-s the map was built with')
+        raise ConfigError(msg)
+    return np.stack([by_stamp[int(stamp)] for stamp in stamps])
+
+
+def _map_descriptors(database: PlaceDatabase, args: argparse.Namespace) -> np.ndarray:
+    """Every place's descriptor, for the network's sequence rows (only indexes that keep them can)."""
+    try:
+        return database.descriptors()
+    except DatabaseError as err:
+        msg = (f'--sequence-length {args.sequence_length}: map {args.map} cannot give back its descriptors for '
+               f'sequence matching ({err}); build it with --index exact or hnsw')
+        raise ConfigError(msg) from err
+
+
+def _training_exposure(metadata: dict, bag: Path) -> str:
+    """Whether ``bag`` was among the network's training traverses, as its checkpoint records them."""
+    if not metadata.get('trained'):
+        return 'untrained network'
+    names = [str(name) for names in (metadata.get('data') or {}).values() for name in names]
+    if not names:
+        return 'trained; its training data is not recorded'
+    seen = any(name == bag.name or name.endswith(f'-{bag.name}') for name in names)
+    return 'query bag seen in training' if seen else 'query bag not among the training traverses'
 
 
 def _save_figure(figure: object, path: Path) -> None:
@@ -64,7 +131,8 @@ def _save_figure(figure: object, path: Path) -> None:
     temporary.replace(path)
 
 
-def _plots(out: Path, scores: dict[str, RetrievalEvaluation], radius: float) -> None:
+def _plots(out: Path, scores: dict[str, RetrievalEvaluation], radius: float,
+           comparison: dict[str, list[MatcherScores]]) -> None:
     import matplotlib
 
     matplotlib.use('Agg')
@@ -73,12 +141,18 @@ def _plots(out: Path, scores: dict[str, RetrievalEvaluation], radius: float) -> 
     figure, axes = plt.subplots(figsize=(6, 4.5))
     for name, score in scores.items():
         axes.plot(score.curve.recall, score.curve.precision, label=f'{name} (F1-max {score.curve.f1_max:.2f})')
+        for row in comparison.get(name, []):
+            axes.plot(row.evaluation.curve.recall, row.evaluation.curve.precision, '--',
+                      label=f'{name}, {row.label} (F1-max {row.evaluation.curve.f1_max:.2f})')
     axes.set(xlabel='recall', ylabel='precision', xlim=(0, 1), ylim=(0, 1.02), title=f'correct within {radius:g} m')
     axes.legend(loc='lower left')
     _save_figure(figure, out / 'pr_curve.png')
     figure, axes = plt.subplots(figsize=(6, 4.5))
     for name, score in scores.items():
         axes.plot(list(score.recall), list(score.recall.values()), marker='o', label=name)
+        for row in comparison.get(name, []):
+            axes.plot(list(row.evaluation.recall), list(row.evaluation.recall.values()), '--', marker='.',
+                      label=f'{name}, {row.label}')
     axes.set(xlabel='N', ylabel='Recall@N', ylim=(0, 1.02), title=f'correct within {radius:g} m')
     axes.legend(loc='lower right')
     _save_figure(figure, out / 'recall_at_n.png')
@@ -98,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Evaluate query bags against a map; returns 0, or raises a package error naming the bad input."""
     args = _parser().parse_args(list(argv or []))
     started = time.monotonic()
-    ns = _ns(args.k)
+    ns = _positive_integers(args.k, '--k')
+    lengths = _positive_integers(args.sequence_length, '--sequence-length')
     config = pipeline_config(args, verify=False)  # retrieval metrics: no verification features needed
     extractor = build_extractor(config)
     database = PlaceDatabase.load(args.map, model_fingerprint=extractor.fingerprint,
@@ -110,29 +185,56 @@ def main(argv: Sequence[str] | None = None) -> int:
                'evaluate needs positions to judge retrievals')
         raise RecordingError(msg)
     reference = GeoReference.of_map(database.reference_frame)
+    places = database.places(np.arange(len(database)))
+    map_traverses = traverse_labels([(place.source_bag, place.sequence) for place in places])
+    map_thumbnails = _map_thumbnails(database, args, config, reference) if args.baseline else None
+    map_descriptors = _map_descriptors(database, args) if max(lengths) > 1 else None
     scores: dict[str, RetrievalEvaluation] = {}
+    comparison: dict[str, list[MatcherScores]] = {}
+    exposure: dict[str, str] = {}
     for bag in args.queries:
         recording = describe_recording(bag, extractor, config, recording_options(args), reference,
-                                       batch_size=args.batch_size, progress=True)
+                                       batch_size=args.batch_size, progress=True, thumbnails=bool(args.baseline))
         geodetic_query = reference.frame is not None and not database.reference_frame.get('enu_origin')
         if geodetic_query and database.reference_frame.get('frame_id') not in (None, 'enu'):
             msg = (f'query {bag} has GPS positions but map {args.map} is in the metric frame '
                    f'{database.reference_frame.get("frame_id")!r}: the two cannot be compared')
             raise RecordingError(msg)
-        scores[bag.name] = evaluate_retrieval(database, recording.described.descriptors,
-                                              recording.described.positions, radius_m=args.radius_m, ns=ns)
+        described = recording.described
+        scores[bag.name] = evaluate_retrieval(database, described.descriptors, described.positions,
+                                              radius_m=args.radius_m, ns=ns)
+        exposure[bag.name] = _training_exposure(extractor.metadata, bag)
+        rows = []
+        if map_descriptors is not None:
+            rows += compare_matchers({'fe_fusion': descriptor_differences(described.descriptors, map_descriptors)},
+                                     map_positions(database), described.positions,
+                                     sequence_lengths=[n for n in lengths if n > 1], map_traverses=map_traverses,
+                                     radius_m=args.radius_m, ns=ns)
+        if map_thumbnails is not None:
+            rows += compare_matchers({'sad': sad_differences(described.thumbnails, map_thumbnails)},
+                                     map_positions(database), described.positions, sequence_lengths=lengths,
+                                     map_traverses=map_traverses, radius_m=args.radius_m, ns=ns)
+        comparison[bag.name] = rows
     args.out.mkdir(parents=True, exist_ok=True)
-    report = {'map': str(args.map), 'map_places': len(database), 'radius_m': args.radius_m,
-              'network': extractor.fingerprint, 'results': {name: s.summary() for name, s in scores.items()},
-              'seconds': round(time.monotonic() - started, 1)}
+    report = {'map': str(args.map), 'map_places': len(database), 'map_traverses': int(map_traverses.max()) + 1,
+              'radius_m': args.radius_m, 'network': extractor.fingerprint,
+              'results': {name: s.summary() for name, s in scores.items()},
+              'comparison': {name: [row.summary() for row in rows] for name, rows in comparison.items()},
+              'training_exposure': exposure, 'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(args.out / 'results.json', json.dumps(report, indent=2) + '\n')
-    header = '| query | queries | ' + ' | '.join(f'R@{n}' for n in ns) + ' | F1-max |'
-    rows = [f'| {name} | {s.queries} | ' + ' | '.join(f'{s.recall[n]:.3f}' for n in ns) + f' | {s.curve.f1_max:.3f} |'
-            for name, s in scores.items()]
-    table = '\n'.join([header, '|' + ' --- |' * (len(ns) + 3), *rows])
+    header = '| query | matcher | queries | ' + ' | '.join(f'R@{n}' for n in ns) + ' | F1-max | R@100%P |'
+    lines = [header, '|' + ' --- |' * (len(ns) + 5)]
+    for name, score in scores.items():
+        for label, evaluation in [('fe_fusion', score), *((row.label, row.evaluation) for row in comparison[name])]:
+            lines.append(f'| {name} | {label} | {evaluation.queries} | '
+                         + ' | '.join(f'{evaluation.recall[n]:.3f}' for n in ns)
+                         + f' | {evaluation.curve.f1_max:.3f} | {evaluation.curve.recall_at_full_precision:.3f} |')
+    table = '\n'.join(lines)
+    trained = '; '.join(f'{name}: {text}' for name, text in exposure.items())
     atomic_write_text(args.out / 'results.md', f'Map {args.map} ({len(database)} places), correct within '
-                      f'{args.radius_m:g} m\n\n{table}\n')
-    _plots(args.out, scores, args.radius_m)
+                      f'{args.radius_m:g} m; network {extractor.fingerprint[:12]} ({trained})\n\n{table}\n')
+    _plots(args.out, scores, args.radius_m, comparison)
     print(table)
+    print(f'network: {trained}')
     print(f'results in {args.out} ({np.round(time.monotonic() - started, 1)} s)')
     return 0

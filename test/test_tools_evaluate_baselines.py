@@ -1,0 +1,114 @@
+"""evaluate --baseline sad and --sequence-length on real simulated bags, against a longhand SAD.
+
+The expected SAD figures are computed here from the replayed keyframes with OpenCV and
+numpy written out (resize, patch normalisation, mean absolute difference, argmin, distance
+to the query's ground truth), not with :mod:`fe_fusion_vpr_ros.matching`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fe_fusion_vpr_ros.cli import main
+from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.pipeline import PipelineConfig
+from fe_fusion_vpr_ros.recordings import GeoReference, RecordingOptions, open_recording, replay_bag
+from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+
+TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
+SPACING, RADIUS = '2', 3.0
+TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
+
+
+@pytest.fixture(scope='module')
+def drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp('drives')
+    config = SimulationConfig(duration_s=9.0)
+    return {condition: write_traverse_bag(TraverseSimulation(5, condition, seed, route_length=60.0, config=config),
+                                          folder / condition, fmt='mcap').bag
+            for condition, seed in (('daytime', 1), ('sunset', 2))}
+
+
+@pytest.fixture(scope='module')
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
+    import yaml
+
+    from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
+
+    path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
+    path.write_text(yaml.safe_dump(load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY}).to_dict()))
+    return str(path)
+
+
+def _longhand_thumbnail(gray: np.ndarray) -> np.ndarray:
+    small = cv2.resize(gray.astype(np.float32), (64, 48), interpolation=cv2.INTER_AREA).astype(np.float64)
+    out = np.zeros_like(small)
+    for row in range(0, 48, 8):
+        for col in range(0, 64, 8):
+            patch = small[row:row + 8, col:col + 8]
+            if patch.std() > 1e-3:
+                out[row:row + 8, col:col + 8] = (patch - patch.mean()) / patch.std()
+    return out.reshape(-1)
+
+
+def _keyframes(bag: Path) -> tuple[np.ndarray, np.ndarray]:
+    config = PipelineConfig.distance_keyframes(float(SPACING))
+    topics, ingestion = open_recording(bag, TRUTH, config, GeoReference())
+    frames = list(replay_bag(bag, ingestion, topics, reference=GeoReference()))
+    return (np.stack([_longhand_thumbnail(k.gray) for k in frames]),
+            np.array([k.position for k in frames], dtype=np.float64))
+
+
+def _rows(out: Path, bag: Path) -> dict[str, dict]:
+    report = json.loads((out / 'results.json').read_text())
+    return {('sad' if row['matcher'] == 'sad' else 'fe_fusion') + (f'+{row["sequence_length"]}'
+            if row['sequence_length'] > 1 else ''): row for row in report['comparison'][bag.name]}
+
+
+def test_the_sad_baseline_is_scored_on_the_same_keyframes_with_sequences(drives: dict, tiny_model: str,
+                                                                         tmp_path: Path, capsys) -> None:
+    common = ['--model', tiny_model, '--position-topic', '/ground_truth/pose', '--optimization', 'eager',
+              '--spacing-m', SPACING]
+    assert main(['build-map', str(drives['daytime']), '--out', str(tmp_path / 'map'), '--thumbnails',
+                 '--no-features', *common]) == 0
+    assert main(['evaluate', '--map', str(tmp_path / 'map'), str(drives['sunset']), '--out', str(tmp_path / 'eval'),
+                 '--baseline', 'sad', '--sequence-length', '1,4', '--radius-m', str(RADIUS), '--k', '1,5',
+                 *common]) == 0
+    rows = _rows(tmp_path / 'eval', drives['sunset'])
+    assert set(rows) == {'fe_fusion+4', 'sad', 'sad+4'}
+    map_thumbnails, map_positions = _keyframes(drives['daytime'])
+    query_thumbnails, query_positions = _keyframes(drives['sunset'])
+    differences = np.abs(query_thumbnails[:, None, :] - map_thumbnails[None, :, :]).mean(axis=2)
+    best = differences.argmin(axis=1)
+    correct = np.linalg.norm(map_positions[best] - query_positions, axis=1) <= RADIUS
+    has_positive = (np.linalg.norm(query_positions[:, None] - map_positions[None], axis=2) <= RADIUS).any(axis=1)
+    assert rows['sad']['queries'] == len(query_positions)
+    assert rows['sad']['recall@1'] == pytest.approx(correct[has_positive].mean())
+    assert rows['sad+4']['shorter_sequences'] == 3
+    assert 0.0 <= rows['sad']['recall@100%precision'] <= rows['sad']['recall@1']
+    table = (tmp_path / 'eval' / 'results.md').read_text()
+    assert '| sad + sequence 4 |' in table and 'untrained network' in table
+    # The same figures from a map without thumbnails, given its reference bag instead.
+    assert main(['build-map', str(drives['daytime']), '--out', str(tmp_path / 'bare'), '--no-features',
+                 *common]) == 0
+    assert main(['evaluate', '--map', str(tmp_path / 'bare'), str(drives['sunset']), '--out', str(tmp_path / 'e2'),
+                 '--baseline', 'sad', '--map-bags', str(drives['daytime']), '--radius-m', str(RADIUS),
+                 '--k', '1,5', *common]) == 0
+    assert _rows(tmp_path / 'e2', drives['sunset'])['sad']['recall@1'] == rows['sad']['recall@1']
+    capsys.readouterr()
+    assert main(['evaluate', '--map', str(tmp_path / 'bare'), str(drives['sunset']), '--out', str(tmp_path / 'e3'),
+                 '--baseline', 'sad', *common]) == 2
+    assert 'stores SAD thumbnails for 0 of its' in capsys.readouterr().err
+    assert PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None).places_with_thumbnails > 0
+
+
+@pytest.mark.parametrize('lengths', ['0', '-2', '3,x'])
+def test_a_bad_sequence_length_is_refused_before_any_replay(lengths: str, tmp_path: Path, capsys) -> None:
+    assert main(['evaluate', '--map', str(tmp_path / 'none'), str(tmp_path / 'none.mcap'), '--out', str(tmp_path),
+                 '--sequence-length', lengths]) == 2
+    assert '--sequence-length' in capsys.readouterr().err
