@@ -22,12 +22,18 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     assert main(['demo', '--out', str(out), '--route-length', '40', '--duration', '12', '--spacing', '1',
                  '--radius', '2', '--train-seconds', '5', '--model', str(model)]) == 0
     results = json.loads((out / 'results.json').read_text())
-    assert set(results['results']) == {'untrained', 'trained'} and results['training']['epochs'] >= 1
-    for network, by_condition in results['results'].items():
+    rows = ['untrained', 'untrained + sequence 10', 'trained', 'trained + sequence 10', 'sad', 'sad + sequence 10']
+    assert list(results['results']) == rows and results['training']['epochs'] >= 1
+    assert 'places and conditions seen in training' in results['training_exposure']
+    for by_condition in results['results'].values():
         assert set(by_condition) == {'sunset', 'night'}
         for metrics in by_condition.values():
             assert metrics['queries'] > 0
             assert 0.0 <= metrics['recall@1'] <= metrics['recall@5'] <= metrics['recall@10'] <= 1.0
+            assert 0.0 <= metrics['recall@100%precision'] <= metrics['recall@1']
+    # The baseline does not depend on the network: the same queries, the same keyframes.
+    assert results['results']['sad']['night']['queries'] == results['results']['trained']['night']['queries']
+    for network in ('untrained', 'trained'):
         checkpoint = load_checkpoint(results['checkpoints'][network])
         assert checkpoint.metadata['trained'] is (network == 'trained')
         database = PlaceDatabase.load(out / 'maps' / network, model_fingerprint=checkpoint.fingerprint,

@@ -11,7 +11,11 @@
    cached encoder maps, which is what a 2-core CPU can train in minutes) within a fixed
    time budget, best epoch by validation Recall@5.
 4. Map the held-out daytime drive with each network and query it with the held-out sunset
-   and night drives: Recall@1/5/10 and F1-max side by side, both PR curves in one plot.
+   and night drives: Recall@1/5/10, F1-max and recall at 100% precision side by side, each
+   network alone and with sequence matching (the last 10 keyframes), beside the SAD pixel
+   baseline on the very same keyframes (alone and with sequences); all PR curves in one plot.
+   The held-out drives are new drives of the training world: its places were seen in
+   training (other drives of them), and so were the sunset and night conditions.
 
 Every bag goes through the offline tools' path (:mod:`fe_fusion_vpr_ros.recordings`, the
 live node's own ingestion). The radii are scaled to the 240 m loop: positives within
@@ -32,7 +36,14 @@ import torch
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
-from fe_fusion_vpr_ros.evaluation import PrecisionRecall, evaluate_retrieval
+from fe_fusion_vpr_ros.evaluation import (
+    PrecisionRecall,
+    RetrievalEvaluation,
+    compare_matchers,
+    descriptor_differences,
+    evaluate_retrieval,
+)
+from fe_fusion_vpr_ros.matching import sad_differences
 from fe_fusion_vpr_ros.network import (
     DEFAULT_MODEL,
     OPTIMIZATIONS,
@@ -63,6 +74,9 @@ TRAVERSES: tuple[tuple[str, str], ...] = (
     ('test', 'daytime'), ('test', 'sunset'), ('test', 'night'),
 )
 QUERIES = ('sunset', 'night')
+SEQUENCE_LENGTH = 10  # keyframes per sequence in the sequence-matching rows
+#: What the held-out evaluation has in common with the training set, printed with every table.
+EXPOSURE = 'held-out drives of the training world: places and conditions seen in training (other drives)'
 _INIT_IMAGES = 24
 #: The simulator writes exact poses on /ground_truth/pose beside its noisy /gps/fix.
 GROUND_TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
@@ -147,31 +161,48 @@ def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: P
 
 
 def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float, *,
-                   features: bool = False) -> DescribedPlaces:
+                   features: bool = False, thumbnails: bool = False) -> DescribedPlaces:
     """One place per ``spacing_m`` of a simulated drive, positioned by its ground truth.
 
-    ``features``: each place also gets its verification features (for a map, not for queries).
+    ``features``: each place also gets its verification features (for a map, not for
+    queries); ``thumbnails``: its SAD-baseline thumbnail.
     """
     config = PipelineConfig.distance_keyframes(spacing_m, verify=features)
-    return describe_recording(bag, extractor, config, GROUND_TRUTH, GeoReference(),
-                              progress=True).described
+    return describe_recording(bag, extractor, config, GROUND_TRUTH, GeoReference(), progress=True,
+                              thumbnails=thumbnails).described
 
 
-def _evaluate(extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path,
-              ) -> tuple[dict[str, dict], dict[str, PrecisionRecall], int]:
-    reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True)
+def _metrics(scores: RetrievalEvaluation) -> dict[str, float | int]:
+    return {'recall@1': scores.recall[1], 'recall@5': scores.recall[5], 'recall@10': scores.recall[10],
+            'f1_max': scores.curve.f1_max, 'recall@100%precision': scores.curve.recall_at_full_precision,
+            'queries': scores.queries}
+
+
+def _evaluate(name: str, extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path, *,
+              baseline: bool) -> tuple[dict[str, dict], dict[str, dict[str, PrecisionRecall]], int]:
+    """Rows by label (``name``, ``name + sequence 10``; with ``baseline`` the SAD rows too), by condition."""
+    reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True, thumbnails=baseline)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     database.save(maps)
     database = PlaceDatabase.load(maps, model_fingerprint=extractor.fingerprint, dimension=extractor.descriptor_dim)
-    report, curves = {}, {}
+    report: dict[str, dict] = {}
+    curves: dict[str, dict[str, PrecisionRecall]] = {}
     for condition in QUERIES:
-        queries = describe_drive(bags[('test', condition)], extractor, args.spacing)
+        queries = describe_drive(bags[('test', condition)], extractor, args.spacing, thumbnails=baseline)
         scores = evaluate_retrieval(database, queries.descriptors, queries.positions, radius_m=args.radius,
                                     ns=(1, 5, 10))
-        report[condition] = {'recall@1': scores.recall[1], 'recall@5': scores.recall[5],
-                             'recall@10': scores.recall[10], 'f1_max': scores.curve.f1_max, 'queries': scores.queries}
-        curves[condition] = scores.curve
+        report.setdefault(name, {})[condition] = _metrics(scores)
+        curves.setdefault(name, {})[condition] = scores.curve
+        differences = {name: descriptor_differences(queries.descriptors, database.descriptors())}
+        if baseline:
+            differences['sad'] = sad_differences(queries.thumbnails, reference.thumbnails)
+        rows = compare_matchers(differences, reference.positions, queries.positions, radius_m=args.radius,
+                                ns=(1, 5, 10), sequence_lengths=[1, SEQUENCE_LENGTH] if baseline else [SEQUENCE_LENGTH])
+        for row in rows:
+            if row.label != name:  # the network alone is the search above
+                report.setdefault(row.label, {})[condition] = _metrics(row.evaluation)
+                curves.setdefault(row.label, {})[condition] = row.evaluation.curve
     return report, curves, len(database)
 
 
@@ -181,16 +212,19 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(figsize=(6.5, 4.8))
-    styles = {'untrained': '--', 'trained': '-'}
-    colours = {'sunset': 'tab:orange', 'night': 'tab:blue'}
-    for network, by_condition in curves.items():
+    figure, axes = plt.subplots(figsize=(7.5, 5.5))
+    colours = {'untrained': 'tab:gray', 'trained': 'tab:green', 'sad': 'tab:purple'}
+    markers = {'sunset': None, 'night': '.'}
+    for label, by_condition in curves.items():
+        matcher = label.split(' + ')[0]
+        style = ':' if ' + ' in label else '-'
         for condition, curve in by_condition.items():
-            axes.plot(curve.recall, curve.precision, styles[network], color=colours.get(condition),
-                      label=f'{condition}, {network} (F1-max {curve.f1_max:.2f})')
+            axes.plot(curve.recall, curve.precision, style, marker=markers.get(condition), markevery=0.1,
+                      color=colours.get(matcher), label=f'{condition}, {label} (F1-max {curve.f1_max:.2f})')
     axes.set(xlabel='recall', ylabel='precision', xlim=(0, 1), ylim=(0, 1.02),
-             title=f'held-out daytime map, correct within {radius:g} m')
-    axes.legend(loc='lower left', fontsize='small')
+             title=f'held-out daytime map, correct within {radius:g} m\n{EXPOSURE}')
+    axes.title.set_fontsize('small')
+    axes.legend(loc='lower left', fontsize='x-small')
     figure.tight_layout()
     temporary = path.with_name(f'.{path.name}.tmp.png')
     figure.savefig(temporary, dpi=120)
@@ -214,20 +248,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     print('[4/4] held-out drives: daytime map, sunset and night queries')
     report, curves, places = {}, {}, 0
     for name, extractor in (('untrained', untrained), ('trained', trained)):
-        report[name], curves[name], places = _evaluate(extractor, bags, args, out / 'maps' / name)
-    _plot(curves, out / 'pr_curves.png', args.radius)
+        rows, row_curves, places = _evaluate(name, extractor, bags, args, out / 'maps' / name,
+                                             baseline=name == 'untrained')  # SAD needs no network: once
+        report.update(rows)
+        curves.update(row_curves)
+    order = ['untrained', f'untrained + sequence {SEQUENCE_LENGTH}', 'trained', f'trained + sequence {SEQUENCE_LENGTH}',
+             'sad', f'sad + sequence {SEQUENCE_LENGTH}']
+    report = {label: report[label] for label in order}
+    _plot({label: curves[label] for label in order}, out / 'pr_curves.png', args.radius)
     summary = {'network': args.model, 'optimization': trained.optimization, 'radius_m': args.radius,
-               'spacing_m': args.spacing,
-               'route_length_m': args.route_length, 'map_places': places, 'results': report, 'training': training,
+               'spacing_m': args.spacing, 'route_length_m': args.route_length, 'map_places': places,
+               'training_exposure': EXPOSURE, 'sequence_length': SEQUENCE_LENGTH, 'results': report,
+               'training': training,
                'checkpoints': {'untrained': str(out / 'models' / 'fe_fusion_untrained.pt'), 'trained': str(checkpoint)},
                'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(out / 'results.json', json.dumps(summary, indent=2) + '\n')
-    print(f'\n  query    network    places  R@1   R@5   R@10  F1-max   (held-out daytime map: {places} places)')
+    print(f'\n  held-out daytime map: {places} places; {EXPOSURE}')
+    print('  query    matcher                  places  R@1   R@5   R@10  F1-max  R@100%P')
     for condition in QUERIES:
-        for name in ('untrained', 'trained'):
-            metrics = report[name][condition]
-            print(f'  {condition:<8} {name:<10} {metrics["queries"]:>5}  {metrics["recall@1"]:.2f}  '
-                  f'{metrics["recall@5"]:.2f}  {metrics["recall@10"]:.2f}  {metrics["f1_max"]:.2f}')
+        for label in order:
+            metrics = report[label][condition]
+            print(f'  {condition:<8} {label:<24} {metrics["queries"]:>5}  {metrics["recall@1"]:.2f}  '
+                  f'{metrics["recall@5"]:.2f}  {metrics["recall@10"]:.2f}  {metrics["f1_max"]:.2f}    '
+                  f'{metrics["recall@100%precision"]:.2f}')
     print(f'\ntrained {training["epochs"]} epochs ({training["steps"]} steps, {training["seconds"]:.0f} s); '
           f'results in {out}/results.json, PR curves in {out}/pr_curves.png ({summary["seconds"]:.0f} s)')
     return 0
