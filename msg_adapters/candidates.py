@@ -4,11 +4,13 @@
 one point per candidate, best first, with ``header.stamp`` set to the query image stamp
 and ``header.frame_id`` to the frame of the positions (the odometry's). A point cloud needs
 no custom message package, RViz draws it at the matched places' positions, and any tool
-reads it by field name. Every field is 4 bytes, little-endian, 88 bytes per point:
+reads it by field name. Every field is 4 bytes, little-endian, 96 bytes per point:
 
 =========================  =========  ====================================================
 ``x``, ``y``, ``z``        FLOAT32    position of the matched place (NaN if unknown)
-``similarity``             FLOAT32    cosine similarity of the descriptors
+``similarity``             FLOAT32    the ranking score: the cosine similarity of the descriptors,
+                                      or with sequence matching the mean cosine along the best
+                                      sequence ending at this place
 ``place_id``               UINT32     id of the matched place in the map
 ``place_stamp_sec``        UINT32     image stamp of the matched place, seconds
 ``place_stamp_nanosec``    UINT32     ... and nanoseconds
@@ -22,6 +24,10 @@ reads it by field name. Every field is 4 bytes, little-endian, 88 bytes per poin
 ``qw``                                query's, quaternion (NaN if not verified)
 ``tx``, ``ty``, ``tz``     FLOAT32    unit translation direction of the same (monocular:
                                       scale unknown; NaN if not verified)
+``frame_similarity``       FLOAT32    the query keyframe's own cosine similarity to the place
+                                      (equals ``similarity`` without sequence matching)
+``sequence_length``        UINT32     keyframes the score spans: 1 = single frame; fewer than
+                                      the node's ``sequence_length`` until that many were seen
 =========================  =========  ====================================================
 
 In memory candidates are a numpy structured array of :data:`CANDIDATE_DTYPE`. The decoder
@@ -61,7 +67,7 @@ CANDIDATE_DTYPE = np.dtype([
     ('place_id', '<u4'), ('similarity', '<f4'), ('stamp_ns', '<i8'), ('query_place_id', '<i4'), ('rank', '<u4'),
     ('verified', '<u4'), ('inliers', '<u4'), ('x', '<f4'), ('y', '<f4'), ('z', '<f4'),
     *((f'o{a}', '<f4') for a in _QUATERNION), *((f'q{a}', '<f4') for a in _QUATERNION),
-    ('tx', '<f4'), ('ty', '<f4'), ('tz', '<f4'),
+    ('tx', '<f4'), ('ty', '<f4'), ('tz', '<f4'), ('frame_similarity', '<f4'), ('sequence_length', '<u4'),
 ])
 
 _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point order
@@ -69,6 +75,7 @@ _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point or
     ('place_stamp_sec', _UINT32), ('place_stamp_nanosec', _UINT32), ('query_place_id', _INT32), ('rank', _UINT32),
     ('verified', _UINT32), ('inliers', _UINT32), *((f'o{a}', _FLOAT32) for a in _QUATERNION),
     *((f'q{a}', _FLOAT32) for a in _QUATERNION), ('tx', _FLOAT32), ('ty', _FLOAT32), ('tz', _FLOAT32),
+    ('frame_similarity', _FLOAT32), ('sequence_length', _UINT32),
 )
 #: (name, offset, datatype, count) of the points the encoder writes.
 CANDIDATE_POINT_FIELDS: tuple[tuple[str, int, int, int], ...] = tuple(
@@ -103,11 +110,14 @@ def _rows(values: Any, width: int, count: int, what: str) -> np.ndarray:
 
 def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions: Any = None, *,
                     query_place_id: int = -1, orientations: Any = None, verified: Any = None, inliers: Any = None,
-                    rotations: Any = None, translations: Any = None) -> np.ndarray:
+                    rotations: Any = None, translations: Any = None, frame_similarities: Any = None,
+                    sequence_lengths: Any = None) -> np.ndarray:
     """A :data:`CANDIDATE_DTYPE` array from columns, in rank order.
 
     ``positions`` (n, 3), ``orientations`` and ``rotations`` (n, 4) quaternions x, y, z, w,
     ``translations`` (n, 3): arrays, or sequences whose rows may be None (unknown: NaN).
+    ``frame_similarities`` default to ``similarities`` and ``sequence_lengths`` to 1 (single
+    frames).
     """
     ids = np.asarray(place_ids, dtype=np.int64).reshape(-1)
     count = ids.size
@@ -125,6 +135,13 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     candidates['rank'] = np.arange(count)
     candidates['verified'] = 0 if verified is None else np.asarray(verified, dtype=bool).reshape(-1)
     candidates['inliers'] = 0 if inliers is None else np.asarray(inliers, dtype=np.uint32).reshape(-1)
+    candidates['frame_similarity'] = (candidates['similarity'] if frame_similarities is None
+                                      else np.asarray(frame_similarities, dtype=np.float32).reshape(-1))
+    lengths = 1 if sequence_lengths is None else np.asarray(sequence_lengths, dtype=np.int64).reshape(-1)
+    if np.any(np.asarray(lengths) < 1):
+        msg = f'candidate sequence lengths must be at least 1, got {lengths}'
+        raise MessageAdapterError(msg)
+    candidates['sequence_length'] = lengths
     for names, values, what in ((('x', 'y', 'z'), positions, 'positions'),
                                 (tuple(f'o{a}' for a in _QUATERNION), orientations, 'orientations'),
                                 (tuple(f'q{a}' for a in _QUATERNION), rotations, 'rotations'),
@@ -144,13 +161,16 @@ def candidate_record(row: np.void) -> dict[str, Any]:
 
     Keys: ``rank``, ``place_id``, ``stamp_ns`` and ``place_stamp_ns`` (both the matched
     place's stamp: run-bag wrote the one, listen the other), ``similarity`` (rounded to 6
-    decimals), ``verified`` (bool), ``inliers``, and ``position`` [x, y, z],
+    decimals; the ranking score), ``frame_similarity`` (the keyframe's own, rounded alike),
+    ``sequence_length``, ``verified`` (bool), ``inliers``, and ``position`` [x, y, z],
     ``orientation`` and ``rotation`` [x, y, z, w], ``translation`` [x, y, z], each None when
     unknown (NaN in the row). The query's own stamp and place id are the caller's envelope.
     """
     stamp = int(row['stamp_ns'])
     return {'rank': int(row['rank']), 'place_id': int(row['place_id']), 'stamp_ns': stamp, 'place_stamp_ns': stamp,
-            'similarity': round(float(row['similarity']), 6), 'verified': bool(row['verified']),
+            'similarity': round(float(row['similarity']), 6),
+            'frame_similarity': round(float(row['frame_similarity']), 6),
+            'sequence_length': int(row['sequence_length']), 'verified': bool(row['verified']),
             'inliers': int(row['inliers']), 'position': _known(row, ('x', 'y', 'z')),
             'orientation': _known(row, tuple(f'o{a}' for a in _QUATERNION)),
             'rotation': _known(row, tuple(f'q{a}' for a in _QUATERNION)),
@@ -221,7 +241,8 @@ def decode_candidate_pointcloud(msg: Any) -> np.ndarray:
         query_place_id=int(query[0]) if query is not None and count else -1,
         orientations=stacked([f'o{a}' for a in _QUATERNION]), verified=columns.get('verified'),
         inliers=columns.get('inliers'), rotations=stacked([f'q{a}' for a in _QUATERNION]),
-        translations=stacked(['tx', 'ty', 'tz']))
+        translations=stacked(['tx', 'ty', 'tz']), frame_similarities=columns.get('frame_similarity'),
+        sequence_lengths=columns.get('sequence_length'))
     if 'rank' in columns:
         candidates['rank'] = columns['rank']
     return candidates

@@ -63,7 +63,7 @@ def test_rclpy_round_trip_through_serialization() -> None:
 
     expected = _candidates()
     msg = fill_candidate_pointcloud(PointCloud2(), expected, PointField)
-    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 88, 264)
+    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 96, 288)
     assert [f.name for f in msg.fields][:7] == ['x', 'y', 'z', 'similarity', 'place_id', 'place_stamp_sec',
                                                 'place_stamp_nanosec']
     _assert_same(decode_candidate_pointcloud(msg), expected)

@@ -112,3 +112,37 @@ def test_a_bad_sequence_length_is_refused_before_any_replay(lengths: str, tmp_pa
     assert main(['evaluate', '--map', str(tmp_path / 'none'), str(tmp_path / 'none.mcap'), '--out', str(tmp_path),
                  '--sequence-length', lengths]) == 2
     assert '--sequence-length' in capsys.readouterr().err
+
+
+def test_live_sequence_matching_through_run_bag_equals_the_offline_matcher(drives: dict, tiny_model: str,
+                                                                           tmp_path: Path) -> None:
+    common = ['--model', tiny_model, '--position-topic', '/ground_truth/pose', '--optimization', 'eager']
+    assert main(['build-map', str(drives['daytime']), '--out', str(tmp_path / 'map'), '--no-features',
+                 '--spacing-m', SPACING, *common]) == 0
+    parameters = [f'model:={tiny_model}', 'optimization:=eager', 'map_mode:=localize', f'map_path:={tmp_path / "map"}',
+                  'verify:=false', 'sequence_length:=4', 'sequence_band_k:=1000', 'exclude_recent_s:=0', 'k:=3',
+                  f'min_travel_m:={SPACING}', 'keyframe_interval_s:=0.000000001']
+    assert main(['run-bag', str(drives['sunset']), '--out', str(tmp_path / 'live.jsonl'), '--position-topic',
+                 '/ground_truth/pose', *[arg for p in parameters for arg in ('-p', p)]]) == 0
+    live = [json.loads(line) for line in (tmp_path / 'live.jsonl').read_text().splitlines()]
+    # Offline: the same keyframes described by the same network, every place a line end.
+    from fe_fusion_vpr_ros.matching import SequenceSettings, match_sequences
+    from fe_fusion_vpr_ros.pipeline import build_extractor
+    from fe_fusion_vpr_ros.recordings import describe_recording
+
+    config = PipelineConfig.distance_keyframes(float(SPACING), model=tiny_model, optimization='eager', verify=False)
+    queries = describe_recording(drives['sunset'], build_extractor(config), config, TRUTH, GeoReference()).described
+    database = PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None)
+    map_descriptors = database.descriptors()
+    # Keyframes by distance: lines of 0.8-1.25 places per keyframe (the node's rule for min_travel_m).
+    offline = match_sequences(1 - queries.descriptors @ map_descriptors.T,
+                              SequenceSettings(length=4, min_slope=0.8, max_slope=1.25))
+    ids, differences = offline.ranked(3)
+    assert [r['stamp_ns'] for r in live] == list(queries.stamps_ns)
+    for index, record in enumerate(live):
+        got = record['candidates']
+        assert [c['place_id'] for c in got] == list(ids[index])
+        np.testing.assert_allclose([c['similarity'] for c in got], 1 - differences[index], atol=2e-5)
+        assert {c['sequence_length'] for c in got} == {min(4, index + 1)}
+        frame = map_descriptors[ids[index]] @ queries.descriptors[index]
+        np.testing.assert_allclose([c['frame_similarity'] for c in got], frame, atol=2e-5)

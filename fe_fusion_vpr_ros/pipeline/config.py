@@ -10,6 +10,7 @@ import numpy as np
 
 from fe_fusion_vpr_ros.database import IndexSpec
 from fe_fusion_vpr_ros.errors import ConfigError
+from fe_fusion_vpr_ros.matching import SequenceSettings
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, OPTIMIZATIONS
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 from fe_fusion_vpr_ros.verification import MIN_INLIERS
@@ -60,6 +61,12 @@ class PipelineConfig:
     k: int = setting(5, 'candidates per query', dynamic=True, bounds=(1, 1000))
     min_similarity: float = setting(0.0, 'candidates below this cosine similarity are dropped',
         dynamic=True, bounds=(-1.0, 1.0))
+    sequence_length: int = setting(
+        1, 'rank candidates by sequence matching over the last this many keyframes (SeqSLAM lines through the '
+        "map's place order, within one traverse); 1 = single keyframes", bounds=(1, 100))
+    sequence_band_k: int = setting(
+        10, 'sequence matching: line ends come from this many single-frame matches of each recent keyframe',
+        bounds=(1, 1000))
     exclude_recent_s: float = setting(
         30.0, 'places stamped within this many seconds of the query are never candidates',
         dynamic=True, bounds=(0.0, 1e6))
@@ -129,6 +136,18 @@ class PipelineConfig:
     def dynamic_fields(cls) -> frozenset[str]:
         """Names of the settings that may change while the pipeline runs."""
         return frozenset(item.name for item in dataclasses.fields(cls) if item.metadata.get('dynamic'))
+
+    @property
+    def sequence(self) -> SequenceSettings:
+        """Sequence matching's settings; the slopes follow the keyframe rule.
+
+        With ``min_travel_m`` (keyframes by distance) a query and a map built the same way
+        advance one place per keyframe whatever the speeds, and a stop adds no keyframes:
+        0.8-1.25 places per keyframe. With keyframes by time the slope is the ratio of the
+        two drives' speeds: 0.5-2 (a stop, slope 0, breaks the sequence).
+        """
+        slopes = (0.8, 1.25) if self.min_travel_m > 0 else (0.5, 2.0)
+        return SequenceSettings(length=self.sequence_length, min_slope=slopes[0], max_slope=slopes[1])
 
     @classmethod
     def distance_keyframes(cls, spacing_m: float, **overrides: Any) -> PipelineConfig:

@@ -27,6 +27,8 @@ class Keyframe:
 class Candidate:
     """One matched place, as the map knows it, and what geometric verification found.
 
+    ``similarity`` is the ranking score: the cosine similarity of the descriptors, or with
+    sequence matching the mean cosine along the best line of recent keyframes ending here.
     ``rotation`` (x, y, z, w) and ``translation`` (unit vector) follow
     :mod:`fe_fusion_vpr_ros.verification.geometry`: the place camera's orientation and
     centre direction in the query camera's optical frame; None when not recovered (not
@@ -42,6 +44,10 @@ class Candidate:
     inliers: int = 0
     rotation: tuple[float, float, float, float] | None = None
     translation: tuple[float, float, float] | None = None
+    #: The query keyframe's own cosine similarity to the place; None = ``similarity`` (no sequence matching).
+    frame_similarity: float | None = None
+    #: Keyframes ``similarity`` spans: 1 = single frame; shorter than asked until that many were seen.
+    sequence_length: int = 1
 
 
 @dataclass(frozen=True)
@@ -68,7 +74,10 @@ class LoopClosureResult:
             query_place_id=-1 if self.added_place_id is None else self.added_place_id,
             orientations=[c.orientation for c in candidates], verified=[c.verified for c in candidates],
             inliers=[c.inliers for c in candidates], rotations=[c.rotation for c in candidates],
-            translations=[c.translation for c in candidates])
+            translations=[c.translation for c in candidates],
+            frame_similarities=[c.similarity if c.frame_similarity is None else c.frame_similarity
+                                for c in candidates],
+            sequence_lengths=[c.sequence_length for c in candidates])
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,11 @@ temporal exclusion window (so the frames just before a query never fill the top 
 verifies the top k geometrically (``verify``: ORB features of the keyframe against those
 the map stored for each place, RANSAC with the camera intrinsics, see
 :mod:`fe_fusion_vpr_ros.verification`; ``verify_failed`` flags or drops the candidates
-that fail) and, in ``slam`` mode, adds the keyframe with its features.
+that fail) and, in ``slam`` mode, adds the keyframe with its features. With
+``sequence_length`` > 1 the candidates are ranked by sequence matching over the last
+keyframes instead (:mod:`.sequences`): each candidate's ``similarity`` is then the mean
+cosine along its best line, ``frame_similarity`` the keyframe's own, ``sequence_length``
+how many keyframes the line spans (fewer until that many were seen).
 
 Intrinsics: the ``camera_fx``... settings when ``camera_fx`` > 0, else those given to
 :meth:`LoopClosurePipeline.set_intrinsics` (the node's CameraInfo subscription), scaled to
@@ -33,6 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from fe_fusion_vpr_ros.database import Place, TemporalExclusion
@@ -45,6 +50,7 @@ from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
+from fe_fusion_vpr_ros.pipeline.sequences import MapSequences
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.verification import CameraIntrinsics, IntrinsicsError, PlaceFeatures, verify_candidates
 from msg_adapters import NS_PER_S
@@ -67,6 +73,10 @@ class LoopClosurePipeline:
         if config.checkpoint and not self.extractor.trained:
             self.untrained = True
         self.database = open_map(config, self.extractor)
+        #: Sequence matching against the map, when ``sequence_length`` > 1.
+        self.sequences = MapSequences(self.database, config.sequence) if config.sequence_length > 1 else None
+        # Places this run adds form one traverse of their own: sequences never run into a saved session.
+        self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}'
         # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.
         self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
         #: The ingestion (one thread): ``add_image``/``add_events``/``add_pose`` inside ``ingesting``.
@@ -157,6 +167,8 @@ class LoopClosurePipeline:
             raise ConfigError(msg)
         self._config = dataclasses.replace(self._config, **changes)
         self.ingestion.reconfigure(self._config)
+        if self.sequences is not None:
+            self.sequences.retune(self._config.sequence)
         return self._config
 
     def note_positions_frame(self, frame_id: str) -> None:
@@ -191,20 +203,19 @@ class LoopClosurePipeline:
             height, width = keyframe.gray.shape
             descriptor = self._describer.descriptor(keyframe)
             exclusion = TemporalExclusion(window_ns=round(config.exclude_recent_s * NS_PER_S))
-            found = self.database.search(descriptor, config.k, min_similarity=config.min_similarity,
-                                         exclusion=exclusion, query_stamps_ns=[keyframe.stamp_ns])[0]
-            places = self.database.places(found.ids) if len(found.ids) else []
-            candidates = tuple(Candidate(int(i), float(s), int(t), p.position, p.orientation)
-                               for i, s, t, p in zip(found.ids, found.similarities, found.stamps_ns, places,
-                                                     strict=True))
+            candidates = (self._sequence_candidates(descriptor, keyframe.stamp_ns, exclusion)
+                          if self.sequences is not None else self._frame_candidates(descriptor, keyframe.stamp_ns,
+                                                                                    exclusion))
             features = self._features(keyframe) if config.verify and self._verifiable else None
             if features is not None and candidates:
                 candidates = self._verified(candidates, features, width, height)
             added = None
             if config.map_mode == 'slam':
-                place = Place(stamp_ns=keyframe.stamp_ns, position=keyframe.position,
+                place = Place(stamp_ns=keyframe.stamp_ns, sequence=self._session, position=keyframe.position,
                               orientation=keyframe.orientation)
                 added = int(self.database.add(descriptor, [place], features=[features])[0])
+                if self.sequences is not None:
+                    self.sequences.added(descriptor, place)
                 self._maybe_upgrade_index()
         except Exception:  # counted whatever it is; the worker reports it and goes on
             self._counts.add('failed_queries')
@@ -214,6 +225,30 @@ class LoopClosurePipeline:
         self._counts.set('last_latency_s', latency)
         return LoopClosureResult(keyframe.stamp_ns, candidates, added, latency, position=keyframe.position,
                                  verification_ran=features is not None)
+
+    def _frame_candidates(self, descriptor: np.ndarray, stamp_ns: int,
+                          exclusion: TemporalExclusion) -> tuple[Candidate, ...]:
+        config = self._config
+        found = self.database.search(descriptor, config.k, min_similarity=config.min_similarity,
+                                     exclusion=exclusion, query_stamps_ns=[stamp_ns])[0]
+        places = self.database.places(found.ids) if len(found.ids) else []
+        return tuple(Candidate(int(i), float(s), int(t), p.position, p.orientation)
+                     for i, s, t, p in zip(found.ids, found.similarities, found.stamps_ns, places, strict=True))
+
+    def _sequence_candidates(self, descriptor: np.ndarray, stamp_ns: int,
+                             exclusion: TemporalExclusion) -> tuple[Candidate, ...]:
+        config = self._config
+        band = self.database.search(descriptor, config.sequence_band_k, exclusion=exclusion,
+                                    query_stamps_ns=[stamp_ns])[0]
+        ranked = self.sequences.rank(descriptor, band.ids, stamp_ns, exclusion, config.k)
+        similarities = 1.0 - ranked.differences
+        keep = similarities >= config.min_similarity
+        ids = ranked.ids[keep]
+        places = self.database.places(ids) if len(ids) else []
+        return tuple(Candidate(int(i), float(s), p.stamp_ns, p.position, p.orientation, frame_similarity=float(f),
+                               sequence_length=ranked.length)
+                     for i, s, f, p in zip(ids, similarities[keep], 1.0 - ranked.frame_differences[keep], places,
+                                           strict=True))
 
     def _features(self, keyframe: Keyframe) -> PlaceFeatures | None:
         features = self._describer.features(keyframe)

@@ -1,0 +1,66 @@
+"""Sequence matching of the live keyframes against the pipeline's map (``sequence_length`` > 1).
+
+:class:`MapSequences` holds what :class:`~fe_fusion_vpr_ros.matching.LiveSequenceMatcher`
+needs of the map beside its index: each place's traverse (consecutive places with one
+``Place.source_bag`` / ``sequence``; a slam session's places carry the session's name, so
+a line never runs from a saved session into this one) and the sum of the descriptors (a
+line's term outside its traverse counts as the query's mean difference to the map). Both
+grow with the slam map, one place at a time. Line ends may only be places the temporal
+exclusion allows, as for the single-frame search.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fe_fusion_vpr_ros.database import DatabaseError, Place, PlaceDatabase, TemporalExclusion
+from fe_fusion_vpr_ros.database.exclusion import eligible_mask
+from fe_fusion_vpr_ros.matching import LiveSequenceMatcher, SequenceCandidates, SequenceSettings, traverse_labels
+from fe_fusion_vpr_ros.pipeline.errors import PipelineError
+
+__all__ = ['MapSequences']
+
+_SUM_CHUNK = 4096  # places read back at a time to sum the descriptors at start-up
+
+
+class MapSequences:
+    """The live keyframes' sequences against one map; see the module docstring."""
+
+    def __init__(self, database: PlaceDatabase, settings: SequenceSettings) -> None:
+        try:
+            database.descriptors([])  # refused up front by an index that does not keep the vectors
+        except DatabaseError as err:
+            msg = (f'sequence_length {settings.length} needs a map whose index keeps the full descriptors (exact, '
+                   f'or hnsw without pca_dim): {err}')
+            raise PipelineError(msg) from err
+        self.database = database
+        self.matcher = LiveSequenceMatcher(settings)
+        count = len(database)
+        places = database.places(np.arange(count)) if count else []
+        self._keys = [(place.source_bag, place.sequence) for place in places]
+        self._labels = list(traverse_labels(self._keys))
+        self._sum = np.zeros(database.dimension, dtype=np.float64)
+        for start in range(0, count, _SUM_CHUNK):
+            chunk = np.arange(start, min(count, start + _SUM_CHUNK))
+            self._sum += database.descriptors(chunk).sum(axis=0, dtype=np.float64)
+
+    def retune(self, settings: SequenceSettings) -> None:
+        """New slopes (the keyframe rule changed); the length and the recent keyframes stay."""
+        self.matcher.settings = settings
+
+    def rank(self, descriptor: np.ndarray, band_ids: np.ndarray, stamp_ns: int, exclusion: TemporalExclusion,
+             k: int) -> SequenceCandidates:
+        """The ``k`` best sequence matches of this keyframe (``band_ids``: its single-frame top matches)."""
+        count = len(self._labels)
+        eligible = eligible_mask(self.database.stamps_ns[:count], exclusion, stamp_ns)
+        mean = (self._sum / count).astype(np.float32) if count else self._sum.astype(np.float32)
+        return self.matcher.match(descriptor, band_ids, vectors=self.database.descriptors,
+                                  map_traverses=np.asarray(self._labels, dtype=np.int64), mean_descriptor=mean, k=k,
+                                  eligible=eligible)
+
+    def added(self, descriptor: np.ndarray, place: Place) -> None:
+        """A place the slam map just took (after this keyframe's query)."""
+        key = (place.source_bag, place.sequence)
+        self._labels.append(0 if not self._labels else self._labels[-1] + (key != self._keys[-1]))
+        self._keys.append(key)
+        self._sum += np.asarray(descriptor, dtype=np.float64).reshape(-1)
