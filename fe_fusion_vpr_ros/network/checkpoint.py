@@ -14,6 +14,9 @@ weight's name, dtype, shape and raw bytes in name order, then the PCA tensors: e
 what determines the descriptors. Place databases store it as a plain string and refuse
 descriptors from any other model; loading recomputes it, so a file edited or corrupted
 after saving is refused too. Saving goes through :func:`atomic_write_bytes`.
+
+:func:`write_torch_file` and :func:`read_torch_file` are that saving and that safe reading
+for any such payload; the trainer's state file uses them too.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
 
 __all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'LoadedCheckpoint', 'load_checkpoint',
-           'model_fingerprint', 'save_checkpoint']
+           'model_fingerprint', 'read_torch_file', 'save_checkpoint', 'write_torch_file']
 
 CHECKPOINT_FORMAT = 'fe_fusion_vpr.checkpoint'
 CHECKPOINT_VERSION = 1
@@ -99,9 +102,7 @@ def save_checkpoint(path: str | os.PathLike[str], model: FEFusionNet, *, pca: PC
         'metadata': dict(metadata or {}),
         'fingerprint': fingerprint,
     }
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+    write_torch_file(path, payload)
     return fingerprint
 
 
@@ -137,17 +138,33 @@ def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device 
     return LoadedCheckpoint(path, config, model, stored, pca, dict(payload['metadata']))
 
 
+def write_torch_file(path: str | os.PathLike[str], payload: Any) -> None:
+    """``torch.save`` ``payload`` (plain containers and tensors) to ``path`` atomically."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def read_torch_file(path: Path, *, what: str, error: type[Exception]) -> Any:
+    """What :func:`write_torch_file` saved in ``path``, on the CPU, never running code from it.
+
+    ``torch.load(weights_only=True)`` unpickles plain containers and tensors only. Over
+    arbitrary bytes it raises many types (UnpicklingError, EOFError, RuntimeError,
+    IndexError, ...); every one means the same, so each becomes ``error``
+    ``'{path}: not a readable {what}: {reason}'`` (the original as its cause).
+    """
+    try:
+        return torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as err:
+        msg = f'{path}: not a readable {what}: {err}'
+        raise error(msg) from err
+
+
 def _read_payload(path: Path) -> dict[str, Any]:
     if not path.is_file():
         msg = f'{path}: no such checkpoint file'
         raise CheckpointError(msg)
-    try:
-        payload = torch.load(path, map_location='cpu', weights_only=True)
-    # The unpickler over arbitrary bytes raises many types (UnpicklingError, EOFError,
-    # RuntimeError, IndexError, ...); every one means the same: not a readable checkpoint.
-    except Exception as err:
-        msg = f'{path}: not a readable checkpoint (truncated, or not a torch file): {err}'
-        raise CheckpointError(msg) from err
+    payload = read_torch_file(path, what='checkpoint (truncated, or not a torch file)', error=CheckpointError)
     if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
         found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
         msg = f'{path}: not an FE-Fusion-VPR checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})'

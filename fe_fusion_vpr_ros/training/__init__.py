@@ -2,10 +2,11 @@
 
 ``Samples`` / ``ensure_sample_cache`` hold the network inputs with stamps, positions and
 traverses; ``TripletMiner`` finds positives and hard negatives from positions (NetVLAD's weak
-supervision); ``triplet_ranking_loss`` is the loss; ``train`` runs a resumable training with
-validation, checkpoints and PCA-whitening; ``init_from_resnet34`` starts the ResNet stages
-from torchvision ResNet34 weights; ``init_distributed`` joins a ``torchrun`` process group
-for data-parallel training.
+supervision); ``triplet_ranking_loss`` is the loss; ``train`` (the loop, in ``trainer``) runs
+a resumable training with validation, checkpoints and PCA-whitening, set up by a
+``TrainingConfig`` (``config``), saving and resuming through ``state`` and logging through
+``report``; ``init_from_resnet34`` starts the ResNet stages from torchvision ResNet34
+weights; ``init_distributed`` joins a ``torchrun`` process group for data-parallel training.
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ from fe_fusion_vpr_ros.training.cache import (
     ensure_sample_cache,
     open_sample_cache,
 )
+from fe_fusion_vpr_ros.training.config import TrainingConfig
 from fe_fusion_vpr_ros.training.distributed import DistributedContext, init_distributed
 from fe_fusion_vpr_ros.training.errors import TrainingError
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import MinedTriplets, Triplet, TripletMiner
 from fe_fusion_vpr_ros.training.resnet_init import ResNetInitReport, init_from_resnet34, load_resnet34_state_dict
-from fe_fusion_vpr_ros.training.trainer import StepReport, TrainingConfig, TrainingResult, train
+from fe_fusion_vpr_ros.training.trainer import StepReport, TrainingResult, train
 
 __all__ = [
     'DistributedContext',

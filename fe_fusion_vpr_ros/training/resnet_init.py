@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from fe_fusion_vpr_ros.network.checkpoint import read_torch_file
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.resnet_blocks import RESNET34_BLOCKS
 from fe_fusion_vpr_ros.training.errors import TrainingError
@@ -53,12 +54,7 @@ class ResNetInitReport:
 def load_resnet34_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
     """Read a torchvision ResNet34 state dict file (a bare state dict or ``{'state_dict': ...}``)."""
     file = Path(path)
-    try:
-        payload = torch.load(file, map_location='cpu', weights_only=True)
-    # The unpickler raises many types on foreign bytes; all mean "not a state dict file".
-    except Exception as err:
-        msg = f'{file}: not a readable torch state dict: {err}'
-        raise TrainingError(msg) from err
+    payload = read_torch_file(file, what='torch state dict', error=TrainingError)
     if isinstance(payload, Mapping) and 'state_dict' in payload:
         payload = payload['state_dict']
     if not isinstance(payload, Mapping) or not all(isinstance(v, torch.Tensor) for v in payload.values()):

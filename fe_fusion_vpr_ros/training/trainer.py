@@ -27,15 +27,18 @@ The loop, after NetVLAD's reference training:
 are frozen in eval mode, so their maps are computed once per run into scratch files and
 every step and every mining pass runs on those maps, orders of magnitude cheaper on a CPU.
 
-Output directory: ``state.pt`` (the training state: model, optimizer, scheduler, torch /
-numpy / Python RNG states, the epoch's query order, the mined triplets of the current block
-and the position in it, history), ``best.pt`` and ``model.pt`` (checkpoints of
-:func:`~fe_fusion_vpr_ros.network.save_checkpoint`, metadata ``trained: true``, the config,
-the caller's data description, steps and validation figures), ``log.jsonl`` and
-``curves.png``. Every file is written atomically. SIGINT and SIGTERM set a flag: the running
-step finishes, the state is saved and :func:`train` returns with ``interrupted=True`` (a
-second signal raises :class:`KeyboardInterrupt` at once); ``resume=True`` continues exactly
-where the state left off, giving the same losses as a run that was never interrupted.
+Output directory: ``state.pt`` (the training state), ``best.pt`` and ``model.pt``
+(checkpoints), all three of :mod:`~fe_fusion_vpr_ros.training.state`, and ``log.jsonl`` and
+``curves.png`` of :mod:`~fe_fusion_vpr_ros.training.report`; every file is written
+atomically. The settings are :class:`~fe_fusion_vpr_ros.training.config.TrainingConfig`.
+
+SIGINT and SIGTERM set a flag: the running step finishes, the state is saved and
+:func:`train` returns with ``interrupted=True`` (a second signal raises
+:class:`KeyboardInterrupt` at once); ``resume=True`` continues exactly where the state left
+off, giving the same losses as a run that was never interrupted. A process started with
+SIGINT ignored (``nohup``, ``cmd &`` in a script) was asked not to stop on Ctrl-C: then
+SIGINT stays ignored and only SIGTERM stops the run that way. The handlers found at the
+start are restored at the end.
 
 Under ``torchrun`` (after :func:`~fe_fusion_vpr_ros.training.distributed.init_distributed`)
 the same call trains data-parallel: see :mod:`fe_fusion_vpr_ros.training.distributed`. With
@@ -46,9 +49,6 @@ DDP), so only ``aggregation`` training reproduces the single-process updates.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import io
-import json
 import math
 import os
 import random
@@ -67,106 +67,34 @@ import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
-from fe_fusion_vpr_ros.atomic import atomic_write_bytes, atomic_write_text
 from fe_fusion_vpr_ros.evaluation.metrics import positives_within, recall_at_n
-from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint, save_checkpoint
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 from fe_fusion_vpr_ros.training.cache import Samples
+from fe_fusion_vpr_ros.training.config import TrainingConfig
 from fe_fusion_vpr_ros.training.distributed import DistributedContext, current_context
 from fe_fusion_vpr_ros.training.errors import TrainingError
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import Triplet, TripletMiner, require_positions
+from fe_fusion_vpr_ros.training.report import RECALL_NS, epoch_entry, recall_fields, start_entry, write_report
+from fe_fusion_vpr_ros.training.state import (
+    BEST_FILE,
+    MODEL_FILE,
+    Progress,
+    Resumable,
+    checkpoint_metadata,
+    load_best,
+    load_state,
+    plain_json,
+    refuse_existing_state,
+    sample_summary,
+    save_best,
+    save_model,
+    save_state,
+)
 
-__all__ = ['OPTIMIZERS', 'STATE_FORMAT', 'TRAINABLE', 'StepReport', 'TrainingConfig', 'TrainingResult', 'train']
-
-#: Parts of the network that training updates (see the module docstring).
-TRAINABLE = ('all', 'aggregation')
-OPTIMIZERS = ('adam', 'sgd')
-STATE_FORMAT = 'fe_fusion_vpr.training_state'
-_STATE_VERSION = 1
-_RECALL_NS = (1, 5, 10)
-# Settings a resumed run may change: they decide when training stops, not what a step does.
-_RESUMABLE_CHANGES = ('epochs', 'patience')
-
-
-@dataclass(frozen=True)
-class TrainingConfig:
-    """Training settings. Defaults follow NetVLAD's PyTorch reference training and the paper."""
-
-    optimizer: str = 'sgd'
-    lr: float = 1e-4
-    momentum: float = 0.9  # SGD only
-    weight_decay: float = 1e-3
-    lr_step_epochs: int = 5  # StepLR: multiply the learning rate by lr_gamma every this many epochs
-    lr_gamma: float = 0.5
-    epochs: int = 30
-    queries_per_step: int = 4
-    negatives_per_query: int = 10
-    candidate_negatives: int = 1000
-    cache_refresh_queries: int = 1000
-    margin: float = 0.1
-    positive_radius_m: float = 25.0  # lambda: potential positives
-    negative_radius_m: float = 75.0  # delta: negatives lie beyond
-    recall_radius_m: float = 75.0  # validation: a retrieval within this distance is correct
-    patience: int = 10  # epochs without a better validation Recall@5 before stopping
-    seed: int = 0
-    pca_dim: int = 4096  # 0: no PCA; capped at (training samples - 1) and the descriptor length
-    pca_max_recall_loss: float = 0.01  # PCA is kept only if validation Recall@1 drops by at most this
-    trainable: str = 'all'
-    database_traverse: str | None = None  # None: the first traverse of each set
-    descriptor_batch: int = 16  # batch size of the mining, validation and map passes
-    kmeans_images: int = 500  # images sampled for the NetVLAD k-means initialization
-    kmeans_per_image: int = 100  # local features per image and scale for it
-    time_budget_s: float = 0.0  # > 0: start no epoch that would end past this many seconds of epochs (this process)
-
-    def __post_init__(self) -> None:
-        if self.optimizer not in OPTIMIZERS or self.trainable not in TRAINABLE:
-            msg = (f'training: optimizer must be one of {list(OPTIMIZERS)} and trainable one of '
-                   f'{list(TRAINABLE)}, got {self.optimizer!r} and {self.trainable!r}')
-            raise TrainingError(msg)
-        positive = ('lr', 'margin', 'positive_radius_m', 'negative_radius_m', 'recall_radius_m', 'lr_gamma')
-        at_least_one = ('lr_step_epochs', 'epochs', 'queries_per_step', 'negatives_per_query',
-                        'candidate_negatives', 'cache_refresh_queries', 'patience', 'descriptor_batch',
-                        'kmeans_images', 'kmeans_per_image')
-        for name in positive:
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value <= 0:
-                msg = f'training: {name} must be a positive number, got {value!r}'
-                raise TrainingError(msg)
-        for name in (*at_least_one, 'seed', 'pca_dim'):
-            value = getattr(self, name)
-            low = 1 if name in at_least_one else 0
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                msg = f'training: {name} must be an integer >= {low}, got {value!r}'
-                raise TrainingError(msg)
-        for name in ('momentum', 'weight_decay', 'time_budget_s', 'pca_max_recall_loss'):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value < 0:
-                msg = f'training: {name} must be a number >= 0, got {value!r}'
-                raise TrainingError(msg)
-        if self.negative_radius_m < self.positive_radius_m:
-            msg = (f'training: negative_radius_m ({self.negative_radius_m}) must be >= positive_radius_m '
-                   f'({self.positive_radius_m})')
-            raise TrainingError(msg)
-        if self.database_traverse is not None and not isinstance(self.database_traverse, str):
-            msg = f'training: database_traverse must be a traverse name or None, got {self.database_traverse!r}'
-            raise TrainingError(msg)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON- and ``weights_only``-safe)."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrainingConfig:
-        """Build from a mapping; an unknown key is an error listing the valid ones."""
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(str(key) for key in data if key not in valid)
-        if unknown:
-            msg = f'training: unknown setting(s) {unknown}; valid settings: {valid}'
-            raise TrainingError(msg)
-        return cls(**data)
+__all__ = ['StepReport', 'TrainingResult', 'train']
 
 
 @dataclass(frozen=True)
@@ -197,42 +125,6 @@ class TrainingResult:
     interrupted: bool
     stopped_early: bool
     history: tuple[dict[str, Any], ...]
-
-
-@dataclass
-class _Progress:
-    """Where the run is: everything :func:`train` needs to continue exactly."""
-
-    epoch: int = 1  # the epoch being run (1-based); epochs done = epoch - 1
-    step: int = 0
-    order: list[int] | None = None  # the epoch's query order
-    block: int = 0
-    mined: list[Triplet] | None = None  # triplets of the current block
-    next: int = 0  # first triplet of the next step within ``mined``
-    loss_sum: float = 0.0
-    steps_in_epoch: int = 0
-    triplets: int = 0
-    queries: int = 0
-    skipped: int = 0
-    train_seconds: float = 0.0
-    best_epoch: int = 0
-    best_recall5: float = -1.0
-    stale_epochs: int = 0
-    history: list[dict[str, Any]] = dataclasses.field(default_factory=list)
-
-    def to_state(self) -> dict[str, Any]:
-        state = dataclasses.asdict(self)
-        state['mined'] = None if self.mined is None else [[t.query, t.positive, list(t.negatives)] for t in self.mined]
-        state['history'] = json.dumps(self.history)  # floats and None as text: weights_only-safe
-        return state
-
-    @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> _Progress:
-        values = dict(state)
-        if values['mined'] is not None:
-            values['mined'] = [Triplet(int(q), int(p), tuple(int(n) for n in negs)) for q, p, negs in values['mined']]
-        values['history'] = json.loads(values['history'])
-        return cls(**values)
 
 
 def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, config: TrainingConfig,
@@ -268,7 +160,7 @@ class _Run:
         self.config = config
         self.output = output
         self.device = device
-        self.data = _plain_json(dict(data or {}), 'data')
+        self.data = plain_json(dict(data or {}), 'data')
         self.sets = {'train': train_set, 'validation': validation_set}
         for name, samples in self.sets.items():
             expected = (model.config.input.height, model.config.input.width)
@@ -312,6 +204,9 @@ class _Run:
             self.trainee = DistributedDataParallel(
                 self.trainee, device_ids=[device.index] if device.type == 'cuda' else None)
         self.rng = np.random.default_rng(config.seed)
+        self.resumable = Resumable(config, model, self.optimizer, self.scheduler, self.rng,
+                                   {name: samples.content_sha256 for name, samples in self.sets.items()})
+        self.samples_summary = sample_summary(self.sets, self.split)
         self.scratch = scratch
         self.maps: dict[str, list[np.ndarray] | None] = {'train': None, 'validation': None}
 
@@ -322,13 +217,10 @@ class _Run:
         def stop_requested() -> bool:
             return self.dist.any(signalled())  # every rank stops after the same step
 
-        state_path = self.output / 'state.pt'
         if resume:
-            progress = self._load_state(state_path)
-        elif state_path.exists():
-            msg = f'{self.output}: holds a training state ({state_path.name}); resume it or use another directory'
-            raise TrainingError(msg)
+            progress = load_state(self.output, self.resumable)
         else:
+            refuse_existing_state(self.output)
             self.dist.barrier()  # every rank has looked for a state before rank 0 writes one
             progress = self._start()
             self._save_state(progress)
@@ -350,7 +242,7 @@ class _Run:
                 return self._result(progress, interrupted=True)
         return self._finish(progress)
 
-    def _start(self) -> _Progress:
+    def _start(self) -> Progress:
         random.seed(self.config.seed)
         torch.manual_seed(self.config.seed)
         train_set = self.sets['train']
@@ -359,17 +251,16 @@ class _Run:
         initialize_netvlad(self.model, self._image_batches(train_set, rows), per_image=self.config.kmeans_per_image,
                            seed=self.config.seed)
         self.dist.broadcast_module(self.model)  # k-means on each rank; rank 0's result for all
-        progress = _Progress()
+        progress = Progress()
         if self.config.trainable == 'aggregation':
             self._cache_maps()
         recalls = self._validate()
-        progress.history.append({'epoch': 0, 'steps': 0, 'loss': None, **_recall_fields(recalls),
-                                 'lr': self.optimizer.param_groups[0]['lr']})
+        progress.history.append(start_entry(recalls, self.optimizer.param_groups[0]['lr']))
         self._improved(progress, recalls, epoch=0)
         self._write_log(progress)
         return progress
 
-    def _run_epoch(self, progress: _Progress, stop_requested: Callable[[], bool],
+    def _run_epoch(self, progress: Progress, stop_requested: Callable[[], bool],
                    on_step: Callable[[StepReport], None] | None) -> bool:
         """Train the rest of the current epoch; False when stopped by a signal (state not yet saved)."""
         config = self.config
@@ -440,17 +331,14 @@ class _Run:
         self.optimizer.step()
         return self.dist.sum(share_sum) / pairs
 
-    def _end_epoch(self, progress: _Progress) -> None:
+    def _end_epoch(self, progress: Progress) -> None:
         lr = self.optimizer.param_groups[0]['lr']
         self.scheduler.step()
         recalls = self._validate()
-        seconds = progress.train_seconds
-        progress.history.append({
-            'epoch': progress.epoch, 'steps': progress.step,
-            'loss': progress.loss_sum / progress.steps_in_epoch if progress.steps_in_epoch else None,
-            **_recall_fields(recalls), 'lr': lr, 'queries': progress.queries, 'triplets': progress.triplets,
-            'skipped_queries': progress.skipped, 'train_seconds': seconds,
-            'triplets_per_s': progress.triplets / seconds if seconds > 0 else None})
+        progress.history.append(epoch_entry(
+            progress.epoch, progress.step, recalls, lr, loss_sum=progress.loss_sum,
+            steps_in_epoch=progress.steps_in_epoch, queries=progress.queries, triplets=progress.triplets,
+            skipped=progress.skipped, train_seconds=progress.train_seconds))
         self._improved(progress, recalls, epoch=progress.epoch)
         progress.epoch += 1
         progress.order, progress.block, progress.mined, progress.next = None, 0, None, 0
@@ -458,18 +346,17 @@ class _Run:
         progress.queries, progress.skipped, progress.train_seconds = 0, 0, 0.0
         self._write_log(progress)
 
-    def _improved(self, progress: _Progress, recalls: dict[int, float], epoch: int) -> None:
+    def _improved(self, progress: Progress, recalls: dict[int, float], epoch: int) -> None:
         if recalls[5] > progress.best_recall5:
             progress.best_recall5, progress.best_epoch, progress.stale_epochs = recalls[5], epoch, 0
             if self.dist.is_main:
-                save_checkpoint(self.output / 'best.pt', self.model,
-                                metadata=self._metadata(progress, epoch, recalls))
+                save_best(self.output, self.model, self._metadata(progress, epoch, recalls))
         else:
             progress.stale_epochs += 1
 
-    def _finish(self, progress: _Progress) -> TrainingResult:
+    def _finish(self, progress: Progress) -> TrainingResult:
         self.dist.barrier()  # best.pt is written by rank 0 and read by all
-        best = load_checkpoint(self.output / 'best.pt', device=self.device)
+        best = load_best(self.output, self.device)
         self.model.load_state_dict(best.model.state_dict())
         recalls = self._validate()
         pca: PCAWhitening | None = None
@@ -491,20 +378,20 @@ class _Run:
         metadata = self._metadata(progress, progress.best_epoch, recalls)
         metadata['pca_dim'] = pca_dim if pca is not None else 0
         metadata['pca'] = pca_note
-        metadata['validation_pca'] = _recall_fields(recalls_pca) if recalls_pca is not None else None
+        metadata['validation_pca'] = recall_fields(recalls_pca) if recalls_pca is not None else None
         if self.dist.is_main:
-            save_checkpoint(self.output / 'model.pt', self.model, pca=pca, metadata=metadata)
+            save_model(self.output, self.model, pca, metadata)
         return self._result(progress, interrupted=False, recalls=recalls, recalls_pca=recalls_pca,
                             pca_dim=pca_dim if pca is not None else 0, pca_note=pca_note)
 
-    def _result(self, progress: _Progress, *, interrupted: bool, recalls: dict[int, float] | None = None,
+    def _result(self, progress: Progress, *, interrupted: bool, recalls: dict[int, float] | None = None,
                 recalls_pca: dict[int, float] | None = None, pca_dim: int = 0, pca_note: str = '') -> TrainingResult:
         best_entry = next(h for h in progress.history if h['epoch'] == progress.best_epoch)
         return TrainingResult(
-            output_dir=self.output, checkpoint=None if interrupted else self.output / 'model.pt',
-            best_checkpoint=self.output / 'best.pt', epochs=progress.epoch - 1, steps=progress.step,
+            output_dir=self.output, checkpoint=None if interrupted else self.output / MODEL_FILE,
+            best_checkpoint=self.output / BEST_FILE, epochs=progress.epoch - 1, steps=progress.step,
             best_epoch=progress.best_epoch,
-            recall=recalls or {n: best_entry[f'recall@{n}'] for n in _RECALL_NS}, recall_pca=recalls_pca,
+            recall=recalls or {n: best_entry[f'recall@{n}'] for n in RECALL_NS}, recall_pca=recalls_pca,
             pca_dim=pca_dim, pca_note=pca_note, interrupted=interrupted,
             stopped_early=not interrupted and progress.epoch <= self.config.epochs,
             history=tuple(progress.history))
@@ -579,84 +466,22 @@ class _Run:
             queries = pca.apply(torch.from_numpy(queries)).numpy()
         index = faiss.IndexFlatIP(database.shape[1])
         index.add(np.ascontiguousarray(database))
-        _, predictions = index.search(np.ascontiguousarray(queries), min(max(_RECALL_NS), len(database_rows)))
-        return recall_at_n(predictions, self.val_positives, _RECALL_NS)
+        _, predictions = index.search(np.ascontiguousarray(queries), min(max(RECALL_NS), len(database_rows)))
+        return recall_at_n(predictions, self.val_positives, RECALL_NS)
 
     # -- files ---------------------------------------------------------------------------
 
-    def _metadata(self, progress: _Progress, epoch: int, recalls: Mapping[int, float]) -> dict[str, Any]:
-        sets = {}
-        for name, samples in self.sets.items():
-            database_rows, query_rows = self.split[name]
-            sets[name] = {'samples': len(samples), 'traverses': list(samples.traverse_names()),
-                          'database_traverse': str(samples.traverses[database_rows[0]]),
-                          'database_samples': len(database_rows), 'query_samples': len(query_rows),
-                          'content_sha256': samples.content_sha256}
-        return {'trained': True, 'training_config': self.config.to_dict(), 'data': self.data, 'samples': sets,
-                'epoch': epoch, 'steps': progress.step, 'validation': _recall_fields(recalls),
-                'recall_radius_m': self.config.recall_radius_m}
+    def _metadata(self, progress: Progress, epoch: int, recalls: Mapping[int, float]) -> dict[str, Any]:
+        return checkpoint_metadata(self.config, self.data, self.samples_summary, epoch=epoch, steps=progress.step,
+                                   recalls=recalls)
 
-    def _save_state(self, progress: _Progress) -> None:
-        if not self.dist.is_main:
-            return
-        payload = {
-            'format': STATE_FORMAT, 'version': _STATE_VERSION,
-            'training_config': self.config.to_dict(), 'model_config': self.model.config.to_dict(),
-            'content_sha256': {name: samples.content_sha256 for name, samples in self.sets.items()},
-            'model': {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},
-            'optimizer': self.optimizer.state_dict(), 'scheduler': self.scheduler.state_dict(),
-            'rng': {'numpy': json.dumps(self.rng.bit_generator.state), 'python': json.dumps(random.getstate()),
-                    'torch': torch.get_rng_state()},
-            'progress': progress.to_state(),
-        }
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        atomic_write_bytes(self.output / 'state.pt', buffer.getvalue())
+    def _save_state(self, progress: Progress) -> None:
+        if self.dist.is_main:
+            save_state(self.output, self.resumable, progress)
 
-    def _load_state(self, path: Path) -> _Progress:
-        if not path.is_file():
-            msg = f'{self.output}: nothing to resume (no {path.name})'
-            raise TrainingError(msg)
-        try:
-            payload = torch.load(path, map_location='cpu', weights_only=True)
-        # As for checkpoints: any unpickling failure means the same, an unreadable file.
-        except Exception as err:
-            msg = f'{path}: not a readable training state: {err}'
-            raise TrainingError(msg) from err
-        if not isinstance(payload, dict) or payload.get('format') != STATE_FORMAT:
-            msg = f'{path}: not an FE-Fusion-VPR training state'
-            raise TrainingError(msg)
-        if payload.get('version') != _STATE_VERSION:
-            msg = f'{path}: training state version {payload.get("version")!r}, expected {_STATE_VERSION}'
-            raise TrainingError(msg)
-        if payload['model_config'] != self.model.config.to_dict():
-            msg = f'{path}: was trained with another model config: {payload["model_config"]}'
-            raise TrainingError(msg)
-        saved = payload['training_config']
-        changed = sorted(k for k, v in self.config.to_dict().items()
-                         if saved.get(k) != v and k not in _RESUMABLE_CHANGES)
-        if changed:
-            msg = (f'{path}: training settings differ from the interrupted run in {changed} '
-                   f'(only {list(_RESUMABLE_CHANGES)} may change on resume)')
-            raise TrainingError(msg)
-        for name, samples in self.sets.items():
-            if payload['content_sha256'][name] != samples.content_sha256:
-                msg = f'{path}: the {name} samples differ from those of the interrupted run'
-                raise TrainingError(msg)
-        self.model.load_state_dict(payload['model'])
-        self.optimizer.load_state_dict(payload['optimizer'])
-        self.scheduler.load_state_dict(payload['scheduler'])
-        self.rng.bit_generator.state = json.loads(payload['rng']['numpy'])
-        version, internal, gauss = json.loads(payload['rng']['python'])
-        random.setstate((version, tuple(internal), gauss))
-        torch.set_rng_state(payload['rng']['torch'])
-        return _Progress.from_state(payload['progress'])
-
-    def _write_log(self, progress: _Progress) -> None:
-        if not self.dist.is_main:
-            return
-        atomic_write_text(self.output / 'log.jsonl', ''.join(json.dumps(h) + '\n' for h in progress.history))
-        _plot(progress.history, self.output / 'curves.png')
+    def _write_log(self, progress: Progress) -> None:
+        if self.dist.is_main:
+            write_report(self.output, progress.history)
 
 
 class _AggregationHead(nn.Module):
@@ -686,28 +511,12 @@ def _split(samples: Samples, database_traverse: str | None, name: str) -> tuple[
     return database_rows, query_rows
 
 
-def _plot(history: list[dict[str, Any]], path: Path) -> None:
-    # A bare Figure renders PNG with the Agg canvas and leaves pyplot's global backend alone.
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(9, 3.5), layout='constrained')
-    loss_axes, recall_axes = figure.subplots(1, 2)
-    trained = [h for h in history if h['loss'] is not None]
-    loss_axes.plot([h['epoch'] for h in trained], [h['loss'] for h in trained], marker='o')
-    loss_axes.set(xlabel='epoch', ylabel='mean triplet loss', title='training loss')
-    for n in _RECALL_NS:
-        recall_axes.plot([h['epoch'] for h in history], [h[f'recall@{n}'] for h in history], marker='o',
-                         label=f'Recall@{n}')
-    recall_axes.set(xlabel='epoch', ylabel='recall', title='validation', ylim=(0, 1.02))
-    recall_axes.legend()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format='png', dpi=100)
-    atomic_write_bytes(path, buffer.getvalue())
-
-
 @contextlib.contextmanager
 def _stop_flag() -> Iterator[Callable[[], bool]]:
-    """SIGINT/SIGTERM set a flag (a second one raises KeyboardInterrupt); restored on exit."""
+    """SIGINT/SIGTERM set a flag (a second one raises KeyboardInterrupt); restored on exit.
+
+    A SIGINT the process was started with ignored stays ignored (see the module docstring).
+    """
     received: list[int] = []
 
     def handler(signum: int, _frame: object) -> None:
@@ -719,6 +528,8 @@ def _stop_flag() -> Iterator[Callable[[], bool]]:
     # Handlers can only be installed from the main thread; elsewhere the caller stops training.
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
+            if signum == signal.SIGINT and signal.getsignal(signum) is signal.SIG_IGN:
+                continue
             previous[signum] = signal.signal(signum, handler)
     try:
         yield lambda: bool(received)
@@ -731,19 +542,3 @@ def _output_dir(path: str | os.PathLike[str]) -> Path:
     output = Path(path)
     output.mkdir(parents=True, exist_ok=True)
     return output
-
-
-def _recall_fields(recalls: Mapping[int, float]) -> dict[str, float]:
-    return {f'recall@{n}': float(recalls[n]) for n in _RECALL_NS}
-
-
-def _plain_json(value: dict[str, Any], what: str) -> dict[str, Any]:
-    try:
-        return json.loads(json.dumps(value, allow_nan=False))
-    except (TypeError, ValueError) as err:
-        msg = f'training: {what} must be plain JSON data: {err}'
-        raise TrainingError(msg) from err
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
