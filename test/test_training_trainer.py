@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+from collections.abc import Iterator
 from pathlib import Path
 
 import faiss
@@ -97,8 +98,23 @@ def _run(model_config: dict, sets: tuple[Samples, Samples], config: TrainingConf
     return result, reports
 
 
+@pytest.fixture
+def sigint_handled() -> Iterator[None]:
+    """SIGINT handled as in a Python started in the foreground, whatever this process inherited.
+
+    A process started in the background by a shell (``cmd &`` in a script, nohup, CI
+    wrappers) inherits SIGINT ignored, and ``train`` leaves it ignored; restored after.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 # Both interruptions fall in the middle of a mining block.
 @pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('all', 4)])
+@pytest.mark.usefixtures('sigint_handled')
 def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Path, trainable: str,
                                                                    interrupt_at: int) -> None:
     if trainable == 'aggregation':
@@ -112,9 +128,10 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
                                 kmeans_images=8, kmeans_per_image=16, **RADII)
     whole, whole_steps = _run(model_config, sets, config, tmp_path / 'whole')
     assert len(whole_steps) > interrupt_at + 2
+    before = signal.getsignal(signal.SIGINT)
     stopped, first_steps = _run(model_config, sets, config, tmp_path / 'split', interrupt_at=interrupt_at)
     assert stopped.interrupted and stopped.checkpoint is None and len(first_steps) == interrupt_at
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, 'the SIGINT handler was not restored'
+    assert signal.getsignal(signal.SIGINT) is before, 'the SIGINT handler was not restored'
     resumed, rest_steps = _run(model_config, sets, config, tmp_path / 'split', resume=True)
     assert [r.step for r in rest_steps][:1] == [interrupt_at + 1]
     assert first_steps + rest_steps == whole_steps, 'the resumed run took different steps'
@@ -145,6 +162,29 @@ def test_sigterm_stops_after_the_step_and_a_finished_run_can_be_extended(tmp_pat
     longer = train(build_model(TINY, seed=0), *sets, TrainingConfig(**{**config.to_dict(), 'epochs': 2}), tmp_path,
                    resume=True)
     assert longer.epochs == 2 and longer.steps > finished.steps and len(longer.history) == 3
+
+
+def test_a_run_started_with_sigint_ignored_leaves_it_ignored_and_stops_on_sigterm(tmp_path: Path) -> None:
+    sets = corridor_sets(300.0, query_passes=1)
+    config = TrainingConfig(trainable='aggregation', optimizer='adam', lr=1e-3, epochs=1, candidate_negatives=50,
+                            pca_dim=0, **RADII)
+    reports: list[StepReport] = []
+
+    def on_step(report: StepReport) -> None:
+        reports.append(report)
+        if report.step == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C would under nohup: nothing happens
+        if report.step == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        stopped = train(build_model(TINY, seed=0), *sets, config, tmp_path, on_step=on_step)
+        after = signal.getsignal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert stopped.interrupted and stopped.steps == 3 and len(reports) == 3
+    assert after is signal.SIG_IGN, 'the ignored SIGINT was not left ignored'
 
 
 def test_bad_sets_and_settings_are_refused_with_the_reason(tmp_path: Path) -> None:
