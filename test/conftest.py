@@ -17,8 +17,13 @@ EVENT_PACKETS = REPO_ROOT.parent / 'shared' / 'data' / 'event_packets'
 
 @pytest.fixture(autouse=True, scope='session')
 def _private_export_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """Runtime exports (OpenVINO) of the tests go to a temporary cache, never the user's."""
+    """Runtime exports (OpenVINO) of the tests go to a temporary cache, never the user's.
+
+    So does torch's compile cache: the first optimizer of a process imports ``torch._dynamo``,
+    which creates that directory and sets ``TORCHINDUCTOR_CACHE_DIR`` to it when unset.
+    """
     os.environ['FE_FUSION_VPR_CACHE_DIR'] = str(tmp_path_factory.mktemp('export_cache'))
+    os.environ['TORCHINDUCTOR_CACHE_DIR'] = str(tmp_path_factory.mktemp('torchinductor_cache'))
 
 
 # pytest itself sets this one around each phase of a test.
