@@ -98,6 +98,20 @@ def _process_state_is_restored(_private_export_cache: None) -> Iterator[None]:
         pytest.fail(f'the test changed process-wide state and did not restore it: {details}', pytrace=False)
 
 
+@pytest.fixture
+def torch_threads_restored() -> Iterator[None]:
+    """Torch's threads put back after a test whose code sets them as a process of its own would.
+
+    A pipeline with ``torch_threads`` (``run-bag``, ``LoopClosurePipeline``) sets them for the
+    whole process, which is what the node's process wants and what a test's must undo.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope='session')
 def repo_root() -> Path:
     return REPO_ROOT

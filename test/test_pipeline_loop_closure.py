@@ -47,6 +47,8 @@ from msg_adapters import (
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 LAP_OFFSET_NS = 40_000_000_000  # the second lap starts 40 s after the first
 _NS = NS_PER_S
+# A pipeline built here with torch_threads sets torch's threads, as the node's process wants.
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 
 
 def _time(stamp_ns: int) -> Time:

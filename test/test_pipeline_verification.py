@@ -43,6 +43,8 @@ from fe_fusion_vpr_ros.verification import MIN_INLIERS, CameraIntrinsics
 SIM_CAMERA = CameraModel().intrinsics()
 TRUE_M = 2.0
 OTHER_WORLD_OFFSET_NS = 2 * LAP_OFFSET_NS
+# A pipeline built here with torch_threads sets torch's threads, as the node's process wants.
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 
 
 @pytest.fixture(scope='module')

@@ -297,6 +297,7 @@ def _pointcloud_bag(path: Path) -> list[int]:
     return stamps
 
 
+@pytest.mark.usefixtures('torch_threads_restored')  # run-bag in this process applies torch_threads
 def test_run_bag_writes_what_vpr_node_publishes_over_dds(tmp_path: Path, ros_domain: int) -> None:
     """The bag's raw records published into a running vpr_node; its ``~/candidates`` == run-bag's lines.
 
