@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import faiss
@@ -85,17 +85,29 @@ def test_pca_whitening_round_trips_through_the_checkpoint(learned: tuple[Trainin
         f'recall@{n}': result.recall_pca[n] for n in (1, 5, 10)}
 
 
-def _run(model_config: dict, sets: tuple[Samples, Samples], config: TrainingConfig, out: Path, *,
-         interrupt_at: int | None = None, resume: bool = False) -> tuple[TrainingResult, list[StepReport]]:
+def _signalling(signals: Mapping[int, signal.Signals]) -> tuple[Callable[[StepReport], None], list[StepReport]]:
+    """An ``on_step`` that records the steps and sends this process ``signals[step]`` after that step."""
     reports: list[StepReport] = []
 
     def on_step(report: StepReport) -> None:
         reports.append(report)
-        if report.step == interrupt_at:
-            os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C would: the step finishes, the state is saved
+        if report.step in signals:
+            os.kill(os.getpid(), signals[report.step])  # as Ctrl-C or kill would: the step finishes
 
+    return on_step, reports
+
+
+def _run(model_config: dict, sets: tuple[Samples, Samples], config: TrainingConfig, out: Path, *,
+         interrupt_at: int | None = None, resume: bool = False) -> tuple[TrainingResult, list[StepReport]]:
+    on_step, reports = _signalling({interrupt_at: signal.SIGINT} if interrupt_at else {})
     result = train(build_model(model_config, seed=0), *sets, config, out, resume=resume, on_step=on_step)
     return result, reports
+
+
+def _short_config(**changes: object) -> TrainingConfig:
+    """One epoch of aggregation training on ``corridor_sets(300.0, query_passes=1)``, no PCA."""
+    return TrainingConfig(**{'trainable': 'aggregation', 'optimizer': 'adam', 'lr': 1e-3, 'epochs': 1,
+                             'candidate_negatives': 50, 'pca_dim': 0, **RADII, **changes})
 
 
 @pytest.fixture
@@ -145,41 +157,23 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
 
 
 def test_sigterm_stops_after_the_step_and_a_finished_run_can_be_extended(tmp_path: Path) -> None:
-    sets = corridor_sets(300.0, query_passes=1)
-    config = TrainingConfig(trainable='aggregation', optimizer='adam', lr=1e-3, epochs=1, candidate_negatives=50,
-                            pca_dim=0, **RADII)
-    reports: list[StepReport] = []
-
-    def on_step(report: StepReport) -> None:
-        reports.append(report)
-        if report.step == 2:
-            os.kill(os.getpid(), signal.SIGTERM)
-
+    sets, config = corridor_sets(300.0, query_passes=1), _short_config()
+    on_step, reports = _signalling({2: signal.SIGTERM})
     stopped = train(build_model(TINY, seed=0), *sets, config, tmp_path, on_step=on_step)
     assert stopped.interrupted and stopped.steps == 2 and len(reports) == 2
     finished = train(build_model(TINY, seed=0), *sets, config, tmp_path, resume=True)
     assert finished.epochs == 1 and finished.recall_pca is None and finished.pca_dim == 0
-    longer = train(build_model(TINY, seed=0), *sets, TrainingConfig(**{**config.to_dict(), 'epochs': 2}), tmp_path,
-                   resume=True)
+    longer = train(build_model(TINY, seed=0), *sets, _short_config(epochs=2), tmp_path, resume=True)
     assert longer.epochs == 2 and longer.steps > finished.steps and len(longer.history) == 3
 
 
 def test_a_run_started_with_sigint_ignored_leaves_it_ignored_and_stops_on_sigterm(tmp_path: Path) -> None:
-    sets = corridor_sets(300.0, query_passes=1)
-    config = TrainingConfig(trainable='aggregation', optimizer='adam', lr=1e-3, epochs=1, candidate_negatives=50,
-                            pca_dim=0, **RADII)
-    reports: list[StepReport] = []
-
-    def on_step(report: StepReport) -> None:
-        reports.append(report)
-        if report.step == 1:
-            os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C would under nohup: nothing happens
-        if report.step == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
-
+    # The SIGINT after step 1 is Ctrl-C under nohup: nothing happens; SIGTERM still stops the run.
+    on_step, reports = _signalling({1: signal.SIGINT, 3: signal.SIGTERM})
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        stopped = train(build_model(TINY, seed=0), *sets, config, tmp_path, on_step=on_step)
+        stopped = train(build_model(TINY, seed=0), *corridor_sets(300.0, query_passes=1), _short_config(), tmp_path,
+                        on_step=on_step)
         after = signal.getsignal(signal.SIGINT)
     finally:
         signal.signal(signal.SIGINT, previous)

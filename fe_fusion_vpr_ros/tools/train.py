@@ -6,8 +6,9 @@ first bag of ``--train`` is the database traverse and the others are queries (li
 a position topic. Keyframes (one per ``--spacing-m``) are decoded once into a sample cache
 under ``DIR/cache``. Settings come from ``config/training.yaml`` (or ``--config``) and
 ``--set name=value``; all of them, and the model config, go into the checkpoint
-``DIR/model.pt`` (best validation Recall@5, PCA-whitened). Ctrl-C saves the state and exits
-130; ``--resume`` continues exactly. Under ``torchrun`` it trains data-parallel.
+``DIR/model.pt`` (best validation Recall@5, PCA-whitened). Ctrl-C or SIGTERM saves the state
+and exits 130 (Ctrl-C not when started with SIGINT ignored, as under nohup); ``--resume``
+continues exactly. Under ``torchrun`` it trains data-parallel.
 """
 
 from __future__ import annotations

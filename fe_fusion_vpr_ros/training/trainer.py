@@ -35,10 +35,10 @@ atomically. The settings are :class:`~fe_fusion_vpr_ros.training.config.Training
 SIGINT and SIGTERM set a flag: the running step finishes, the state is saved and
 :func:`train` returns with ``interrupted=True`` (a second signal raises
 :class:`KeyboardInterrupt` at once); ``resume=True`` continues exactly where the state left
-off, giving the same losses as a run that was never interrupted. A process started with
-SIGINT ignored (``nohup``, ``cmd &`` in a script) was asked not to stop on Ctrl-C: then
-SIGINT stays ignored and only SIGTERM stops the run that way. The handlers found at the
-start are restored at the end.
+off, giving the same losses as a run that was never interrupted. When :func:`train` finds
+SIGINT ignored, as in a process started under ``nohup`` or with ``cmd &`` in a script, the
+process was asked not to stop on Ctrl-C: SIGINT stays ignored and only SIGTERM stops the
+run that way. The handlers found at the start are restored at the end.
 
 Under ``torchrun`` (after :func:`~fe_fusion_vpr_ros.training.distributed.init_distributed`)
 the same call trains data-parallel: see :mod:`fe_fusion_vpr_ros.training.distributed`. With
