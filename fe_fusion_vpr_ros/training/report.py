@@ -3,9 +3,10 @@
 The run's history is a list of plain-JSON entries, one per validation: epoch 0 (the
 k-means-initialized network, before any step) has ``epoch``, ``steps``, ``loss`` (``None``),
 ``recall@1/5/10`` and ``lr``; a trained epoch adds ``queries``, ``triplets``,
-``skipped_queries`` (queries no negative of which violated the margin), ``train_seconds`` (time in steps
-only) and ``triplets_per_s``. :func:`write_report` rewrites both files from the whole
-history, atomically, so they always describe a complete epoch.
+``skipped_queries`` (queries none of whose negatives violated the margin),
+``train_seconds`` (time in steps only) and ``triplets_per_s``. :func:`write_report`
+rewrites both files from the whole history, atomically, so they always describe complete
+epochs.
 """
 
 from __future__ import annotations

@@ -515,7 +515,7 @@ def _split(samples: Samples, database_traverse: str | None, name: str) -> tuple[
 def _stop_flag() -> Iterator[Callable[[], bool]]:
     """SIGINT/SIGTERM set a flag (a second one raises KeyboardInterrupt); restored on exit.
 
-    A SIGINT the process was started with ignored stays ignored (see the module docstring).
+    A SIGINT found ignored (nohup, a background job of a script) stays ignored: see the module docstring.
     """
     received: list[int] = []
 
