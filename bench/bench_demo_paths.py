@@ -50,9 +50,10 @@ def main(argv: list[str] | None = None) -> int:
             for name in args.paths.split(','):
                 started = time.perf_counter()
                 extractor = DescriptorExtractor.from_checkpoint(checkpoint, optimization=name)
-                report, _, _ = demo._evaluate(extractor, bags, demo_args, Path(scratch) / f'{network}-{name}')
+                report, _, _ = demo.evaluate_held_out(network, extractor, bags, demo_args,
+                                                      Path(scratch) / f'{network}-{name}')
                 seconds = time.perf_counter() - started
-                for condition, metrics in report.items():
+                for condition, metrics in report[network].items():
                     lines.append(f'| {network} | {name} | {condition} | {metrics["queries"]} | '
                                  f'{metrics["recall@1"]:.3f} | {metrics["recall@5"]:.3f} | '
                                  f'{metrics["recall@10"]:.3f} | {metrics["f1_max"]:.3f} | {seconds:.0f} |')

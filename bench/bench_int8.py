@@ -226,8 +226,9 @@ def main(argv: list[str] | None = None) -> int:
             # No Recall@N for bf16_frozen: without bf16 units it is emulated, minutes per drive.
             del extractors['bf16_frozen']
             for path_name, extractor in {'openvino (fp32)': fp32, **extractors}.items():
-                report, _, _ = demo._evaluate(extractor, bags, demo_args, Path(scratch) / f'{network_name}-{path_name}')
-                for condition, metrics in report.items():
+                report, _, _ = demo.evaluate_held_out(network_name, extractor, bags, demo_args,
+                                                      Path(scratch) / f'{network_name}-{path_name}')
+                for condition, metrics in report[network_name].items():
                     recall.append(f'| {network_name} | {path_name} | {condition} | {metrics["queries"]} | '
                                   f'{metrics["recall@1"]:.3f} | {metrics["recall@5"]:.3f} | '
                                   f'{metrics["recall@10"]:.3f} | {metrics["f1_max"]:.3f} |')

@@ -66,7 +66,8 @@ from fe_fusion_vpr_ros.tools.simulate import main as simulate_main
 from fe_fusion_vpr_ros.training import TrainingConfig, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
-__all__ = ['GROUND_TRUTH', 'QUERIES', 'describe_drive', 'main', 'simulate_drives', 'untrained_network']
+__all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'describe_drive', 'evaluate_held_out', 'main',
+           'simulate_drives', 'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -178,9 +179,14 @@ def _metrics(scores: RetrievalEvaluation) -> dict[str, float | int]:
             'queries': scores.queries}
 
 
-def _evaluate(name: str, extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path, *,
-              baseline: bool) -> tuple[dict[str, dict], dict[str, dict[str, PrecisionRecall]], int]:
-    """Rows by label (``name``, ``name + sequence 10``; with ``baseline`` the SAD rows too), by condition."""
+def evaluate_held_out(name: str, extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path,
+                      *, baseline: bool = False,
+                      ) -> tuple[dict[str, dict], dict[str, dict[str, PrecisionRecall]], int]:
+    """Step 4 for one network: map the held-out daytime drive, query it with the sunset and night ones.
+
+    Returns the rows by label (``name``, ``name + sequence 10``; with ``baseline`` the SAD
+    rows too), each by condition, their PR curves alike, and the map's place count.
+    """
     reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True, thumbnails=baseline)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
@@ -248,8 +254,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print('[4/4] held-out drives: daytime map, sunset and night queries')
     report, curves, places = {}, {}, 0
     for name, extractor in (('untrained', untrained), ('trained', trained)):
-        rows, row_curves, places = _evaluate(name, extractor, bags, args, out / 'maps' / name,
-                                             baseline=name == 'untrained')  # SAD needs no network: once
+        rows, row_curves, places = evaluate_held_out(name, extractor, bags, args, out / 'maps' / name,
+                                                     baseline=name == 'untrained')  # SAD needs no network: once
         report.update(rows)
         curves.update(row_curves)
     order = ['untrained', f'untrained + sequence {SEQUENCE_LENGTH}', 'trained', f'trained + sequence {SEQUENCE_LENGTH}',
