@@ -49,8 +49,8 @@ from unittest import mock
 import faiss
 import numpy as np
 import torch
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.network.inference import cpu_has_bf16_units
@@ -194,9 +194,11 @@ def _report(args: argparse.Namespace, command: str, recording: Recording, best: 
     lines = [
         '# bench_build_map: build-map throughput per inference path', '',
         f'Command: `{command}`', '',
-        f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, '
-        f'{args.threads} threads (torch and FAISS), bf16 units (AMX/AVX512-BF16): {cpu_has_bf16_units()}, '
-        f'Python {platform.python_version()}; load average {load[0]:.1f} before, {load[1]:.1f} after.', '',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs', f'torch {torch.__version__}',
+                       f'{args.threads} threads (torch and FAISS)',
+                       f'bf16 units (AMX/AVX512-BF16): {cpu_has_bf16_units()}',
+                       f'Python {platform.python_version()}; load average {load[0]:.1f} before, {load[1]:.1f} after.'),
+        '',
         f'Recording: simulated daytime traverse, {args.format} bag, {recording.duration_s:.1f} s, {recording.frames} '
         f'frames at {TARGET_RATE_HZ:g} Hz (DAVIS346), {recording.events / recording.frames:,.0f} events per frame, '
         f'{recording.distance_m:.0f} m driven ({recording.distance_m / recording.duration_s:.1f} m/s average). '
@@ -257,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--format', default='mcap', choices=('mcap', 'sqlite3', 'ros1'), help='bag format')
     parser.add_argument('--speed-mps', type=float, default=10.0, help='assumed speed of the target recording')
     args = parser.parse_args(argv)
-    command = ' '.join(['.venv/bin/python bench/bench_build_map.py', *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     torch.set_num_threads(args.threads)
     faiss.omp_set_num_threads(args.threads)
     load_before = os.getloadavg()[0]
@@ -269,9 +271,7 @@ def main(argv: list[str] | None = None) -> int:
                 runs[name].append(_build_map(recording, Path(folder) / 'map', name, args))
                 print(f'{name}: {runs[name][-1].places} places in {runs[name][-1].wall:.1f} s', flush=True)
     best = {name: min(values, key=lambda run: run.wall) for name, values in runs.items()}
-    text = _report(args, command, recording, best, (load_before, os.getloadavg()[0]))
-    print(text)
-    atomic_write_text(RESULTS, text)
+    write_results(RESULTS, _report(args, command, recording, best, (load_before, os.getloadavg()[0])))
     return 0
 
 

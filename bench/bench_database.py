@@ -2,7 +2,8 @@
 
 For each map size and descriptor dimension (``--sizes PLACES:DIM,...``) this builds the
 exact index (the baseline, same run) and the approximate ones on synthetic route
-descriptors with revisits (`test/synthetic_routes.py`, shared with the tests), then measures:
+descriptors with revisits (:mod:`fe_fusion_vpr_ros.testing.synthetic_routes`, shared with
+the tests), then measures:
 
 - build time (training + add + metadata rows), saved index bytes per place and the
   resident memory the process grew by per place;
@@ -22,7 +23,6 @@ import argparse
 import gc
 import os
 import platform
-import shlex
 import sys
 import tempfile
 import time
@@ -32,13 +32,10 @@ from pathlib import Path
 
 import faiss
 import numpy as np
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import IndexSpec, Place, PlaceDatabase, TemporalExclusion
-
-# Test-data generators shared with the test suite (not shipped in the package).
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
-from synthetic_routes import synthetic_route
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_database.md'
 FINGERPRINT = 'be0c4000be0c4000'
@@ -182,9 +179,9 @@ def _markdown(rows: Sequence[Row], log: Sequence[str], command: str, wall_s: flo
     lines = [
         '# bench_database: place database build, memory, latency, recall@10', '',
         f'Command: `{command}`', '',
-        f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared with other '
-        f'work), faiss {faiss.__version__}, {faiss.omp_get_max_threads()} OpenMP threads for building; '
-        f'Python {platform.python_version()}. Total wall time {wall_s / 60:.1f} min.', '',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs (shared with other work)', f'faiss {faiss.__version__}',
+                       f'{faiss.omp_get_max_threads()} OpenMP threads for building; Python '
+                       f'{platform.python_version()}. Total wall time {wall_s / 60:.1f} min.'), '',
         'Synthetic route descriptors (smooth walk along the route, common component, decaying spectrum) '
         'and noisy revisits as queries; recall@10 = overlap of the approximate top-10 with the exact '
         'top-10 of the same query. Latency: one query per call (as the node queries), p50/p95 after '
@@ -248,16 +245,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         gigabytes = places * dimension * 4 * 3 / 2**30  # descriptors + exact + one approximate
         if gigabytes > 20:
             parser.error(f'{places}x{dimension} needs about {gigabytes:.0f} GB; this machine has 24 GB')
-    command = ' '.join(['.venv/bin/python', 'bench/bench_database.py', *map(shlex.quote, sys.argv[1:])])
+    command = command_line(__file__, argv)
     start = time.perf_counter()
     rows: list[Row] = []
     log: list[str] = []
     for places, dimension in sizes:
         rows += bench_size(places, dimension, args.queries, args.repeats, choices, log)
         gc.collect()
-    text = _markdown(rows, log, command, time.perf_counter() - start)
-    atomic_write_text(args.out, text)
-    print(text)
+    write_results(args.out, _markdown(rows, log, command, time.perf_counter() - start))
     print(f'wrote {args.out}')
     return 0
 

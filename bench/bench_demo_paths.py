@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
+from _common import command_line, write_results
+
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.tools import demo
 
@@ -40,8 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=7, help='world seed of the demo run (--seed of the demo)')
     parser.add_argument('--output', type=Path, default=None, help='also write the table here')
     args = parser.parse_args(argv)
-    command = shlex.join(['.venv/bin/python', 'bench/bench_demo_paths.py',
-                          *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
     lines = ['| network | path | query | queries | R@1 | R@5 | R@10 | F1-max | seconds |',
              '|---|---|---|---:|---:|---:|---:|---:|---:|']
@@ -58,9 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                                  f'{metrics["recall@10"]:.3f} | {metrics["f1_max"]:.3f} | {seconds:.0f} |')
     text = '\n'.join([f'Command: `{command}` (demo results: {summary.get("optimization", "auto")} path, '
                       f'{summary["map_places"]} map places)', '', *lines]) + '\n'
-    print(text)
-    if args.output is not None:
-        atomic_write_text(args.output, text)
+    write_results(args.output, text)
     return 0
 
 

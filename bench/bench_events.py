@@ -26,11 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from _common import command_line, cpu_kind, machine_header, write_results
 from rosbags.typesys import Stores
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.bag import BagReader, make_typestore
 from fe_fusion_vpr_ros.events import EventFrameBuilder, FrameBuilderConfig, accumulate_counts
+from fe_fusion_vpr_ros.testing.evt3_reference import evt3_reference_decode, synthetic_evt3_words
 from msg_adapters import (
     EventStreamDecoder,
     decode_dvs_event_array_cdr,
@@ -41,10 +42,6 @@ from msg_adapters import (
     make_events,
 )
 from msg_adapters.events import Evt3Decoder
-
-# Test-data generators shared with the test suite (not shipped in the package).
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
-from evt3_reference import evt3_reference_decode, synthetic_evt3_words
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDING = REPO.parent / 'shared' / 'data' / 'event_packets' / 'test_events_2'
@@ -190,9 +187,10 @@ def report(cases: list[Case], command: str) -> str:
         '',
         f'Command: `{command}`',
         '',
-        f'Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end '
-        f'(a shared machine: wall time suffers, CPU time much less); Python {platform.python_version()}, '
-        f'numpy {np.__version__}. Rates from thread CPU time (best of repeats, warm), wall time in brackets.',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs', f'load average {os.getloadavg()[0]:.1f} at the end '
+                       f'(a shared machine: wall time suffers, CPU time much less); Python {platform.python_version()}',
+                       f'numpy {np.__version__}. Rates from thread CPU time (best of repeats, warm), wall time in '
+                       'brackets.'),
         '',
         '| case | events | ours M ev/s | baseline | baseline M ev/s | ratio | target | met |',
         '|---|---|---|---|---|---|---|---|',
@@ -218,10 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--repeats', type=int, default=10)
     parser.add_argument('--output', type=Path, default=REPO / 'bench' / 'results' / 'bench_events.md')
     args = parser.parse_args(argv)
-    command = 'python bench/bench_events.py ' + ' '.join(sys.argv[1:] if argv is None else argv)
-    text = report(run(args.events, args.baseline_events, args.repeats), command.strip())
-    print(text)
-    atomic_write_text(args.output, text)
+    text = report(run(args.events, args.baseline_events, args.repeats), command_line(__file__, argv))
+    write_results(args.output, text)
     return 0
 
 

@@ -1,6 +1,6 @@
 """Executor micro-benchmark: how many raw event packets/s one rclpy subscription takes at 1 kHz.
 
-The soak benchmark's publisher (``bench_soak._publisher_main``: 25 Hz 346x260 mono8
+The soak benchmark's publisher (``_common.publisher_main``: 25 Hz 346x260 mono8
 images and ``sensor_msgs/PointCloud2`` packets of 5000 events at ``--packet-hz``, each
 re-stamped on one schedule, no bursts by default) runs in its own process; the subscriber
 runs in another fresh process per variant (its own GIL and DDS participant, like the node)
@@ -14,9 +14,10 @@ any executor) crossed with a callback (``noop``: count the message; ``decode``: 
 path, ``KeyframeIngestion.add_events`` inside ``ingesting('events')`` for events and
 ``message_to_gray`` + ``add_image`` for images, keyframes counted and dropped) and
 optionally ``+batch``: each callback also takes every further message already queued on
-both subscriptions, round-robin (``Subscription.handle.take_message``, for up to
-``DRAIN_BUDGET_S``; events alone would starve the images) before it returns, as
-``vpr_node`` does now, so the executor's per-message cost is paid once per batch.
+both subscriptions, round-robin (``Subscription.handle.take_message``, for up to the
+node's own drain budget, ``vpr_node._DRAIN_BUDGET_S``; events alone would starve the
+images) before it returns, as ``vpr_node`` does, so the executor's per-message cost is
+paid once per batch.
 
 Reported per variant: packets published (and the publisher's achieved rate, lag, CPU:
 is the publisher the bottleneck?), packets and images received, packets/s accepted over
@@ -37,16 +38,22 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_soak import EVENT_TOPIC, IMAGE_TOPIC, _publisher_main
+from _common import (
+    EVENT_TOPIC,
+    IMAGE_TOPIC,
+    command_line,
+    cpu_kind,
+    machine_header,
+    publisher_main,
+    rmw_implementation,
+    write_results,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results' / 'bench_executor.md'
 EXECUTORS = ('single', 'multi2', 'events', 'poll')
 CALLBACKS = ('noop', 'decode')
 EVENT_MSGTYPE = 'sensor_msgs/msg/PointCloud2'
-DRAIN_BUDGET_S = 0.02  # a callback takes queued messages for at most this long, as vpr_node's _drain
 
 
 def _make_executor(kind: str, context: Any) -> Any:
@@ -81,6 +88,7 @@ def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
     from sensor_msgs.msg import Image, PointCloud2
 
     from fe_fusion_vpr_ros.node.qos import sensor_qos
+    from fe_fusion_vpr_ros.node.vpr_node import _DRAIN_BUDGET_S  # +batch drains exactly as long as the node
     from fe_fusion_vpr_ros.pipeline import KeyframeIngestion, PipelineConfig
     from msg_adapters import message_to_gray, stamp_to_ns
 
@@ -121,9 +129,9 @@ def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
     subs: list[tuple[Any, Any]] = []  # (subscription, handler), filled below
 
     def drain() -> None:
-        """Take what is queued on both subscriptions, round-robin, for up to DRAIN_BUDGET_S."""
+        """Take what is queued on both subscriptions, round-robin, for up to the node's drain budget."""
         taken = 1
-        deadline = time.monotonic() + DRAIN_BUDGET_S
+        deadline = time.monotonic() + _DRAIN_BUDGET_S
         while time.monotonic() < deadline:
             idle = True
             for sub, handler in subs:
@@ -208,7 +216,7 @@ def _run_variant(variant: str, args: argparse.Namespace) -> dict[str, Any]:
         subscriber.kill()
         return {'variant': variant, 'pub': {}, 'sub': ready}
     receiver, sender = spawn.Pipe(duplex=False)
-    publisher = spawn.Process(target=_publisher_main, args=(sender, {
+    publisher = spawn.Process(target=publisher_main, args=(sender, {
         'seconds': args.seconds, 'rate': args.rate, 'packet_hz': args.packet_hz, 'image_hz': args.image_hz,
         'burst_every': 0, 'burst_s': 0, 'burst_factor': 1, 'max_lag_ms': 50.0, 'distinct_images': 10}),
         daemon=True)
@@ -263,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: random in 101-200)')
     parser.add_argument('--results', type=Path, default=RESULTS, help='where the report goes')
     args = parser.parse_args(argv)
-    command = ' '.join(['.venv/bin/python bench/bench_executor.py', *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     variants = args.variants or ([f'{e}+{c}' for c in CALLBACKS for e in EXECUTORS]
                                  + [f'{e}+{c}+batch' for c in CALLBACKS for e in ('single', 'multi2')])
     os.environ['ROS_DOMAIN_ID'] = str(args.domain if args.domain is not None else random.randint(101, 200))
@@ -274,26 +282,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{variant} ...', flush=True)
         results.append(_run_variant(variant, args))
         print(_row(results[-1]), flush=True)
-    from fe_fusion_vpr_ros.atomic import atomic_write_text
-
     lines = [
         '# bench_executor: raw event packets/s one rclpy subscription takes, per executor and callback', '',
         f'Command: `{command}`', '',
-        f'Machine: {platform.machine()}, {os.cpu_count()} CPUs shared with other processes (timings are noisy: '
-        f'compare rows of one run), Python {platform.python_version()}, RMW '
-        f'{os.environ.get("RMW_IMPLEMENTATION", "default (rmw_fastrtps_cpp)")}; load average {load_before:.1f} '
-        f'before, {os.getloadavg()[0]:.1f} after. Publisher and subscriber are separate processes; '
-        f'{args.seconds:g} s per variant at {args.packet_hz:g} packets/s of {round(args.rate / args.packet_hz)} '
-        f'events plus {args.image_hz:g} Hz images.', '',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs shared with other processes (timings are noisy: '
+                       'compare rows of one run)', f'Python {platform.python_version()}',
+                       f'RMW {rmw_implementation()}; load average {load_before:.1f} before, '
+                       f'{os.getloadavg()[0]:.1f} after. Publisher and subscriber are separate processes; '
+                       f'{args.seconds:g} s per variant at {args.packet_hz:g} packets/s of '
+                       f'{round(args.rate / args.packet_hz)} events plus {args.image_hz:g} Hz images.'), '',
         '| variant | packets published (rate, lag, publisher CPU cores) | received | accepted /s | missing '
         '| DDS message_lost | images pub / recv (DDS lost) | subscriber CPU cores | event callback us / packet '
         '| batch mean / max | errors |',
         '|---|---|---|---|---|---|---|---|---|---|---|',
         *(_row(result) for result in results), '',
     ]
-    text = '\n'.join(lines)
-    print(text)
-    atomic_write_text(args.results, text)
+    write_results(args.results, '\n'.join(lines))
     return 0
 
 

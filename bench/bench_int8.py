@@ -32,8 +32,6 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import platform
-import shlex
 import statistics
 import sys
 import tempfile
@@ -44,10 +42,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from _common import command_line, cpu_kind, isa_flags, machine_header, write_results
 from bench_demo_paths import finished_demo
-from bench_pipeline import NOTES_MARKER, hand_written_notes
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.network.checkpoint import model_fingerprint
 from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS
@@ -186,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print('bench_int8 needs NNCF, which the package does not depend on: pip install nncf==3.4.0', file=sys.stderr)
         return 2
-    command = shlex.join(['.venv/bin/python', 'bench/bench_int8.py', *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
     load_before = os.getloadavg()
@@ -242,28 +239,16 @@ def main(argv: list[str] | None = None) -> int:
     text = '\n'.join([
         '# bench_int8: post-training int8 quantization of the backbone (NNCF), on the demo',
         '', f'Command: `{command}`', '',
-        f'Machine: {platform.machine()}, {os.cpu_count()} CPUs, {_cpu_flags()}; {args.threads} threads; '
-        f'load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after; '
-        f'{time.perf_counter() - started:.0f} s. '
-        f'Calibration: {calibration_count} keyframes of the training daytime drive (one per '
-        f'{args.calibration_spacing:g} m); evaluation: the held-out drives.',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs', f'{isa_flags()}; {args.threads} threads; '
+                       f'load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after; '
+                       f'{time.perf_counter() - started:.0f} s. '
+                       f'Calibration: {calibration_count} keyframes of the training daytime drive (one per '
+                       f'{args.calibration_spacing:g} m); evaluation: the held-out drives.'),
         '', '## Latency (batch 1)', '', *timing,
         '', '## Descriptor cosine to the fp32 path (openvino), held-out keyframes', '', *accuracy,
         '', '## Demo Recall@N (held-out daytime map, correct within the demo radius)', '', *recall, ''])
-    print(text)
-    if args.output is not None:
-        atomic_write_text(args.output, text + '\n' + (hand_written_notes(args.output) or NOTES_MARKER + '\n'))
+    write_results(args.output, text, keep_notes=True)
     return 0
-
-
-def _cpu_flags() -> str:
-    try:
-        flags = next(line for line in Path('/proc/cpuinfo').read_text().splitlines() if line.startswith('flags'))
-    except (OSError, StopIteration):
-        return 'CPU flags unknown'
-    wanted = ('avx2', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16', 'amx_tile', 'amx_int8')
-    present = [flag for flag in wanted if f' {flag}' in flags]
-    return 'flags: ' + ', '.join(present)
 
 
 if __name__ == '__main__':

@@ -41,10 +41,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from _common import command_line, cpu_model, cpuinfo, machine_header, write_results
 from torch.nn.functional import avg_pool2d, cosine_similarity
 from torch.utils.flop_counter import FlopCounterMode
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.network import FEFusionNet, build_model
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS, DescriptorExtractor, cpu_has_bf16_units
@@ -110,12 +110,8 @@ def _gemm_peak(dtype: torch.dtype, size: int) -> float:
 def _nominal_peaks(threads: int) -> dict[str, float]:
     """FLOP/s the cores could do at their nominal clock: AVX-512 fp32 (2 FMA units x 16 lanes x 2)
     and AMX bf16 (1024 per cycle), where /proc/cpuinfo lists them; empty when it cannot tell."""
-    try:
-        info = Path('/proc/cpuinfo').read_text()
-    except OSError:
-        return {}
-    flags = next((line.split(':', 1)[1].split() for line in info.splitlines() if line.startswith('flags')), [])
-    mhz = next((float(line.split(':', 1)[1]) for line in info.splitlines() if line.startswith('cpu MHz')), 0.0)
+    flags = (cpuinfo('flags') or '').split()
+    mhz = float(cpuinfo('cpu MHz') or 0.0)
     per_cycle = {'fp32': 64 if 'avx512f' in flags else 0, 'bf16': 1024 if 'amx_bf16' in flags else 0}
     return {dtype: flops * mhz * 1e6 * threads for dtype, flops in per_cycle.items() if flops and mhz}
 
@@ -207,8 +203,7 @@ def _run(args: argparse.Namespace, load_before: tuple[float, ...]) -> int:
     if bf16:
         peaks['bf16'] = _gemm_peak(torch.bfloat16, 4096)
     report = _report(args, results, throughput, flops, parameters, load_before, os.getloadavg(), peaks, cached_start)
-    print(report)
-    atomic_write_text(args.output, report)
+    write_results(args.output, report)
     return 0
 
 
@@ -235,19 +230,16 @@ def _report(args: argparse.Namespace, results: list[PathResult], throughput: dic
             flops: dict[str, float], parameters: int, load_before: tuple[float, ...],
             load_after: tuple[float, ...], peaks: dict[str, float], cached_start: float | None) -> str:
     eager = next(r for r in results if r.name == 'eager')
-    command = '.venv/bin/python bench/bench_network.py ' + ' '.join(sys.argv[1:])
-    for variable in ('TORCHINDUCTOR_CACHE_DIR', 'OMP_NUM_THREADS'):
-        if os.environ.get(variable):
-            command = f'{variable}={os.environ[variable]} ' + command
+    command = command_line(__file__, environment=('OMP_NUM_THREADS', 'TORCHINDUCTOR_CACHE_DIR'))
     lines = [
         '# bench_network: FE-Fusion network latency, batch 1',
         '',
-        f'Command: `{command.strip()}`',
+        f'Command: `{command}`',
         '',
-        f'Machine: {_cpu_name()}, {os.cpu_count()} logical CPUs, torch {torch.__version__}, '
-        f'{args.threads} threads, bf16 units (AMX/AVX512-BF16): {cpu_has_bf16_units()}, '
-        f'Python {platform.python_version()}; load average {load_before[0]:.1f} before, '
-        f'{load_after[0]:.1f} after (other processes share the cores).',
+        machine_header(cpu_model(), f'{os.cpu_count()} logical CPUs', f'torch {torch.__version__}',
+                       f'{args.threads} threads', f'bf16 units (AMX/AVX512-BF16): {cpu_has_bf16_units()}',
+                       f'Python {platform.python_version()}; load average {load_before[0]:.1f} before, '
+                       f'{load_after[0]:.1f} after (other processes share the cores).'),
         '',
         f'Input {args.size}x{args.size}, full network `fe_fusion` (descriptor 32768); '
         f'{args.rounds} interleaved rounds after {args.warmup} warm-up calls per path.',
@@ -304,16 +296,6 @@ def _issue14(results: list[PathResult], total_flops: float, peaks: dict[str, flo
                  f'{fast.cosine_mean:.4f} (min / mean) against {torch_bf16.cosine_min:.4f} / '
                  f'{torch_bf16.cosine_mean:.4f}: {"met" if met else "not met"}.')
     return text
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown CPU'
 
 
 if __name__ == '__main__':

@@ -8,9 +8,9 @@ recent-places exclusion + add to the map (slam mode), i.e.
 timed than simulated.
 
 The map is one slam map shared by every path, pre-filled with ``--map-size`` synthetic
-route descriptors (``test/synthetic_routes.py``: smooth walk, common component, decaying
-spectrum; the generator of ``bench_database.py``) stamped far in the past, so the
-exclusion window never hides them. At the default settings a slam map starts exact and is
+route descriptors (:mod:`fe_fusion_vpr_ros.testing.synthetic_routes`: smooth walk, common
+component, decaying spectrum; the generator of ``bench_database.py``) stamped far in the
+past, so the exclusion window never hides them. At the default settings a slam map starts exact and is
 rebuilt as HNSW once it holds ``index_upgrade_places`` (10,000) places; a pre-filled map at
 or above that size is rebuilt here before timing (the build time is reported), as the node
 would have done while the map grew, so what is timed is the steady state.
@@ -44,7 +44,6 @@ import itertools
 import os
 import platform
 import resource
-import shlex
 import sys
 import threading
 import time
@@ -52,8 +51,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.events import EventFrame, accumulate_counts
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model
@@ -63,14 +62,10 @@ from fe_fusion_vpr_ros.pipeline import Keyframe, LoopClosurePipeline, NewestKeyf
 from fe_fusion_vpr_ros.pipeline.components import with_fingerprint
 from fe_fusion_vpr_ros.preprocess import InputPreprocessor
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 from fe_fusion_vpr_ros.verification import extract_features
 
-# Test-data generators shared with the test suite (not shipped in the package).
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
-from synthetic_routes import synthetic_route
-
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_pipeline.md'
-NOTES_MARKER = '<!-- hand-written notes below: kept when the benchmark rewrites this file -->'
 ALL_PATHS = ('eager', 'fp32_frozen', 'bf16_frozen', 'openvino', 'openvino_bf16')
 SIMULATED_RATE_HZ = 5.0
 FILL_CHUNK = 10_000
@@ -192,15 +187,6 @@ def _stages(pipeline: LoopClosurePipeline, keyframes: list[Keyframe]) -> dict[st
     return {name: _percentile_ms(values, 50) for name, values in times.items() if values}
 
 
-def hand_written_notes(path: Path) -> str:
-    """The part of a results file from :data:`NOTES_MARKER` on ('' when absent): kept across reruns."""
-    try:
-        text = path.read_text()
-    except OSError:
-        return ''
-    return text[text.index(NOTES_MARKER):] if NOTES_MARKER in text else ''
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--paths', default=','.join(p for p in ALL_PATHS if p in OPTIMIZATIONS),
@@ -219,8 +205,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='keyframes timed stage by stage on the fastest path; 0 = skip')
     parser.add_argument('--output', type=Path, default=RESULTS, help='Markdown results file')
     args = parser.parse_args(argv)
-    command = shlex.join(['.venv/bin/python', 'bench/bench_pipeline.py',
-                          *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     paths = args.paths.split(',')
     wall_started = time.perf_counter()
     log: list[str] = []
@@ -267,10 +252,10 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         '# bench_pipeline: per-keyframe latency of LoopClosurePipeline.process', '',
         f'Command: `{command}`', '',
-        f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared with other work), '
-        f'torch {torch.__version__}, {args.threads} threads, Python {platform.python_version()}; load average '
-        f'{load_before:.1f} before the timed keyframes, {load_after:.1f} after. Total wall time '
-        f'{time.perf_counter() - wall_started:.0f} s; peak RSS {peak_rss_gib:.1f} GiB.',
+        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs (shared with other work)', f'torch {torch.__version__}',
+                       f'{args.threads} threads', f'Python {platform.python_version()}; load average '
+                       f'{load_before:.1f} before the timed keyframes, {load_after:.1f} after. Total wall time '
+                       f'{time.perf_counter() - wall_started:.0f} s; peak RSS {peak_rss_gib:.1f} GiB.'),
         '',
         f'Network: {config.model} (untrained, seed {config.seed}), '
         f'{model.config.input.height}x{model.config.input.width} input, descriptors {descriptor}. '
@@ -297,10 +282,7 @@ def main(argv: list[str] | None = None) -> int:
                   f'= **{sustained["rate_hz"]:.1f} keyframes/s sustained** (offered {sustained["offered_hz"]:.1f}/s); '
                   f'latency p50 {sustained["p50_ms"]:.1f} ms, p99 {sustained["p99_ms"]:.1f} ms, '
                   f'max {sustained["max_ms"]:.1f} ms.']
-    text = '\n'.join(lines) + '\n'
-    print(text)
-    notes = hand_written_notes(args.output)
-    atomic_write_text(args.output, text + ('\n' + notes if notes else ''))
+    write_results(args.output, '\n'.join(lines) + '\n', keep_notes=True)
     return 0
 
 

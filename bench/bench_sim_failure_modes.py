@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -32,8 +31,8 @@ from pathlib import Path
 import cv2
 import faiss
 import numpy as np
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.evaluation.metrics import positives_within, recall_at_n
 from fe_fusion_vpr_ros.events.accumulate import accumulate_counts
 from fe_fusion_vpr_ros.sim import TraverseSimulation, get_condition, make_world
@@ -145,20 +144,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                for name, query in described.items()}
     baseline = results['daytime']
     elapsed = time.perf_counter() - started
-    command = shlex.join([sys.executable.replace(str(Path.cwd()) + '/', ''), *sys.argv])
+    command = command_line(__file__, argv)
     lines = [
         '# bench_sim_failure_modes', '',
         f'Command: `{command}`', '',
-        f'Machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}; '
-        f'{elapsed:.0f} s wall (simulation included).', '',
+        machine_header(cpu_kind(), f'{platform.python_implementation()} {platform.python_version()}; '
+                       f'{elapsed:.0f} s wall (simulation included).'), '',
         f'World seed {WORLD_SEED}, {args.route_length:g} m loop; map = daytime traverse 1, one place per metre; '
         f'queries at 5 Hz; correct within {args.radius:g} m. Cells: Recall@1 (queries; ratio to the same '
         'matcher on the daytime query traverse, the same-run baseline).', '',
         *_table(results, baseline), '',
     ]
-    text = '\n'.join(lines)
-    print(text)
-    atomic_write_text(RESULTS, text)
+    write_results(RESULTS, '\n'.join(lines))
     return 0
 
 

@@ -24,7 +24,6 @@ import io
 import os
 import platform
 import resource
-import shlex
 import shutil
 import statistics
 import sys
@@ -34,8 +33,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
 from fe_fusion_vpr_ros.sim.dvs import DvsSimulator
 from fe_fusion_vpr_ros.sim.frames import FrameSensor
@@ -133,13 +132,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo, demo_cpu = (parallel, parallel_cpu) if args.slice is None else _timed_command(DEMO)
     scope = 'whole traverses' if args.slice is None else f'{args.slice:g} s slices of the 3 traverses'
     cores = os.cpu_count() or 1
-    command = shlex.join([sys.executable.replace(str(Path.cwd()) + '/', ''), *sys.argv])
+    command = command_line(__file__, argv)
     lines = [
         '# bench_sim_speed', '',
         f'Command: `{command}`', '',
-        f'Machine: {cores} cores, {platform.machine()}, {platform.python_implementation()} '
-        f'{platform.python_version()}; 1-minute load average at start {load:.1f} (shared with other jobs, '
-        'so wall times are upper bounds; CPU seconds are what the simulator itself used).', '',
+        machine_header(f'{cores} cores', cpu_kind(), f'{platform.python_implementation()} '
+                       f'{platform.python_version()}; 1-minute load average at start {load:.1f} (shared with other '
+                       'jobs, so wall times are upper bounds; CPU seconds are what the simulator itself used).'), '',
         '| measurement | value |', '|---|---|',
         f'| demo set (`fe-fusion-vpr simulate {" ".join(DEMO)}`), wall | {demo:.1f} s '
         f'(target {TARGET_S:.0f} s: x{demo / TARGET_S:.2f} of target) |',
@@ -155,9 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'{parts["traverse_frame_ms"]:.1f} ms |',
         f'| real-time factor of one process (simulated s per CPU s) | x{parts["real_time_factor"]:.2f} |', '',
     ]
-    text = '\n'.join(lines)
-    print(text)
-    atomic_write_text(RESULTS, text)
+    write_results(RESULTS, '\n'.join(lines))
     return 0
 
 

@@ -48,6 +48,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _common import (
+    EVENT_TOPIC,
+    IMAGE_TOPIC,
+    NS,
+    STAMP_OFFSET,
+    command_line,
+    cpu_kind,
+    machine_header,
+    publisher_main,
+    rmw_implementation,
+    write_results,
+)
 
 from fe_fusion_vpr_ros.node.processes import ChildProcess, ProcessStartError, node_command
 
@@ -55,11 +67,7 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results' / 'bench_soak.md'
 NODE_NAME = '/vpr_node'
 STATUS_NAME = f'{NODE_NAME}: loop closure'
-IMAGE_TOPIC, EVENT_TOPIC = '/soak/image', '/soak/events'
-WIDTH, HEIGHT = 346, 260
 TINY_MODEL_YAML = 'name: soak_tiny\ninput: {height: 64, width: 64}\nnetvlad_clusters: 8\nfusion_channels: 32\n'
-_NS = 1_000_000_000
-_STAMP_OFFSET = 4  # CDR encapsulation (4 bytes), then std_msgs/Header: int32 sec, uint32 nanosec
 # Counters of the node's /diagnostics that mean "something was lost or went wrong", by cause.
 DROP_COUNTERS = (
     ('rejected_images', 'images the node could not convert or use'),
@@ -81,163 +89,6 @@ DROP_COUNTERS = (
     ('internal_errors', 'exceptions that are not the package\'s'),
     ('worker_restarts', 'keyframe worker restarts'),
 )
-
-
-# --------------------------------------------------------------------------- publisher process
-
-def _stamped(head: bytes, tail: bytes, stamp_ns: int) -> bytes:
-    """``head + tail`` with the header stamp set to ``stamp_ns`` (one copy of the payload)."""
-    patched = bytearray(head)
-    struct.pack_into('<iI', patched, _STAMP_OFFSET, stamp_ns // _NS, stamp_ns % _NS)
-    return b''.join((patched, tail))
-
-
-def _split(message: bytes) -> tuple[bytes, bytes]:
-    return message[:64], message[64:]
-
-
-def _image_payloads(count: int, seed: int) -> list[tuple[bytes, bytes]]:
-    """``count`` serialized mono8 images: views of one smooth texture, shifted as if driving."""
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import Image
-
-    from msg_adapters import fill_image
-
-    rng = np.random.default_rng(seed)
-    step = 4
-    noise = rng.random((HEIGHT, WIDTH + step * count)).astype(np.float32)
-    texture = noise.copy()
-    for size in (3, 9, 27):  # sum of box blurs along both axes: blobs at three scales
-        kernel = np.ones(size, dtype=np.float32) / size
-        blurred = np.apply_along_axis(np.convolve, 1, noise, kernel, mode='same')
-        texture += np.apply_along_axis(np.convolve, 0, blurred, kernel, mode='same')
-    texture = (texture - texture.min()) / (texture.max() - texture.min()) * 255
-    payloads = []
-    for index in range(count):
-        image = np.ascontiguousarray(texture[:, index * step:index * step + WIDTH]).astype(np.uint8)
-        msg = fill_image(Image(), image, 'mono8')
-        msg.header.frame_id = 'dvs'
-        payloads.append(_split(bytes(serialize_message(msg))))
-    return payloads
-
-
-def _event_payload(count: int, period_ns: int, seed: int) -> tuple[bytes, bytes]:
-    """One serialized packet of ``count`` random events spread over (stamp - period, stamp]."""
-    from msg_adapters import encode_event_pointcloud_cdr, make_events
-
-    rng = np.random.default_rng(seed)
-    base = 1000 * _NS
-    offsets = (np.arange(1, count + 1, dtype=np.int64) * period_ns) // count - period_ns  # increasing, last = 0
-    events = make_events(base + offsets, rng.integers(0, WIDTH, count), rng.integers(0, HEIGHT, count),
-                         rng.integers(0, 2, count))
-    return _split(encode_event_pointcloud_cdr(events, stamp_ns=base, frame_id='dvs'))
-
-
-def _publisher_main(conn: Any, settings: dict[str, Any]) -> None:
-    """The driver: runs in its own process (its own GIL and DDS participant)."""
-    try:
-        _publish(conn, settings)
-    except BaseException as err:  # report it to the bench instead of ending without a result
-        import traceback
-
-        conn.send({'error': f'publisher failed: {type(err).__name__}: {err}\n{traceback.format_exc()}'})
-    finally:
-        conn.close()
-
-
-def _publish(conn: Any, settings: dict[str, Any]) -> None:
-    import rclpy
-    from sensor_msgs.msg import Image, PointCloud2
-
-    from fe_fusion_vpr_ros.node.qos import sensor_qos  # the node's own input QoS
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('vpr_soak_publisher', context=context)
-    try:
-        images = _image_payloads(settings['distinct_images'], seed=1)
-        per_packet = max(1, round(settings['rate'] / settings['packet_hz']))
-        normal_ns = round(_NS / settings['packet_hz'])
-        burst_ns = max(1, round(normal_ns / settings['burst_factor']))
-        packets = {normal_ns: _event_payload(per_packet, normal_ns, seed=2),
-                   burst_ns: _event_payload(per_packet, burst_ns, seed=3)}
-        image_pub = node.create_publisher(Image, IMAGE_TOPIC, sensor_qos(10))
-        event_pub = node.create_publisher(PointCloud2, EVENT_TOPIC, sensor_qos(1000))
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (image_pub.get_subscription_count()
-                                                   and event_pub.get_subscription_count()):
-            time.sleep(0.05)
-        if not (image_pub.get_subscription_count() and event_pub.get_subscription_count()):
-            conn.send({'error': 'the node\'s subscriptions were not discovered within 30 s'})
-            return
-        time.sleep(0.5)  # let discovery settle on both sides
-        seconds = settings['seconds']
-        burst_every_ns = round(settings['burst_every'] * _NS)
-        burst_len_ns = round(settings['burst_s'] * _NS)
-        max_lag_ns = round(settings['max_lag_ms'] * 1e6)
-        image_period_ns = round(_NS / settings['image_hz'])
-        cpu_start = time.process_time()
-        t0 = time.time_ns()
-        end = t0 + round(seconds * _NS)
-        conn.send({'started_ns': t0})
-        next_image, next_packet, image_index = t0 + image_period_ns, t0 + normal_ns, 0
-        step = normal_ns
-        seconds_bins = int(np.ceil(seconds)) + 1
-        per_second = np.zeros((seconds_bins, 3), dtype=np.int64)  # packets, events, images published
-        counts = {'images': 0, 'packets': 0, 'events': 0, 'burst_packets': 0, 'burst_events': 0,
-                  'skipped_images': 0, 'skipped_packets': 0}
-        max_lag, publish_s = 0, 0.0
-        while True:
-            now = time.time_ns()
-            if min(next_image, next_packet) >= end:
-                break
-            due = min(next_image, next_packet)
-            if due > now:
-                time.sleep((due - now) / _NS)
-                continue
-            lag = now - due
-            second = min(seconds_bins - 1, (due - t0) // _NS)
-            if next_packet <= next_image:
-                if lag > max_lag_ns:
-                    counts['skipped_packets'] += 1
-                else:
-                    started = time.perf_counter()
-                    event_pub.publish(_stamped(*packets[step], next_packet))
-                    publish_s += time.perf_counter() - started
-                    counts['packets'] += 1
-                    counts['events'] += per_packet
-                    per_second[second, :2] += (1, per_packet)
-                    if step == burst_ns:
-                        counts['burst_packets'] += 1
-                        counts['burst_events'] += per_packet
-                    max_lag = max(max_lag, lag)
-                elapsed = next_packet - t0
-                in_burst = burst_every_ns > 0 and elapsed >= burst_every_ns and elapsed % burst_every_ns < burst_len_ns
-                step = burst_ns if in_burst else normal_ns
-                next_packet += step  # the next packet covers (this stamp, this stamp + step]
-            else:
-                if lag > max_lag_ns:
-                    counts['skipped_images'] += 1
-                else:
-                    started = time.perf_counter()
-                    image_pub.publish(_stamped(*images[image_index % len(images)], next_image))
-                    publish_s += time.perf_counter() - started
-                    counts['images'] += 1
-                    per_second[second, 2] += 1
-                    max_lag = max(max_lag, lag)
-                image_index += 1
-                next_image += image_period_ns
-        duration_s = (time.time_ns() - t0) / _NS
-        conn.send({**counts, 'duration_s': duration_s, 'max_lag_ms': max_lag / 1e6, 'publish_s': publish_s,
-                   'cpu_s': time.process_time() - cpu_start, 'per_packet': per_packet,
-                   'per_second': per_second.tolist(), 'bursts_s': [
-                       (k * settings['burst_every'], k * settings['burst_every'] + settings['burst_s'])
-                       for k in range(1, int(seconds / settings['burst_every']) + 1)
-                       if k * settings['burst_every'] < seconds] if settings['burst_every'] > 0 else []})
-        time.sleep(0.5)  # the last samples leave before the participant goes
-    finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 # --------------------------------------------------------------------------- node and monitor
@@ -327,8 +178,8 @@ class Monitor:
                                          if isinstance(status.level, bytes) else int(status.level)))
 
     def _on_candidates(self, data: bytes) -> None:
-        sec, nanosec = struct.unpack_from('<iI', data, _STAMP_OFFSET)
-        self.candidates.append((time.time_ns(), sec * _NS + nanosec))
+        sec, nanosec = struct.unpack_from('<iI', data, STAMP_OFFSET)
+        self.candidates.append((time.time_ns(), sec * NS + nanosec))
 
     def connected(self) -> bool:
         return bool(self.node.count_publishers('/diagnostics') and
@@ -375,18 +226,17 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
     seconds = args.seconds
     lines = ['# bench_soak: vpr_node over DDS under a minute of images and 5 M events/s with bursts', '',
              f'Command: `{command}`', '',
-             f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs shared with other '
-             f'processes (so load may vary between runs), Python {platform.python_version()}, '
-             f'RMW {os.environ.get("RMW_IMPLEMENTATION", "default (rmw_fastrtps_cpp)")}; load average '
-             f'{load[0]:.1f} before, {load[1]:.1f} after. ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, '
-             'localhost discovery.', '',
+             machine_header(cpu_kind(), f'{os.cpu_count()} CPUs shared with other processes (so load may vary '
+                            f'between runs)', f'Python {platform.python_version()}',
+                            f'RMW {rmw_implementation()}; load average {load[0]:.1f} before, {load[1]:.1f} after. '
+                            f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, localhost discovery.'), '',
              f'Node: `{" ".join(Path(p).name if i == 0 else p for i, p in enumerate(node_command))}` '
              f'(network `{args.model}`, {dim}-d descriptors, slam mode, keyframe_interval_s '
              f'{args.keyframe_interval}).', '']
     if 'error' in pub:
         lines += [f'**Publisher failed: {pub["error"]}**', '']
         return '\n'.join(lines) + '\n', False
-    t0 = pub['started_ns'] / _NS
+    t0 = pub['started_ns'] / NS
     duration = pub['duration_s']
     per_second = np.asarray(pub['per_second'])
     bursts = pub['bursts_s']
@@ -460,8 +310,8 @@ def _report(args: argparse.Namespace, command: str, node_command: list[str], pub
             if value == value:
                 latencies.append(value)
     published_window = [(received, stamp) for received, stamp in monitor.candidates
-                        if t0 * _NS <= stamp <= t0 * _NS + duration * _NS]
-    end_to_end = [(received - stamp) / _NS for received, stamp in published_window]
+                        if t0 * NS <= stamp <= t0 * NS + duration * NS]
+    end_to_end = [(received - stamp) / NS for received, stamp in published_window]
     expected_keyframes = duration / args.keyframe_interval
     lines += ['## Per-keyframe latency', '', '| measure | samples | p50 ms | p90 ms | max ms |',
               '|---|---|---|---|---|',
@@ -602,12 +452,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: random in 101-200)')
     parser.add_argument('--results', type=Path, default=RESULTS, help='where the report goes')
     args = parser.parse_args(argv)
-    command = ' '.join(['.venv/bin/python bench/bench_soak.py', *(argv if argv is not None else sys.argv[1:])])
+    command = command_line(__file__, argv)
     os.environ['ROS_DOMAIN_ID'] = str(args.domain if args.domain is not None else random.randint(101, 200))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     load_before = os.getloadavg()[0]
 
-    from fe_fusion_vpr_ros.atomic import atomic_write_text
     from fe_fusion_vpr_ros.network.config import load_model_config
 
     with tempfile.TemporaryDirectory(prefix='bench_soak_') as folder:
@@ -635,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.1)
             spawn = multiprocessing.get_context('spawn')
             receiver, sender = spawn.Pipe(duplex=False)
-            publisher = spawn.Process(target=_publisher_main, name='soak-publisher', args=(sender, {
+            publisher = spawn.Process(target=publisher_main, name='soak-publisher', args=(sender, {
                 'seconds': args.seconds, 'rate': args.rate, 'packet_hz': args.packet_hz, 'image_hz': args.image_hz,
                 'burst_every': args.burst_every, 'burst_s': args.burst_s, 'burst_factor': args.burst_factor,
                 'max_lag_ms': args.max_lag_ms, 'distinct_images': 50}), daemon=True)
@@ -688,8 +537,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     text, ok = _report(args, command, node.command, publisher_result, samples, monitor_result, node.output, stop,
                        (load_before, os.getloadavg()[0]), dim, node_lines_at_sigint=node.lines_at_sigint)
-    print(text)
-    atomic_write_text(args.results, text)
+    write_results(args.results, text)
     return 0 if ok else 2
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import shlex
 import statistics
 import sys
 import time
@@ -26,8 +25,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from _common import command_line, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.network import build_model
 from fe_fusion_vpr_ros.network.inference import cpu_has_bf16_units
 from fe_fusion_vpr_ros.training import triplet_ranking_loss
@@ -109,14 +108,13 @@ def main(argv: list[str] | None = None) -> int:
         median = statistics.median(values)
         mode = name.split(':')[0]
         rows.append(f'| {name} | {median * 1e3:.0f} | {pairs / median:.1f} | {baselines[mode] / median:.2f}x |')
-    command = 'python bench/bench_training.py ' + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     table = '\n'.join(['| path | ms / step | (query, negative) pairs / s | vs eager |', '| --- | --- | --- | --- |',
                        *rows])
     text = (f'# Training throughput\n\nCommand: `{command}`\n\n{args.threads} threads, {args.size}x{args.size} '
             f'input, {args.queries} queries x (1 positive + {args.negatives} negatives) per step, median of '
             f'{args.rounds} interleaved rounds; bf16 units: {bf16}.\n\n{table}\n')
-    print(text)
-    atomic_write_text(RESULTS, text)
+    write_results(RESULTS, text)
     return 0
 
 

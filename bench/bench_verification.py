@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -46,8 +45,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from _common import command_line, cpu_kind, machine_header, write_results
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.database import Place, PlaceDatabase
 from fe_fusion_vpr_ros.evaluation.metrics import positives_within, precision_recall
 from fe_fusion_vpr_ros.events import EventFrame, accumulate_counts
@@ -325,14 +324,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   f'{int(correct.sum())} | {int((accepted & wrong).sum())} / {int(wrong.sum())} | '
                                   f'{int((accepted & ~correct & ~wrong).sum())} |')
     elapsed = time.perf_counter() - started
-    command = shlex.join([sys.executable.replace(str(Path.cwd()) + '/', ''), *sys.argv])
+    command = command_line(__file__, argv)
     lines = [
         '# bench_verification', '',
         f'Command: `{command}`', '',
-        f'Machine: {os.cpu_count()} cores, {platform.machine()}, CPython {platform.python_version()}, OpenCV '
-        f'{cv2.__version__} on {args.threads} threads; 1-minute load average {load_before:.1f} at start, '
-        f'{os.getloadavg()[0]:.1f} at the end (the cores are shared, so latencies are upper bounds); {elapsed:.0f} s '
-        f'wall ({simulated:.0f} s simulation, {NETWORK_SECONDS[0]:.0f} s network).', '',
+        machine_header(f'{os.cpu_count()} cores', cpu_kind(), f'CPython {platform.python_version()}',
+                       f'OpenCV {cv2.__version__} on {args.threads} threads; 1-minute load average '
+                       f'{load_before:.1f} at start, {os.getloadavg()[0]:.1f} at the end (the cores are shared, so '
+                       f'latencies are upper bounds); {elapsed:.0f} s wall ({simulated:.0f} s simulation, '
+                       f'{NETWORK_SECONDS[0]:.0f} s network).'), '',
         f'World seed {WORLD_SEED}, {args.route_length:g} m loop. Map: daytime traverse 1, one place per '
         f'{args.map_spacing:g} m ({len(map_keyframes)} places, {map_bytes / 1024:.1f} KiB of features per place on '
         f'average). Queries: every {args.query_stride}th frame of the sunset and night traverses. '
@@ -378,9 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'fits, on a shared machine: the load average above bounds how much of it is waiting for a core.',
         '',
     ]
-    text = '\n'.join(lines)
-    print(text)
-    atomic_write_text(RESULTS, text)
+    write_results(RESULTS, '\n'.join(lines))
     return 0
 
 

@@ -43,3 +43,31 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain
+
+
+# ---------------------------------------------------------------------- shared simulated drives, markers
+from typing import TYPE_CHECKING  # noqa: E402  (imports of this block kept in it, for merges)
+
+if TYPE_CHECKING:
+    from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
+
+
+@pytest.fixture(scope='session')
+def simulated_drive(tmp_path_factory: pytest.TempPathFactory) -> SimulatedDrives:
+    """``simulated_drive(world_seed, condition, traverse_seed, route_length=..., fmt=..., **config)``.
+
+    A simulated drive written as a bag, rendered once per session (per pytest-xdist worker)
+    for each set of parameters and shared by every module that asks for the same one:
+    rendering is what these tests spend most of their time on. The bag is read-only: copy
+    it before damaging it. See :mod:`fe_fusion_vpr_ros.testing.simulated_drives`.
+    """
+    from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
+
+    return SimulatedDrives(tmp_path_factory.mktemp('simulated_drives'))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test that talks over DDS (it requests ``ros_domain``) with ``dds``."""
+    for item in items:
+        if 'ros_domain' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.dds)

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synthetic_routes import synthetic_route
 
 from fe_fusion_vpr_ros.database import IndexSpec, Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.database.locking import ReadWriteLock
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 FINGERPRINT = 'cafe0000cafe0000'
 SECOND = 1_000_000_000

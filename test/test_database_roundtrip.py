@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synthetic_routes import synthetic_route
 
 from fe_fusion_vpr_ros.cli import main as cli_main
 from fe_fusion_vpr_ros.database import (
@@ -18,6 +17,7 @@ from fe_fusion_vpr_ros.database import (
     PlaceDatabase,
     TemporalExclusion,
 )
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 FINGERPRINT = '0123456789abcdef'
 DIMENSION = 64

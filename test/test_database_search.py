@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_routes import synthetic_route
 
 from fe_fusion_vpr_ros.database import DatabaseError, IndexSpec, Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.database.exclusion import eligible_mask
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 FINGERPRINT = '5eed5eed5eed5eed'
 SECOND = 1_000_000_000

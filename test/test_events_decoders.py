@@ -6,10 +6,10 @@ import array
 
 import numpy as np
 import pytest
-from evt3_reference import evt3_reference_decode, synthetic_evt3_words
 from rosbags.typesys import Stores
 
 from fe_fusion_vpr_ros.bag import make_typestore
+from fe_fusion_vpr_ros.testing.evt3_reference import evt3_reference_decode, synthetic_evt3_words
 from msg_adapters import (
     EVENT_DTYPE,
     EventStreamDecoder,

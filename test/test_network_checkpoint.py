@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.network import CheckpointError, FEFusionNet, ModelConfig, build_model
 from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from fe_fusion_vpr_ros.network.pca import fit_pca_whitening
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 SMALL = {'name': 'small', 'scales': [32], 'aggregation': 'concat', 'netvlad_clusters': 8}  # no conv5_x
 

@@ -6,12 +6,12 @@ import faiss
 import numpy as np
 import pytest
 import torch
-from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.network import FEFusionNet, NetworkError, build_model
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad, sample_local_features
 from fe_fusion_vpr_ros.network.netvlad import NetVLAD, assignment_alpha, kmeans_centroids
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 PLACES = list(range(8))
 

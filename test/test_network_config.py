@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.network import (
@@ -20,6 +19,7 @@ from fe_fusion_vpr_ros.network import (
 )
 from fe_fusion_vpr_ros.network.attention import CBAM
 from fe_fusion_vpr_ros.resources import models_dir
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 EXPECTED_VARIANTS = {'fe_fusion', 'frame_only', 'event_only', 'single_scale_8', 'single_scale_16',
                      'single_scale_32', 'no_attention', 'concat_aggregation', 'single_scale_no_attention'}

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.network import FEFusionNet, NetworkError, build_model
 from fe_fusion_vpr_ros.network import inference as inference_module
@@ -21,6 +20,7 @@ from fe_fusion_vpr_ros.network.inference import (
     select_optimization,
 )
 from fe_fusion_vpr_ros.network.pca import fit_pca_whitening
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 PLACES = list(range(8))
 

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from network_inputs import textured_batch
 from torch.nn.functional import cosine_similarity
 
 from fe_fusion_vpr_ros.network import FEFusionNet, NetworkError, build_model, runtime_export
@@ -20,6 +19,7 @@ from fe_fusion_vpr_ros.network.checkpoint import save_checkpoint
 from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.inference import OPENVINO_PATHS, DescriptorExtractor, cpu_has_bf16_units
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 PLACES = list(range(8))

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from network_inputs import textured_batch
 
 from fe_fusion_vpr_ros.network import FEFusionNet, NetworkError, build_model
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 
 @pytest.fixture(scope='module')

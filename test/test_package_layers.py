@@ -4,7 +4,9 @@ Layers, bottom up: ``msg_adapters`` (ROS messages <-> numpy), the core (every
 ``fe_fusion_vpr_ros`` subpackage and module but the three below), then the tools
 (``fe_fusion_vpr_ros.tools``, ``fe_fusion_vpr_ros.cli``) and the rclpy node
 (``fe_fusion_vpr_ros.node``). A module imports only its own layer or those below, and the
-core's subpackages import each other without cycles.
+core's subpackages import each other without cycles. ``fe_fusion_vpr_ros.testing`` (inputs
+and references shared by the tests and the benchmarks) sits on the core like any of its
+subpackages, but only the tests and benchmarks import it: nothing in the package does.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import fe_fusion_vpr_ros
 
 CORE_EXCLUDED = ('fe_fusion_vpr_ros.node',)
 ABOVE_CORE = ('fe_fusion_vpr_ros.node', 'fe_fusion_vpr_ros.tools', 'fe_fusion_vpr_ros.cli')
+TEST_SUPPORT = 'fe_fusion_vpr_ros.testing'
 
 
 def _imports(repo_root: Path) -> dict[str, set[str]]:
@@ -85,6 +88,23 @@ def test_no_module_imports_a_layer_above_its_own(repo_root: Path) -> None:
         above = ABOVE_CORE if not module.startswith(ABOVE_CORE[1:]) else ('fe_fusion_vpr_ros.node',)
         wrong = sorted(target for target in imported if target.startswith(above))
         assert not wrong, f'{module} imports {wrong}: the core never imports the tools or the node'
+
+
+def test_only_tests_and_benchmarks_import_the_test_support(repo_root: Path) -> None:
+    for module, imported in _imports(repo_root).items():
+        if module.startswith(TEST_SUPPORT):
+            continue
+        wrong = sorted(target for target in imported if target.startswith(TEST_SUPPORT))
+        assert not wrong, f'{module} imports {wrong}: the test support is for test/ and bench/ only'
+
+
+def test_tests_and_benchmarks_share_code_through_imports_not_sys_path(repo_root: Path) -> None:
+    for path in sorted([*(repo_root / 'test').rglob('*.py'), *(repo_root / 'bench').rglob('*.py')]):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if (isinstance(node, ast.Attribute) and node.attr == 'path' and isinstance(node.value, ast.Name)
+                    and node.value.id == 'sys'):
+                pytest.fail(f'{path.relative_to(repo_root)}:{node.lineno} uses sys.path: shared code belongs in '
+                            f'{TEST_SUPPORT} (or bench/_common.py for the benchmarks)')
 
 
 def test_the_layer_checks_find_a_cycle() -> None:

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 import torch.distributed as dist
-from training_ddp_worker import CONFIG, SETS
-from training_inputs import TINY, corridor_sets
 
 from fe_fusion_vpr_ros.network import build_model, load_checkpoint
+from fe_fusion_vpr_ros.testing.training_ddp_worker import CONFIG, SETS
+from fe_fusion_vpr_ros.testing.training_inputs import TINY, corridor_sets
 from fe_fusion_vpr_ros.training import train
 from fe_fusion_vpr_ros.training.distributed import DistributedContext
 
 torch.set_num_threads(1)
-WORKER = Path(__file__).with_name('training_ddp_worker.py')
+WORKER = 'fe_fusion_vpr_ros.testing.training_ddp_worker'
 
 
 def test_shards_cover_every_row_once() -> None:
@@ -32,12 +32,13 @@ def test_shards_cover_every_row_once() -> None:
 
 
 @pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_available(), reason='no gloo backend')
-def test_two_processes_reach_the_parameters_of_one(tmp_path: Path) -> None:
-    env = {**os.environ, 'OMP_NUM_THREADS': '1', 'PYTHONPATH': os.pathsep.join(
-        [str(WORKER.parent), str(WORKER.parents[1]), os.environ.get('PYTHONPATH', '')])}
+def test_two_processes_reach_the_parameters_of_one(tmp_path: Path, repo_root: Path) -> None:
+    env = {**os.environ, 'OMP_NUM_THREADS': '1'}
+    # Run as a module from the repository root, so the ranks import this checkout as the test does.
     command = [sys.executable, '-m', 'torch.distributed.run', '--standalone', '--nproc_per_node', '2',
-               str(WORKER), str(tmp_path / 'ddp')]
-    finished = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600, check=False)
+               '-m', WORKER, str(tmp_path / 'ddp')]
+    finished = subprocess.run(command, env=env, cwd=repo_root, capture_output=True, text=True, timeout=600,
+                              check=False)
     assert finished.returncode == 0, finished.stdout[-3000:] + finished.stderr[-3000:]
     ranks = sorted((json.loads(line) for line in finished.stdout.splitlines() if line.startswith('{')),
                    key=lambda r: r['rank'])

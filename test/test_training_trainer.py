@@ -11,10 +11,10 @@ import faiss
 import numpy as np
 import pytest
 import torch
-from training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
 
 from fe_fusion_vpr_ros.evaluation import positives_within, recall_at_n
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, load_checkpoint
+from fe_fusion_vpr_ros.testing.training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
 from fe_fusion_vpr_ros.training import Samples, StepReport, TrainingConfig, TrainingError, TrainingResult, train
 
 torch.set_num_threads(1)

@@ -1,7 +1,8 @@
-"""One rank of a data-parallel training run, started by test_training_distributed.py under torchrun.
+"""One rank of a data-parallel training run, started by test/test_training_distributed.py under torchrun.
 
-Usage: ``torchrun --standalone --nproc_per_node N training_ddp_worker.py OUTPUT_DIR``. Prints
-one JSON line with the rank and where its run ended.
+Usage: ``torchrun --standalone --nproc_per_node N -m fe_fusion_vpr_ros.testing.training_ddp_worker
+OUTPUT_DIR``. Prints one JSON line with the rank and where its run ended. The test runs the same
+:data:`CONFIG` on :data:`SETS` in one process and compares.
 """
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ import sys
 
 import torch
 import torch.distributed as dist
-from training_inputs import RADII, TINY, corridor_sets
 
 from fe_fusion_vpr_ros.network import build_model
+from fe_fusion_vpr_ros.testing.training_inputs import RADII, TINY, corridor_sets
 from fe_fusion_vpr_ros.training import TrainingConfig, train
 from fe_fusion_vpr_ros.training.distributed import init_distributed
 

@@ -7,8 +7,8 @@ share nothing. A traverse is a pass along the line: the database pass is clean, 
 see the same windows shifted by a few metres, with a gain change and frame noise. Every
 pass, the database one included, has occluders ("traffic"): patches of one striped pattern
 at random places that differ per pass, which make unrelated places look alike until the
-network learns to discount that pattern. Event frames are the ON/OFF
-log-intensity crossings of a small sideways motion, as in ``network_inputs.py``.
+network learns to discount that pattern. Event frames are the ON/OFF log-intensity
+crossings of a small sideways motion, as in :mod:`~fe_fusion_vpr_ros.testing.textured_inputs`.
 """
 
 from __future__ import annotations
