@@ -26,14 +26,12 @@ from fe_fusion_vpr_ros.recordings import (
     open_recording,
     replay_bag,
 )
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
 
 @pytest.fixture(scope='module')
-def real_descriptors(tmp_path_factory: pytest.TempPathFactory) -> tuple[np.ndarray, np.ndarray, str]:
-    out = tmp_path_factory.mktemp('real_descriptors')
-    config = SimulationConfig(duration_s=8.0)
-    bags = [write_traverse_bag(TraverseSimulation(11, condition, seed, route_length=60.0, config=config), out).bag
+def real_descriptors(simulated_drive: SimulatedDrives) -> tuple[np.ndarray, np.ndarray, str]:
+    bags = [simulated_drive(11, condition, seed, route_length=60.0, duration_s=8.0).bag
             for condition, seed in (('daytime', 1), ('sunset', 2))]
     model_config = load_model_config('fe_fusion').to_dict()
     model_config['input'] = {'height': 128, 'width': 128}

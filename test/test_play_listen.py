@@ -18,15 +18,15 @@ pytest.importorskip('rclpy')
 from test_vpr_node_dds import TINY_MODEL, NodeProcess
 
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
 
-def test_play_feeds_the_node_and_listen_prints_its_candidates(tmp_path: Path, ros_domain: int) -> None:
+def test_play_feeds_the_node_and_listen_prints_its_candidates(tmp_path: Path, ros_domain: int,
+                                                              simulated_drive: SimulatedDrives) -> None:
     checkpoint = tmp_path / 'tiny.pt'
     save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))
-    simulation = TraverseSimulation(3, 'daytime', 1, route_length=60.0,
-                                    config=SimulationConfig(frame_rate_hz=5.0, duration_s=6.0))
-    bag = write_traverse_bag(simulation, tmp_path, fmt='ros1').bag  # dvs_msgs/EventArray events
+    bag = simulated_drive(3, 'daytime', 1, route_length=60.0, frame_rate_hz=5.0, duration_s=6.0,
+                          fmt='ros1').bag  # dvs_msgs/EventArray events
     node = NodeProcess({'checkpoint': checkpoint, 'optimization': 'eager', 'torch_threads': 1,
                         'keyframe_interval_s': 0.5, 'exclude_recent_s': 0.0, 'k': 3})
     try:

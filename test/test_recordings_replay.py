@@ -12,16 +12,14 @@ from fe_fusion_vpr_ros.bag import BagError
 from fe_fusion_vpr_ros.bag.reader import BagReader
 from fe_fusion_vpr_ros.pipeline import Keyframe, PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference, RecordingOptions, open_recording, replay_bag
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from msg_adapters import EventStreamDecoder, SensorToRosTime
 
 
 @pytest.fixture(scope='module', params=[('mcap', 'dvs'), ('ros1', 'evt3')])
-def traverse_bag(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def traverse_bag(request: pytest.FixtureRequest, simulated_drive: SimulatedDrives) -> Path:
     fmt, encoding = request.param
-    simulation = TraverseSimulation(5, 'daytime', 1, route_length=60.0, config=SimulationConfig(duration_s=2.0))
-    return write_traverse_bag(simulation, tmp_path_factory.mktemp(f'bag_{fmt}_{encoding}'), fmt=fmt,
-                              event_encoding=encoding).bag
+    return simulated_drive(5, 'daytime', 1, route_length=60.0, duration_s=2.0, fmt=fmt, event_encoding=encoding).bag
 
 
 POSE = RecordingOptions(position_topic='/ground_truth/pose')

@@ -9,7 +9,6 @@ node's pipeline (run-bag) and the offline mapper must select the very same stamp
 from __future__ import annotations
 
 import datetime
-import functools
 import json
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import pytest
 from fe_fusion_vpr_ros.bag import BagReader, BagWriter
 from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from msg_adapters import navsatfix_to_fix
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
@@ -37,16 +36,11 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(path)
 
 
-@functools.cache
-def _bag(folder: Path, fmt: str) -> Path:
-    simulation = TraverseSimulation(4, 'daytime', 1, route_length=60.0, config=SimulationConfig(duration_s=6.0))
-    return write_traverse_bag(simulation, folder / fmt, fmt=fmt).bag
-
-
 @pytest.fixture(scope='module')
-def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp('bags')
-    return {fmt: _bag(folder, fmt) for fmt in ('mcap', 'sqlite3', 'ros1')}
+def bags(simulated_drive: SimulatedDrives) -> dict[str, Path]:
+    """One daytime drive in each bag format (the same drives as test_tools_recordings_edge.py)."""
+    return {fmt: simulated_drive(4, 'daytime', 1, route_length=60.0, duration_s=6.0, fmt=fmt).bag
+            for fmt in ('mcap', 'sqlite3', 'ros1')}
 
 
 def _checksum(body: str) -> str:

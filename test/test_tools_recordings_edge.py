@@ -9,10 +9,8 @@ here, and the live node's answers from the node itself, run over DDS.
 
 from __future__ import annotations
 
-import functools
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +21,9 @@ from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.pipeline import LoopClosurePipeline, PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference, find_topics, replay_bag
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
 from fe_fusion_vpr_ros.sim.camera import CameraModel
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrive, SimulatedDrives
 from msg_adapters import encode_event_pointcloud_cdr, image_fields, navsatfix_to_fix
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
@@ -45,26 +44,11 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(path)
 
 
-@dataclass(frozen=True)
-class Traverse:
-    """A simulated bag and what the simulation says is in it."""
-
-    bag: Path
-    stamps_ns: tuple[int, ...]  # image stamps, in order
-
-
-@functools.cache
-def _traverse(folder: Path, fmt: str) -> Traverse:
-    stamps: list[int] = []
-    simulation = TraverseSimulation(4, 'daytime', 1, route_length=60.0, config=SimulationConfig(duration_s=6.0))
-    record = write_traverse_bag(simulation, folder / fmt, fmt=fmt, on_frame=lambda f: stamps.append(f.stamp_ns))
-    return Traverse(record.bag, tuple(stamps))
-
-
 @pytest.fixture(scope='module')
-def traverses(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Traverse]:
-    folder = tmp_path_factory.mktemp('bags')
-    return {fmt: _traverse(folder, fmt) for fmt in ('mcap', 'sqlite3', 'ros1')}
+def traverses(simulated_drive: SimulatedDrives) -> dict[str, SimulatedDrive]:
+    """One daytime drive in each bag format, with the image stamps the simulation wrote (shared, read-only)."""
+    return {fmt: simulated_drive(4, 'daytime', 1, route_length=60.0, duration_s=6.0, fmt=fmt)
+            for fmt in ('mcap', 'sqlite3', 'ros1')}
 
 
 def _storage_file(bag: Path, suffix: str = '.mcap') -> Path:

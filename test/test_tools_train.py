@@ -17,7 +17,7 @@ import yaml
 from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.network import load_checkpoint, load_model_config
 from fe_fusion_vpr_ros.resources import config_dir
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from fe_fusion_vpr_ros.training import TrainingConfig
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
@@ -28,13 +28,11 @@ QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_di
 
 
 @pytest.fixture(scope='module')
-def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def setup(tmp_path_factory: pytest.TempPathFactory, simulated_drive: SimulatedDrives) -> dict:
     folder = tmp_path_factory.mktemp('train')
     model = folder / 'tiny.yaml'
     model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
-    config = SimulationConfig(duration_s=14.0)
-    bags = {name: write_traverse_bag(TraverseSimulation(9, condition, seed, route_length=40.0, config=config),
-                                     folder).bag
+    bags = {name: simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
             for name, condition, seed in (('ref', 'daytime', 1), ('query', 'sunset', 2), ('vref', 'daytime', 3),
                                           ('vquery', 'night', 4))}
     return {'model': str(model), **bags}
