@@ -5,9 +5,10 @@ supports exclusion through FAISS ``IDSelector`` objects, so excluded places are 
 inside the search rather than filtered from a truncated result.
 
 - ``exact`` (default): ``IndexFlatIP``, brute force. Exact, no training, 4 bytes per
-  dimension per place; right for a lab loop or a campus (say < 100k places at 4096-d).
-- ``hnsw``: ``IndexHNSWFlat`` graph. Sub-millisecond queries at high recall, no training,
-  keeps full vectors plus ``2*m`` links per place; right for large maps that fit in RAM.
+  dimension per place, and a search time that grows with the map; right for a lab loop or
+  a campus (say < 100k places at 4096-d).
+- ``hnsw``: ``IndexHNSWFlat`` graph. Fast queries at high recall, no training, but keeps
+  full vectors plus ``2*m`` links per place; right for large maps that fit in RAM.
 - ``ivfpq``: inverted lists of product-quantized codes. ``pq_m`` bytes per place (with
   ``nbits=8``), so multi-million maps fit in little memory, at lower recall; needs
   training descriptors. ``rerank=R`` (> 0) keeps an 8-bit scalar-quantized copy too
@@ -16,8 +17,9 @@ inside the search rather than filtered from a truncated result.
 
 ``pca_dim`` (approximate types) prepends a FAISS PCA trained on the training
 descriptors, then re-normalizes, so similarities stay cosines in the reduced space. A
-model that ships its own PCA (issue 5) outputs reduced descriptors instead, and the
-database simply has that smaller ``dimension``.
+checkpoint with its own PCA-whitening outputs reduced descriptors instead, and the
+database simply has that smaller ``dimension``. Latency, memory and recall of each type
+at 10k to 1M places are in ``bench/results/bench_database.md``.
 """
 
 from __future__ import annotations

@@ -8,8 +8,11 @@ decoder, re-anchors the time policy and resets the frame builder) and the sensor
 geometry that bounds event coordinates. Event messages arrive as raw serialized bytes
 (a bag record, or an rclpy ``raw=True`` subscription), so both paths are byte-identical.
 The :class:`EventFrameBuilder` is created at the first image (whose size is the sensor
-size); images wait, in a bounded store, for their event frame. :class:`PoseHistory`
-gives each frame the nearest ground-truth or odometry pose.
+size); images wait, in a bounded store, for their event frame. Poses are not the
+stream's: the keyframe ingestion (:mod:`fe_fusion_vpr_ros.pipeline.ingestion`) interpolates
+each frame's ground-truth or odometry pose from a
+:class:`~fe_fusion_vpr_ros.positions.PositionHistory` (live) or a
+:class:`~fe_fusion_vpr_ros.positions.PositionTrack` (a whole recording).
 """
 
 from __future__ import annotations

@@ -1,62 +1,62 @@
-"""Running the network: device choice, an optimized CPU path, and batch inference.
+"""Running the network: device choice, the inference paths, and batch inference.
 
 One code path for every device: :class:`DescriptorExtractor` puts the model on CUDA when
-available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`:
+available, else the CPU, and runs it through one of the :data:`OPTIMIZATIONS`. They
+compute the same function; they differ in how, and so in speed, start-up cost, what they
+need installed and how close their descriptors stay to the reference:
 
-- ``eager``: the plain fp32 module (the reference every other path is tested against);
+- ``eager``: the plain fp32 module. The reference every other path is tested against,
+  and the only one on CUDA.
 - ``fp32_frozen``: ``torch.jit.trace`` + ``torch.jit.optimize_for_inference`` (freezing,
-  conv-BatchNorm folding, oneDNN layouts); fp32 throughout;
-- ``bf16_frozen``: the convolutional part (TSFE-Net + MSF-Net, ~99% of the FLOPs) traced
-  and frozen under bfloat16 autocast with channels-last layout (conv-BN folded in fp32,
-  then cast); NetVLAD, normalizations and DRW-Net stay fp32, where the softmax and sums
-  need the precision. Fast only where the CPU has bf16 matrix units (AMX or
-  AVX512-BF16). bf16 keeps 8 mantissa bits: the local features differ from fp32 by about
-  1% (relative norm), and NetVLAD's sharp soft-assignment and intra-normalization
-  amplify that to descriptor cosine similarities of about 0.97-0.99 to eager;
+  conv-BatchNorm folding, oneDNN layouts), fp32 throughout: eager's descriptors up to float
+  rounding, for a trace per input shape at start-up.
+- ``bf16_frozen``: the convolutional part (TSFE-Net + MSF-Net, nearly all of the FLOPs)
+  traced and frozen under bfloat16 autocast with channels-last layout (conv-BN folded in
+  fp32, then cast); NetVLAD, the normalizations and DRW-Net stay fp32, where the softmax
+  and the sums need the precision. It pays only on CPUs with bf16 matrix units (AMX or
+  AVX512-BF16): elsewhere torch emulates bf16 and it is several times slower than eager.
+  bf16 keeps 8 mantissa bits, so the local features move by about a percent and NetVLAD's
+  sharp soft-assignment and intra-normalization turn that into descriptors measurably
+  off eager's (a cosine a little below 1): close enough to retrieve the same places.
 - ``openvino`` and ``openvino_bf16`` (only where the optional ``openvino`` package is
-  installed): the network exported to OpenVINO and cached on disk
-  (:mod:`fe_fusion_vpr_ros.network.runtime_export`: keyed by the model fingerprint, input
-  size and versions; directory ``$FE_FUSION_VPR_CACHE_DIR``, default
-  ``~/.cache/fe_fusion_vpr_ros``), run by OpenVINO's CPU plugin. ``openvino`` is fp32
-  (matches eager to ~1e-6); ``openvino_bf16`` runs the backbone in bf16 and the
-  aggregation in fp32, like ``bf16_frozen``. Both run a checkpoint's PCA-whitening on
-  OpenVINO too, with int8 weights (:meth:`DescriptorExtractor.project`: a third of the
-  time of the memory-bound fp32 product, cosine about 0.99995 to it; the torch paths
-  project in fp32). CPU only; the first use of a model exports it
-  (5-20 s for the full network here, by tracing), later ones read the cache (0.5 s). Its
-  thread pool also degrades far less than torch's OpenMP one when other processes load
-  the cores.
+  installed): the network exported to OpenVINO once per model fingerprint, input size and
+  versions and cached on disk (:mod:`fe_fusion_vpr_ros.network.runtime_export`; directory
+  ``$FE_FUSION_VPR_CACHE_DIR``, default ``~/.cache/fe_fusion_vpr_ros``), run by OpenVINO's
+  CPU plugin. ``openvino`` is fp32 (eager's descriptors up to float rounding);
+  ``openvino_bf16`` runs the backbone in bf16 and the aggregation in fp32, like
+  ``bf16_frozen``. Both run a checkpoint's PCA-whitening on OpenVINO too, with int8
+  weights (:meth:`DescriptorExtractor.project`): the product reads the whole matrix per
+  keyframe, so quarter-size weights make it several times faster, at a cosine to the fp32
+  projection within 1e-4 (the torch paths project in fp32). The price is the export on
+  the first use of a model (seconds); later starts read the cache. CPU only. Its thread
+  pool also suffers far less than torch's OpenMP one when other processes load the cores.
 
-``auto`` picks ``bf16_frozen`` on CPUs with bf16 units; on other CPUs ``openvino`` where
-it is installed, else ``fp32_frozen``; and ``eager`` on CUDA (not measured here: the
-project machines have no GPU). Measured on a 2-core Xeon with AMX
-(``bench/results/bench_network.md``, 256x256, batch 1, same run): eager 82 ms p50,
-fp32_frozen 72 ms, bf16_frozen 38 ms, openvino 43 ms, openvino_bf16 14 ms; on a 2-core
-AVX2-only EPYC (``bench/results/bench_network_avx2.md``): eager 153 ms, fp32_frozen
-156 ms, openvino 92.5 ms, with the same descriptors (bf16_frozen 702 ms: bf16 emulated).
-The price of ``openvino`` is one export (5-20 s) on the first use of each model; later
-starts read it from the cache.
-fp32_frozen and openvino match eager to ~1e-6, while
-bf16_frozen descriptors have a cosine similarity of about 0.98 to eager ones (random
-weights, NetVLAD fitted by k-means) and retrieve the same places in the tests.
-``openvino_bf16`` is not ``auto``'s choice although it is the fastest: its descriptors
-are a little further from eager than ``bf16_frozen``'s (mean cosine 0.9915 against 0.9917
-in the benchmark, 0.9985 against 0.9989 on small test models; OpenVINO also runs the
-attention's reductions, elementwise ops and upsampling in bf16), which misses issue 14's bound
-(cosine to eager at least bf16_frozen's). Ask for it where the speed matters more. A map
-and its queries should come from the same path (:attr:`DescriptorExtractor.optimization`)
-when the last percent of similarity matters; pass ``optimization='fp32_frozen'`` (or
-``'openvino'``) for results reproducible across CPUs.
+``auto`` (:func:`select_optimization`) takes the fastest path whose descriptors stay
+within ``bf16_frozen``'s distance of eager's (issue 14's accuracy bound): ``bf16_frozen``
+on CPUs with bf16 units; on the others ``openvino`` where it is installed (faster than the
+torch fp32 paths with the same descriptors), else ``fp32_frozen``; and ``eager`` on CUDA
+(not measured: the project machines have no GPU). ``openvino_bf16`` is the fastest path on
+a CPU with bf16 units but is never ``auto``'s choice: its descriptors are a hair further
+from eager's than ``bf16_frozen``'s (OpenVINO also runs the attention's reductions,
+elementwise ops and upsampling in bf16), which misses that bound; ask for it where the
+speed matters more. A map and its queries should come from the same path
+(:attr:`DescriptorExtractor.optimization`) when the last digits of a similarity matter;
+pass ``optimization='fp32_frozen'`` (or ``'openvino'``) for results reproducible across
+CPUs.
 
-``torch.compile`` (measured by the benchmark with ``--compile``, not offered here) reaches
-about 30 ms with bf16 autocast, between bf16_frozen and openvino_bf16, but compiles for
-30-60 s on first use and needs a C++ compiler at run time; it is the torch way forward
-once ``torch.jit``, deprecated in torch 2.13, goes.
+``torch.compile`` is not offered: with bf16 autocast it lands between ``bf16_frozen`` and
+``openvino_bf16``, but it compiles for a long time on first use and needs a C++ compiler
+at run time. It is the torch way forward once ``torch.jit``, deprecated in torch 2.13, goes
+(``bench/bench_network.py --compile`` measures it).
+
+The figures behind these choices, per path and CPU, with the commands that made them:
+``bench/results/bench_network.md`` (a Xeon with AMX), ``bench/results/bench_network_avx2.md``
+(an AVX2-only EPYC), ``bench/results/bench_pipeline.md`` (the int8 projection) and
+``bench/results/bench_demo_paths.md`` (the demo's recall on each path).
 
 Traced and compiled graphs are specialized to an input shape, so each path keeps a small
 cache keyed by (batch, height, width); batch inference should use one batch size.
 """
-
 from __future__ import annotations
 
 import copy
@@ -127,7 +127,7 @@ class _ShapeCache:
             with warnings.catch_warnings():
                 # Tracing warns about shape-dependent Python values (intended: one graph per
                 # shape), and torch 2.13 marks torch.jit deprecated in favour of torch.compile,
-                # which is slower here and compiles for about a minute (see the benchmark).
+                # which compiles for long on first use (bench/results/bench_network.md).
                 warnings.simplefilter('ignore', torch.jit.TracerWarning)
                 warnings.simplefilter('ignore', DeprecationWarning)
                 self._entries[key] = self._build(frame, events)
