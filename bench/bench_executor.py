@@ -38,16 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _common import (
-    EVENT_TOPIC,
-    IMAGE_TOPIC,
-    command_line,
-    cpu_kind,
-    machine_header,
-    publisher_main,
-    rmw_implementation,
-    write_results,
-)
+import _common
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results' / 'bench_executor.md'
@@ -167,9 +158,9 @@ def _subscribe(conn: Any, variant: str) -> dict[str, Any]:
             counts[f'lost_{role}'] += int(info.total_count_change)
         return SubscriptionEventCallbacks(message_lost=count)
 
-    image_sub = node.create_subscription(Image, IMAGE_TOPIC, on_image, sensor_qos(10), raw=not decode,
+    image_sub = node.create_subscription(Image, _common.IMAGE_TOPIC, on_image, sensor_qos(10), raw=not decode,
                                          event_callbacks=lost('images'))
-    events_sub = node.create_subscription(PointCloud2, EVENT_TOPIC, on_events, sensor_qos(1000), raw=True,
+    events_sub = node.create_subscription(PointCloud2, _common.EVENT_TOPIC, on_events, sensor_qos(1000), raw=True,
                                           event_callbacks=lost('packets'))
     subs.extend([(events_sub, on_packet), (image_sub, on_image_message)])
     stop = threading.Event()
@@ -216,7 +207,7 @@ def _run_variant(variant: str, args: argparse.Namespace) -> dict[str, Any]:
         subscriber.kill()
         return {'variant': variant, 'pub': {}, 'sub': ready}
     receiver, sender = spawn.Pipe(duplex=False)
-    publisher = spawn.Process(target=publisher_main, args=(sender, {
+    publisher = spawn.Process(target=_common.publisher_main, args=(sender, {
         'seconds': args.seconds, 'rate': args.rate, 'packet_hz': args.packet_hz, 'image_hz': args.image_hz,
         'burst_every': 0, 'burst_s': 0, 'burst_factor': 1, 'max_lag_ms': 50.0, 'distinct_images': 10}),
         daemon=True)
@@ -271,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: random in 101-200)')
     parser.add_argument('--results', type=Path, default=RESULTS, help='where the report goes')
     args = parser.parse_args(argv)
-    command = command_line(__file__, argv)
+    command = _common.command_line(__file__, argv)
     variants = args.variants or ([f'{e}+{c}' for c in CALLBACKS for e in EXECUTORS]
                                  + [f'{e}+{c}+batch' for c in CALLBACKS for e in ('single', 'multi2')])
     os.environ['ROS_DOMAIN_ID'] = str(args.domain if args.domain is not None else random.randint(101, 200))
@@ -285,19 +276,19 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         '# bench_executor: raw event packets/s one rclpy subscription takes, per executor and callback', '',
         f'Command: `{command}`', '',
-        machine_header(cpu_kind(), f'{os.cpu_count()} CPUs shared with other processes (timings are noisy: '
-                       'compare rows of one run)', f'Python {platform.python_version()}',
-                       f'RMW {rmw_implementation()}; load average {load_before:.1f} before, '
-                       f'{os.getloadavg()[0]:.1f} after. Publisher and subscriber are separate processes; '
-                       f'{args.seconds:g} s per variant at {args.packet_hz:g} packets/s of '
-                       f'{round(args.rate / args.packet_hz)} events plus {args.image_hz:g} Hz images.'), '',
+        _common.machine_header(
+            _common.cpu_kind(), f'{os.cpu_count()} CPUs shared with other processes (timings are noisy: compare rows '
+            'of one run)', f'Python {platform.python_version()}', f'RMW {_common.rmw_implementation()}; load average '
+            f'{load_before:.1f} before, {os.getloadavg()[0]:.1f} after. Publisher and subscriber are separate '
+            f'processes; {args.seconds:g} s per variant at {args.packet_hz:g} packets/s of '
+            f'{round(args.rate / args.packet_hz)} events plus {args.image_hz:g} Hz images.'), '',
         '| variant | packets published (rate, lag, publisher CPU cores) | received | accepted /s | missing '
         '| DDS message_lost | images pub / recv (DDS lost) | subscriber CPU cores | event callback us / packet '
         '| batch mean / max | errors |',
         '|---|---|---|---|---|---|---|---|---|---|---|',
         *(_row(result) for result in results), '',
     ]
-    write_results(args.results, '\n'.join(lines))
+    _common.write_results(args.results, '\n'.join(lines))
     return 0
 
 
