@@ -116,6 +116,7 @@ def test_kill_before_each_save_step_keeps_a_complete_version(tmp_path: Path) -> 
     assert len(outcomes) >= 8  # fsyncs, renames and deletes were all interrupted once
 
 
+@pytest.mark.slow
 def test_random_sigkill_during_repeated_saves(tmp_path: Path) -> None:
     rows, dimension = 20000, 128  # ~10 MB index: a kill mostly lands inside a write
     script = _child(tmp_path, _CHILD_SAVE_LOOP, rows, dimension)

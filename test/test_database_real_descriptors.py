@@ -28,6 +28,8 @@ from fe_fusion_vpr_ros.recordings import (
 )
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
+pytestmark = pytest.mark.slow  # the descriptors come from two simulated drives and the full network
+
 
 @pytest.fixture(scope='module')
 def real_descriptors(simulated_drive: SimulatedDrives) -> tuple[np.ndarray, np.ndarray, str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import yaml
 
 from fe_fusion_vpr_ros.cli import main
@@ -14,6 +15,7 @@ from fe_fusion_vpr_ros.network import load_checkpoint, load_model_config
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 
 
+@pytest.mark.slow
 def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -> None:
     model = tmp_path / 'tiny.yaml'
     model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))

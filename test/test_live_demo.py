@@ -24,6 +24,7 @@ from fe_fusion_vpr_ros.network import load_model_config
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 
 
+@pytest.mark.slow
 def test_live_demo_runs_the_node_on_the_played_drive_and_stops_it_cleanly(tmp_path: Path, ros_domain: int) -> None:
     model = tmp_path / 'tiny.yaml'
     model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))

@@ -21,6 +21,8 @@ from fe_fusion_vpr_ros.network.inference import OPENVINO_PATHS, DescriptorExtrac
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
+pytestmark = pytest.mark.slow  # the tests export and compile OpenVINO models
+
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 PLACES = list(range(8))
 needs_openvino = pytest.mark.skipif(not runtime_export.openvino_installed(), reason='openvino is not installed')

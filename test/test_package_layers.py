@@ -120,6 +120,7 @@ def _core_modules() -> list[str]:
     return ['fe_fusion_vpr_ros', 'msg_adapters', *names]
 
 
+@pytest.mark.slow
 def test_core_and_adapters_never_import_rclpy() -> None:
     modules = _core_modules()
     script = (

@@ -44,6 +44,8 @@ from msg_adapters import (
     stamp_to_ns,
 )
 
+pytestmark = pytest.mark.slow  # all but the config check drive the simulated lap (15 s to simulate)
+
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 LAP_OFFSET_NS = 40_000_000_000  # the second lap starts 40 s after the first
 _NS = NS_PER_S

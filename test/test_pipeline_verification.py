@@ -78,6 +78,7 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
+@pytest.mark.slow
 def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(laps, checkpoint, tmp_path) -> None:
     pipeline = _pipeline(checkpoint)
     pipeline.set_intrinsics(CameraIntrinsics.from_manifest({'camera': SIM_CAMERA}))
@@ -115,6 +116,7 @@ def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(
     assert stats.verified_candidates == sum(c.verified for _, r in everything for c in r.candidates)
 
 
+@pytest.mark.slow
 def test_drop_keeps_only_verified_candidates_and_verify_off_stores_no_features(laps, checkpoint) -> None:
     dropping = _pipeline(checkpoint, verify_failed='drop')
     _drive(dropping, laps[0])
@@ -148,6 +150,7 @@ def test_intrinsics_come_from_the_settings_first_and_are_scaled_to_the_keyframes
         camera_info.set_intrinsics({'fx': 1.0})
 
 
+@pytest.mark.slow
 def test_the_camera_size_from_camera_info_rejects_other_images_at_once(laps, checkpoint) -> None:
     pipeline = _pipeline(checkpoint, keyframe_interval_s=0.2, min_travel_m=0.0)
     height, width = laps[0][0].image.shape

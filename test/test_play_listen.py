@@ -21,6 +21,7 @@ from fe_fusion_vpr_ros.network import build_model, save_checkpoint
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
 
+@pytest.mark.slow
 def test_play_feeds_the_node_and_listen_prints_its_candidates(tmp_path: Path, ros_domain: int,
                                                               simulated_drive: SimulatedDrives) -> None:
     checkpoint = tmp_path / 'tiny.pt'

@@ -15,6 +15,8 @@ from fe_fusion_vpr_ros.recordings import GeoReference, RecordingOptions, open_re
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from msg_adapters import EventStreamDecoder, SensorToRosTime
 
+pytestmark = pytest.mark.slow  # every test replays simulated drives
+
 
 @pytest.fixture(scope='module', params=[('mcap', 'dvs'), ('ros1', 'evt3')])
 def traverse_bag(request: pytest.FixtureRequest, simulated_drive: SimulatedDrives) -> Path:

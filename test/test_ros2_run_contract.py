@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a colcon install, then the installed node
+
 PACKAGE = 'fe_fusion_vpr_ros'
 
 

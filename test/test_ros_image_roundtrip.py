@@ -40,6 +40,7 @@ while time.monotonic() < deadline:
 '''
 
 
+@pytest.mark.slow
 def test_image_published_by_another_process_arrives_pixel_exact(ros_domain: int) -> None:
     topic = '/roundtrip/image'
     publisher = subprocess.Popen([sys.executable, '-c', PUBLISHER, topic])

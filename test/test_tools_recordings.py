@@ -21,6 +21,8 @@ from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from msg_adapters import navsatfix_to_fix
 
+pytestmark = pytest.mark.slow  # every test maps the simulated drives of the bags fixture
+
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 FAST = ['--optimization', 'eager', '--batch-size', '4']
 

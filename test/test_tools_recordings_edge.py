@@ -26,6 +26,8 @@ from fe_fusion_vpr_ros.sim.camera import CameraModel
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrive, SimulatedDrives
 from msg_adapters import encode_event_pointcloud_cdr, image_fields, navsatfix_to_fix
 
+pytestmark = pytest.mark.slow  # every test maps simulated drives or runs the node
+
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 FAST = ['--optimization', 'eager', '--batch-size', '4']
 POSE = ['--position-topic', '/ground_truth/pose']

@@ -43,6 +43,7 @@ def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
     assert values == dataclasses.asdict(TrainingConfig())
 
 
+@pytest.mark.slow
 def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: dict, tmp_path: Path,
                                                                       capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'run'
@@ -64,6 +65,7 @@ def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: di
     assert '2 epochs' in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     base = ['--out', str(tmp_path / 'run'), '--model', setup['model'], *QUICK]
     assert main(['train', '--train', str(setup['ref']), '--validate', str(setup['vref']), str(setup['vquery']),
@@ -77,6 +79,7 @@ def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pyte
     assert 'expected BAG=FILE' in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict, tmp_path: Path,
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     argv = ['train', '--train', str(setup['ref']), str(setup['query']), '--validate', str(setup['vref']),
@@ -91,6 +94,7 @@ def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict
     assert (checkpoint.pca is not None) == (full - whitened <= 0.01), checkpoint.metadata['pca']
 
 
+@pytest.mark.slow
 def test_the_pipeline_calls_a_checkpoint_untrained_unless_its_metadata_says_trained(setup: dict,
                                                                                    tmp_path: Path) -> None:
     from fe_fusion_vpr_ros.network import build_model, save_checkpoint

@@ -31,6 +31,7 @@ def test_shards_cover_every_row_once() -> None:
             assert max(s.stop - s.start for s in shards) - min(s.stop - s.start for s in shards) <= 1
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_available(), reason='no gloo backend')
 def test_two_processes_reach_the_parameters_of_one(tmp_path: Path, repo_root: Path) -> None:
     env = {**os.environ, 'OMP_NUM_THREADS': '1'}

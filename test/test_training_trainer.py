@@ -31,6 +31,7 @@ def learned(tmp_path_factory: pytest.TempPathFactory) -> tuple[TrainingResult, S
     return result, train_set, validation_set
 
 
+@pytest.mark.slow
 def test_training_lowers_the_loss_and_raises_validation_recall(learned: tuple[TrainingResult, Samples, Samples],
                                                                 ) -> None:
     result, _, _ = learned
@@ -44,6 +45,7 @@ def test_training_lowers_the_loss_and_raises_validation_recall(learned: tuple[Tr
     assert all(e['triplets_per_s'] > 0 for e in epochs)
 
 
+@pytest.mark.slow
 def test_the_run_writes_its_log_plot_and_checkpoints(learned: tuple[TrainingResult, Samples, Samples]) -> None:
     result, train_set, _ = learned
     out = result.output_dir
@@ -65,6 +67,7 @@ def test_the_run_writes_its_log_plot_and_checkpoints(learned: tuple[TrainingResu
         assert torch.equal(tensor, final.model.state_dict()[name]), f'model.pt does not hold the best weights: {name}'
 
 
+@pytest.mark.slow
 def test_pca_whitening_round_trips_through_the_checkpoint(learned: tuple[TrainingResult, Samples, Samples]) -> None:
     result, _, validation_set = learned
     assert result.pca_dim == 32 and result.recall_pca is not None
@@ -98,6 +101,7 @@ def _run(model_config: dict, sets: tuple[Samples, Samples], config: TrainingConf
 
 
 # Both interruptions fall in the middle of a mining block.
+@pytest.mark.slow
 @pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('all', 4)])
 def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Path, trainable: str,
                                                                    interrupt_at: int) -> None:
@@ -127,6 +131,7 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
     assert load_checkpoint(resumed.checkpoint).fingerprint == load_checkpoint(whole.checkpoint).fingerprint
 
 
+@pytest.mark.slow
 def test_sigterm_stops_after_the_step_and_a_finished_run_can_be_extended(tmp_path: Path) -> None:
     sets = corridor_sets(300.0, query_passes=1)
     config = TrainingConfig(trainable='aggregation', optimizer='adam', lr=1e-3, epochs=1, candidate_negatives=50,
@@ -177,6 +182,7 @@ def test_bad_sets_and_settings_are_refused_with_the_reason(tmp_path: Path) -> No
         train(model, train_set, validation_set, config, tmp_path / 'h', resume=True)
 
 
+@pytest.mark.slow
 def test_a_training_state_is_never_overwritten_or_resumed_with_other_settings(tmp_path: Path) -> None:
     sets = corridor_sets(300.0, query_passes=1)
     config = TrainingConfig(trainable='aggregation', epochs=1, candidate_negatives=50, pca_dim=0, **RADII)

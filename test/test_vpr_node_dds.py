@@ -49,6 +49,7 @@ def _spin(executor: rclpy.executors.Executor, seconds: float) -> None:
         executor.spin_once(timeout_sec=0.01)
 
 
+@pytest.mark.slow
 def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_domain: int) -> None:
     checkpoint = tmp_path / 'tiny.pt'
     fingerprint = save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))

@@ -89,6 +89,7 @@ def test_event_message_types_are_a_registry_with_clear_errors() -> None:
             event_message_class('dvs_msgs/msg/EventArray')
 
 
+@pytest.mark.slow
 def test_a_map_of_another_network_or_a_bad_parameter_is_fatal_at_start(checkpoints: tuple, tmp_path: Path,
                                                                       ros_domain: int) -> None:
     first, second, fingerprint = checkpoints

@@ -46,6 +46,7 @@ def _camera_info(stamp_ns: int) -> CameraInfo:
     return msg
 
 
+@pytest.mark.slow
 def test_localize_mode_publishes_verified_candidates_a_pose_and_markers(tmp_path: Path, ros_domain: int) -> None:
     checkpoint = tmp_path / 'tiny.pt'
     save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))
