@@ -66,6 +66,19 @@ def simulated_drive(tmp_path_factory: pytest.TempPathFactory) -> SimulatedDrives
     return SimulatedDrives(tmp_path_factory.mktemp('simulated_drives'))
 
 
+@pytest.fixture(scope='session')
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A YAML config of the small test network (64x64 input, 8 clusters, 32 channels): the tools' ``--model``."""
+    import yaml
+
+    from fe_fusion_vpr_ros.network import load_model_config
+    from fe_fusion_vpr_ros.testing.training_inputs import TINY
+
+    path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
+    path.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+    return str(path)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Mark every test that talks over DDS (it requests ``ros_domain``) with ``dds``."""
     for item in items:

@@ -23,19 +23,7 @@ from msg_adapters import navsatfix_to_fix
 
 pytestmark = pytest.mark.slow  # every test maps the simulated drives of the bags fixture
 
-TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 FAST = ['--optimization', 'eager', '--batch-size', '4']
-
-
-@pytest.fixture(scope='module')
-def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
-    import yaml
-
-    from fe_fusion_vpr_ros.network import load_model_config
-
-    path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
-    path.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
-    return str(path)
 
 
 @pytest.fixture(scope='module')

@@ -36,17 +36,6 @@ _INTERVAL_NS = 500_000_000  # --interval-s 0.5
 
 
 @pytest.fixture(scope='module')
-def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
-    import yaml
-
-    from fe_fusion_vpr_ros.network import load_model_config
-
-    path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
-    path.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
-    return str(path)
-
-
-@pytest.fixture(scope='module')
 def traverses(simulated_drive: SimulatedDrives) -> dict[str, SimulatedDrive]:
     """One daytime drive in each bag format, with the image stamps the simulation wrote (shared, read-only)."""
     return {fmt: simulated_drive(4, 'daytime', 1, route_length=60.0, duration_s=6.0, fmt=fmt)

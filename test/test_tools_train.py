@@ -15,12 +15,11 @@ import pytest
 import yaml
 
 from fe_fusion_vpr_ros.cli import main
-from fe_fusion_vpr_ros.network import load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.network import load_checkpoint
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from fe_fusion_vpr_ros.training import TrainingConfig
 
-TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_dim=4', '--set', 'kmeans_images=8',
          '--set', 'kmeans_per_image=20', '--set', 'positive_radius_m=3', '--set', 'negative_radius_m=6',
          '--set', 'recall_radius_m=3', '--set', 'candidate_negatives=20', '--set', 'negatives_per_query=2',
@@ -28,14 +27,11 @@ QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_di
 
 
 @pytest.fixture(scope='module')
-def setup(tmp_path_factory: pytest.TempPathFactory, simulated_drive: SimulatedDrives) -> dict:
-    folder = tmp_path_factory.mktemp('train')
-    model = folder / 'tiny.yaml'
-    model.write_text(yaml.safe_dump(load_model_config({**load_model_config('fe_fusion').to_dict(), **TINY}).to_dict()))
+def setup(tiny_model: str, simulated_drive: SimulatedDrives) -> dict:
     bags = {name: simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
             for name, condition, seed in (('ref', 'daytime', 1), ('query', 'sunset', 2), ('vref', 'daytime', 3),
                                           ('vquery', 'night', 4))}
-    return {'model': str(model), **bags}
+    return {'model': tiny_model, **bags}
 
 
 def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
