@@ -5,7 +5,9 @@ Layers, bottom up: ``msg_adapters`` (ROS messages <-> numpy), the core (every
 (``fe_fusion_vpr_ros.node``), the tools (``fe_fusion_vpr_ros.tools``,
 ``fe_fusion_vpr_ros.cli``) and the demo wing (``fe_fusion_vpr_ros.demo``). A module imports
 only its own layer or those below, and the core's subpackages import each other without
-cycles. Only the node and the demo wing may import rclpy.
+cycles. Only the node and the demo wing may import rclpy. ``fe_fusion_vpr_ros.testing``
+(inputs and references shared by the tests and the benchmarks) sits on the core like any
+of its subpackages, but only the tests and benchmarks import it: nothing in the package does.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ LAYERS_ABOVE_CORE: tuple[tuple[str, ...], ...] = (
     ('fe_fusion_vpr_ros.demo',),
 )
 ABOVE_CORE = tuple(package for layer in LAYERS_ABOVE_CORE for package in layer)
+TEST_SUPPORT = 'fe_fusion_vpr_ros.testing'
 
 
 def _imports(repo_root: Path) -> dict[str, set[str]]:
@@ -108,6 +111,23 @@ def test_the_layers_are_node_then_tools_then_demo() -> None:
                                 'fe_fusion_vpr_ros.demo.live_demo', 'fe_fusion_vpr_ros.nodes')] == [0, 1, 2, 2, 3, 0]
 
 
+def test_only_tests_and_benchmarks_import_the_test_support(repo_root: Path) -> None:
+    for module, imported in _imports(repo_root).items():
+        if module.startswith(TEST_SUPPORT):
+            continue
+        wrong = sorted(target for target in imported if target.startswith(TEST_SUPPORT))
+        assert not wrong, f'{module} imports {wrong}: the test support is for test/ and bench/ only'
+
+
+def test_tests_and_benchmarks_share_code_through_imports_not_sys_path(repo_root: Path) -> None:
+    for path in sorted([*(repo_root / 'test').rglob('*.py'), *(repo_root / 'bench').rglob('*.py')]):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if (isinstance(node, ast.Attribute) and node.attr == 'path' and isinstance(node.value, ast.Name)
+                    and node.value.id == 'sys'):
+                pytest.fail(f'{path.relative_to(repo_root)}:{node.lineno} uses sys.path: shared code belongs in '
+                            f'{TEST_SUPPORT} (or bench/_common.py for the benchmarks)')
+
+
 def test_the_layer_checks_find_a_cycle() -> None:
     assert _cycle({'a': {'b'}, 'b': {'c'}, 'c': {'a'}}) == ['a', 'b', 'c', 'a']
     assert _cycle({'a': {'b'}, 'b': {'c'}}) is None
@@ -121,6 +141,7 @@ def _core_modules() -> list[str]:
     return ['fe_fusion_vpr_ros', 'msg_adapters', *names]
 
 
+@pytest.mark.slow
 def test_core_and_adapters_never_import_rclpy() -> None:
     modules = _core_modules()
     script = (

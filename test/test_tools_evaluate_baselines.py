@@ -18,31 +18,20 @@ from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference, RecordingOptions, open_recording, replay_bag
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
-TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 SPACING, RADIUS = '2', 3.0
 TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
 
 
+pytestmark = pytest.mark.slow  # two simulated drives through the tools
+
+
 @pytest.fixture(scope='module')
-def drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp('drives')
-    config = SimulationConfig(duration_s=9.0)
-    return {condition: write_traverse_bag(TraverseSimulation(5, condition, seed, route_length=60.0, config=config),
-                                          folder / condition, fmt='mcap').bag
+def drives(simulated_drive: SimulatedDrives) -> dict[str, Path]:
+    """A daytime map drive and a sunset query drive of one world."""
+    return {condition: simulated_drive(5, condition, seed, route_length=60.0, duration_s=9.0).bag
             for condition, seed in (('daytime', 1), ('sunset', 2))}
-
-
-@pytest.fixture(scope='module')
-def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> str:
-    import yaml
-
-    from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
-
-    path = tmp_path_factory.mktemp('model') / 'tiny.yaml'
-    path.write_text(yaml.safe_dump(load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY}).to_dict()))
-    return str(path)
 
 
 def _longhand_thumbnail(gray: np.ndarray) -> np.ndarray:

@@ -15,12 +15,11 @@ import pytest
 import yaml
 
 from fe_fusion_vpr_ros.cli import main
-from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.network import load_checkpoint
 from fe_fusion_vpr_ros.resources import config_dir
-from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation, write_traverse_bag
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 from fe_fusion_vpr_ros.training import TrainingConfig
 
-TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_dim=4', '--set', 'kmeans_images=8',
          '--set', 'kmeans_per_image=20', '--set', 'positive_radius_m=3', '--set', 'negative_radius_m=6',
          '--set', 'recall_radius_m=3', '--set', 'candidate_negatives=20', '--set', 'negatives_per_query=2',
@@ -28,17 +27,11 @@ QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_di
 
 
 @pytest.fixture(scope='module')
-def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    folder = tmp_path_factory.mktemp('train')
-    model = folder / 'tiny.yaml'
-    tiny = load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY})
-    model.write_text(yaml.safe_dump(tiny.to_dict()))
-    config = SimulationConfig(duration_s=14.0)
-    bags = {name: write_traverse_bag(TraverseSimulation(9, condition, seed, route_length=40.0, config=config),
-                                     folder).bag
+def setup(tiny_model: str, simulated_drive: SimulatedDrives) -> dict:
+    bags = {name: simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
             for name, condition, seed in (('ref', 'daytime', 1), ('query', 'sunset', 2), ('vref', 'daytime', 3),
                                           ('vquery', 'night', 4))}
-    return {'model': str(model), **bags}
+    return {'model': tiny_model, **bags}
 
 
 def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
@@ -46,6 +39,7 @@ def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
     assert values == dataclasses.asdict(TrainingConfig())
 
 
+@pytest.mark.slow
 def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: dict, tmp_path: Path,
                                                                       capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'run'
@@ -67,6 +61,7 @@ def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: di
     assert '2 epochs' in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     base = ['--out', str(tmp_path / 'run'), '--model', setup['model'], *QUICK]
     assert main(['train', '--train', str(setup['ref']), '--validate', str(setup['vref']), str(setup['vquery']),
@@ -80,6 +75,7 @@ def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pyte
     assert 'expected BAG=FILE' in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict, tmp_path: Path,
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     argv = ['train', '--train', str(setup['ref']), str(setup['query']), '--validate', str(setup['vref']),
@@ -94,6 +90,7 @@ def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict
     assert (checkpoint.pca is not None) == (full - whitened <= 0.01), checkpoint.metadata['pca']
 
 
+@pytest.mark.slow
 def test_the_pipeline_calls_a_checkpoint_untrained_unless_its_metadata_says_trained(setup: dict,
                                                                                    tmp_path: Path) -> None:
     from fe_fusion_vpr_ros.network import build_model, save_checkpoint

@@ -12,10 +12,10 @@ import faiss
 import numpy as np
 import pytest
 import torch
-from training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
 
 from fe_fusion_vpr_ros.evaluation import positives_within, recall_at_n
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, load_checkpoint
+from fe_fusion_vpr_ros.testing.training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
 from fe_fusion_vpr_ros.training import Samples, StepReport, TrainingConfig, TrainingError, TrainingResult, train
 
 torch.set_num_threads(1)
@@ -32,6 +32,7 @@ def learned(tmp_path_factory: pytest.TempPathFactory) -> tuple[TrainingResult, S
     return result, train_set, validation_set
 
 
+@pytest.mark.slow
 def test_training_lowers_the_loss_and_raises_validation_recall(learned: tuple[TrainingResult, Samples, Samples],
                                                                 ) -> None:
     result, _, _ = learned
@@ -45,6 +46,7 @@ def test_training_lowers_the_loss_and_raises_validation_recall(learned: tuple[Tr
     assert all(e['triplets_per_s'] > 0 for e in epochs)
 
 
+@pytest.mark.slow
 def test_the_run_writes_its_log_plot_and_checkpoints(learned: tuple[TrainingResult, Samples, Samples]) -> None:
     result, train_set, _ = learned
     out = result.output_dir
@@ -66,6 +68,7 @@ def test_the_run_writes_its_log_plot_and_checkpoints(learned: tuple[TrainingResu
         assert torch.equal(tensor, final.model.state_dict()[name]), f'model.pt does not hold the best weights: {name}'
 
 
+@pytest.mark.slow
 def test_pca_whitening_round_trips_through_the_checkpoint(learned: tuple[TrainingResult, Samples, Samples]) -> None:
     result, _, validation_set = learned
     assert result.pca_dim == 32 and result.recall_pca is not None
@@ -125,6 +128,7 @@ def sigint_handled() -> Iterator[None]:
 
 
 # Both interruptions fall in the middle of a mining block.
+@pytest.mark.slow
 @pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('all', 4)])
 @pytest.mark.usefixtures('sigint_handled')
 def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Path, trainable: str,
@@ -156,6 +160,7 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
     assert load_checkpoint(resumed.checkpoint).fingerprint == load_checkpoint(whole.checkpoint).fingerprint
 
 
+@pytest.mark.slow
 def test_sigterm_stops_after_the_step_and_a_finished_run_can_be_extended(tmp_path: Path) -> None:
     sets, config = corridor_sets(300.0, query_passes=1), _short_config()
     on_step, reports = _signalling({2: signal.SIGTERM})
@@ -211,6 +216,7 @@ def test_bad_sets_and_settings_are_refused_with_the_reason(tmp_path: Path) -> No
         train(model, train_set, validation_set, config, tmp_path / 'h', resume=True)
 
 
+@pytest.mark.slow
 def test_a_training_state_is_never_overwritten_or_resumed_with_other_settings(tmp_path: Path) -> None:
     sets = corridor_sets(300.0, query_passes=1)
     config = TrainingConfig(trainable='aggregation', epochs=1, candidate_negatives=50, pca_dim=0, **RADII)
