@@ -75,7 +75,7 @@ def test_descriptors_by_id_are_the_indexed_vectors_and_compressed_indexes_refuse
     database, _ = _map(6)
     every = database.descriptors()
     np.testing.assert_array_equal(database.descriptors([5, 1, 1]), every[[5, 1, 1]])
-    with pytest.raises(DatabaseError, match='outside this map of 6 places'):
+    with pytest.raises(DatabaseError, match=r'\[6\] are not in this map of 6 places'):
         database.descriptors([6])
     rng = np.random.default_rng(3)
     training = rng.normal(size=(200, 16)).astype(np.float32)

@@ -339,24 +339,13 @@ class PlaceDatabase:
 
     def features(self, ids: Sequence[int] | np.ndarray) -> list[PlaceFeatures | None]:
         """Verification features of the places ``ids``, in that order; ``None`` where a place has none."""
-        rows = np.asarray(ids, dtype=np.int64).ravel().tolist()
         with self._lock.read():
-            count = len(self._features)
-            bad = [row for row in rows if not 0 <= row < count]
-            if bad:
-                msg = f'features: place ids {bad[:5]} are not in this map of {count} places'
-                raise DatabaseError(msg)
-            return [self._features[row] for row in rows]
+            return [self._features[row] for row in _place_rows(ids, len(self._features), 'features').tolist()]
 
     def thumbnails(self, ids: Sequence[int] | np.ndarray) -> np.ndarray:
         """(len(ids), 3072) SAD thumbnails of the places ``ids``; raises when one has none."""
-        rows = np.asarray(ids, dtype=np.int64).ravel().tolist()
         with self._lock.read():
-            count = len(self._thumbnails)
-            bad = [row for row in rows if not 0 <= row < count]
-            if bad:
-                msg = f'thumbnails: place ids {bad[:5]} are not in this map of {count} places'
-                raise DatabaseError(msg)
+            rows = _place_rows(ids, len(self._thumbnails), 'thumbnails').tolist()
             missing = [row for row in rows if self._thumbnails[row] is None]
             if missing:
                 msg = (f'thumbnails: {len(missing)} of the {len(rows)} places asked for (e.g. {missing[:5]}) have no '
@@ -382,11 +371,8 @@ class PlaceDatabase:
         with self._lock.read():
             if ids is None:
                 return self._stored_vectors(0, self._index.ntotal, 'descriptors')
-            rows = np.asarray(ids, dtype=np.int64).ravel()
             self._require_full_vectors('descriptors')
-            if rows.size and (rows.min() < 0 or rows.max() >= self._index.ntotal):
-                msg = f'descriptors: place ids outside this map of {self._index.ntotal} places'
-                raise DatabaseError(msg)
+            rows = _place_rows(ids, self._index.ntotal, 'descriptors')
             if not rows.size:
                 return np.empty((0, self._dimension), dtype=np.float32)
             return self._index.reconstruct_batch(rows)
@@ -514,6 +500,16 @@ class PlaceDatabase:
             return database
         msg = f'{root}: changed during {_LOAD_ATTEMPTS} load attempts'
         raise CorruptDatabaseError(msg)
+
+
+def _place_rows(ids: Sequence[int] | np.ndarray, count: int, what: str) -> np.ndarray:
+    """``ids`` as int64 row numbers, or a DatabaseError naming those outside a map of ``count`` places."""
+    rows = np.asarray(ids, dtype=np.int64).ravel()
+    bad = rows[(rows < 0) | (rows >= count)]
+    if bad.size:
+        msg = f'{what}: place ids {bad[:5].tolist()} are not in this map of {count} places'
+        raise DatabaseError(msg)
+    return rows
 
 
 def _checked_thumbnails(thumbnails: Sequence[np.ndarray | None] | np.ndarray | None,
