@@ -40,7 +40,7 @@
     k: 5
     min_similarity: 0.0
     exclude_recent_s: 30.0
-    sequence_length: 1                   # > 1: rank by sequence matching over the last N keyframes (1 = single)
+    sequence_length: 10                  # rank by sequence matching over the last N keyframes (1 = single)
     sequence_band_k: 10                  # sequence line ends come from each recent keyframe's top this-many
     # geometric verification of the top k (ORB + RANSAC)
     verify: true

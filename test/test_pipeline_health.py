@@ -12,10 +12,11 @@ import logging
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
-from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.database import IndexSpec, PlaceDatabase
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint
 from fe_fusion_vpr_ros.pipeline import (
     CallerCounters,
@@ -35,6 +36,7 @@ from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
 
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 TINY_DIM = 8 * 32  # netvlad_clusters x fusion_channels: 256-d descriptors, 1 KiB of float32 per place
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')  # the pipelines here set torch_threads 1
 
 
 def _assess(stats: PipelineStats, counters: CallerCounters | None = None, **overrides: object) -> Health:
@@ -136,15 +138,31 @@ def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_pa
     pca_note = (logging.INFO, f'descriptors are {TINY_DIM}-d: the network has no PCA-whitening (fe-fusion-vpr '
                               'train fits one), so the map costs 1 KiB per place')
     travel_note = (logging.WARNING, 'min_travel_m has no effect without odom_topic: keyframes follow time only')
+    by_time = (logging.INFO, 'sequence matching over 10 keyframes chosen by time: lines of 0.5-2 places per keyframe, '
+                             'and a stop breaks them; odometry with min_travel_m gives keyframes by distance')
     untrained = _pipeline(None, model=str(model), seed=3, min_travel_m=2.0)
     assert startup_notes(untrained, odometry=False) == [
         (logging.WARNING, f"UNTRAINED network: '{model}' with random weights (seed 3); pass a trained checkpoint "
-                          '(fe-fusion-vpr train) for real loop closures'), pca_note, travel_note]
-    assert startup_notes(untrained, odometry=True)[-1] == pca_note  # min_travel_m works with odometry
+                          '(fe-fusion-vpr train) for real loop closures'), pca_note, travel_note, by_time]
+    assert startup_notes(untrained, odometry=True)[-1] == pca_note  # keyframes by distance: no sequence note
     unmarked = _pipeline(checkpoint[0])
     assert startup_notes(unmarked, odometry=False) == [
         (logging.WARNING, f'UNTRAINED network: checkpoint {checkpoint[0]} is not marked trained (metadata trained: '
-                          'None); pass a trained checkpoint (fe-fusion-vpr train) for real loop closures'), pca_note]
+                          'None); pass a trained checkpoint (fe-fusion-vpr train) for real loop closures'), pca_note,
+        by_time]
+    assert startup_notes(_pipeline(checkpoint[0], sequence_length=1), odometry=False)[-1] == pca_note
+    # A map whose index keeps no descriptors is searched with single keyframes, and the notes say why.
+    rng = np.random.default_rng(0)
+    training = rng.normal(size=(64, TINY_DIM)).astype(np.float32)
+    compressed = PlaceDatabase.create(TINY_DIM, checkpoint[1], IndexSpec('hnsw', {'m': 8, 'pca_dim': 8}),
+                                      training_descriptors=training)
+    compressed.save(tmp_path / 'compressed')
+    localize = _pipeline(checkpoint[0], map_mode='localize', map_path=str(tmp_path / 'compressed'))
+    assert localize.sequences is None
+    assert startup_notes(localize, odometry=False)[-1] == (
+        logging.WARNING, 'sequence_length 10: candidates from single keyframes instead, because the map\'s '
+                         'PCA8,L2norm,HNSW8,Flat index keeps no full descriptors, which sequence matching reads; build it '
+                         'with --index exact or hnsw (without pca_dim)')
 
 
 def test_verification_notes_say_whether_and_how_candidates_are_verified(checkpoint: tuple[Path, str],

@@ -141,6 +141,11 @@ class IndexSpec:
         needed = index_type(self.kind).min_training(self.params)
         return max(needed, self.params.get('pca_dim', 0))
 
+    @property
+    def keeps_vectors(self) -> bool:
+        """Whether the index stores the descriptors themselves (exact, hnsw without ``pca_dim``), so they read back."""
+        return self.kind in ('exact', 'hnsw') and not self.params.get('pca_dim')
+
     def with_search_params(self, **changes: int) -> IndexSpec:
         """A copy with search-time parameters changed (e.g. ``ef_search``, ``nprobe``)."""
         allowed = index_type(self.kind).search_time

@@ -316,7 +316,7 @@ class PlaceDatabase:
             self._index, self._spec, self._trained = fresh._index, fresh._spec, fresh._trained
 
     def _require_full_vectors(self, caller: str) -> None:
-        if self._spec.kind not in ('exact', 'hnsw') or self._spec.params.get('pca_dim'):
+        if not self._spec.keeps_vectors:
             msg = f'{caller}: a {self._spec.factory_string} index does not keep the full vectors to read back'
             raise DatabaseError(msg)
 

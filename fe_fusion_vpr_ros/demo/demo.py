@@ -218,7 +218,7 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(figsize=(7.5, 5.5))
+    figure, axes = plt.subplots(figsize=(10.5, 5.5))
     colours = {'untrained': 'tab:gray', 'trained': 'tab:green', 'sad': 'tab:purple'}
     markers = {'sunset': None, 'night': '.'}
     for label, by_condition in curves.items():
@@ -230,7 +230,7 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
     axes.set(xlabel='recall', ylabel='precision', xlim=(0, 1), ylim=(0, 1.02),
              title=f'held-out daytime map, correct within {radius:g} m\n{EXPOSURE}')
     axes.title.set_fontsize('small')
-    axes.legend(loc='lower left', fontsize='x-small')
+    axes.legend(loc='center left', bbox_to_anchor=(1.02, 0.5), fontsize='small')  # beside: curves stay visible
     figure.tight_layout()
     temporary = path.with_name(f'.{path.name}.tmp.png')
     figure.savefig(temporary, dpi=120)

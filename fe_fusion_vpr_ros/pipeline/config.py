@@ -62,7 +62,7 @@ class PipelineConfig:
     min_similarity: float = setting(0.0, 'candidates below this cosine similarity are dropped',
         dynamic=True, bounds=(-1.0, 1.0))
     sequence_length: int = setting(
-        1, 'rank candidates by sequence matching over the last this many keyframes (SeqSLAM lines through the '
+        10, 'rank candidates by sequence matching over the last this many keyframes (SeqSLAM lines through the '
         "map's place order, within one traverse); 1 = single keyframes", bounds=(1, 100))
     sequence_band_k: int = setting(
         10, 'sequence matching: line ends come from this many single-frame matches of each recent keyframe',
@@ -130,7 +130,12 @@ class PipelineConfig:
         if spec.min_training and self.map_mode == 'slam' and not self.map_path:
             msg = f'index_type {self.index_type!r} needs training descriptors: a map built live needs exact or hnsw'
             raise ConfigError(msg)
-        IndexSpec(kind=self.index_upgrade_type)  # a typo fails at start, not at the 10,000th place
+        upgrade = IndexSpec(kind=self.index_upgrade_type)  # a typo fails at start, not at the 10,000th place
+        if self.sequence_length > 1 and self.index_upgrade_places and not upgrade.keeps_vectors:
+            msg = (f'index_upgrade_type {self.index_upgrade_type!r} keeps no full descriptors, which sequence '
+                   f'matching (sequence_length {self.sequence_length}) reads after the upgrade: use hnsw, '
+                   'index_upgrade_places 0 or sequence_length 1')
+            raise ConfigError(msg)
 
     @classmethod
     def dynamic_fields(cls) -> frozenset[str]:

@@ -73,8 +73,12 @@ class LoopClosurePipeline:
         if config.checkpoint and not self.extractor.trained:
             self.untrained = True
         self.database = open_map(config, self.extractor)
-        #: Sequence matching against the map, when ``sequence_length`` > 1.
-        self.sequences = MapSequences(self.database, config.sequence) if config.sequence_length > 1 else None
+        #: Why sequence matching is off although ``sequence_length`` > 1 asks for it ('' otherwise): a
+        #: map whose index keeps no descriptors is searched with single keyframes (a start-up note says so).
+        self.sequences_off = MapSequences.unavailable(self.database) if config.sequence_length > 1 else ''
+        #: Sequence matching against the map, when ``sequence_length`` > 1 and the map allows it.
+        self.sequences = (MapSequences(self.database, config.sequence)
+                          if config.sequence_length > 1 and not self.sequences_off else None)
         # Places this run adds form one traverse of their own: sequences never run into a saved session.
         self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}'
         # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.

@@ -18,7 +18,7 @@ Note = tuple[int, str]
 
 
 def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note]:
-    """The network (untrained, without PCA) and keyframe selection (``min_travel_m`` without ``odometry``)."""
+    """The network (untrained, without PCA), keyframe selection (``min_travel_m`` without ``odometry``), sequences."""
     config, extractor = pipeline.config, pipeline.extractor
     notes: list[Note] = []
     if pipeline.untrained:
@@ -33,6 +33,13 @@ def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note
                                     f'{extractor.descriptor_dim * 4 // 1024} KiB per place'))
     if config.min_travel_m > 0 and not odometry:
         notes.append((logging.WARNING, 'min_travel_m has no effect without odom_topic: keyframes follow time only'))
+    if pipeline.sequences_off:
+        notes.append((logging.WARNING, f'sequence_length {config.sequence_length}: candidates from single keyframes '
+                                       f'instead, because {pipeline.sequences_off}'))
+    elif pipeline.sequences is not None and not (config.min_travel_m > 0 and odometry):
+        notes.append((logging.INFO, f'sequence matching over {config.sequence_length} keyframes chosen by time: '
+                                    'lines of 0.5-2 places per keyframe, and a stop breaks them; odometry with '
+                                    'min_travel_m gives keyframes by distance'))
     return notes
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_fusion_vpr_ros.database import DatabaseError, Place, PlaceDatabase, TemporalExclusion
+from fe_fusion_vpr_ros.database import Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.database.exclusion import eligible_mask
 from fe_fusion_vpr_ros.matching import LiveSequenceMatcher, SequenceCandidates, SequenceSettings, traverse_labels
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
@@ -27,12 +27,9 @@ class MapSequences:
     """The live keyframes' sequences against one map; see the module docstring."""
 
     def __init__(self, database: PlaceDatabase, settings: SequenceSettings) -> None:
-        try:
-            database.descriptors([])  # refused up front by an index that does not keep the vectors
-        except DatabaseError as err:
-            msg = (f'sequence_length {settings.length} needs a map whose index keeps the full descriptors (exact, '
-                   f'or hnsw without pca_dim): {err}')
-            raise PipelineError(msg) from err
+        reason = self.unavailable(database)
+        if reason:
+            raise PipelineError(f'sequence_length {settings.length}: {reason}')
         self.database = database
         self.matcher = LiveSequenceMatcher(settings)
         count = len(database)
@@ -43,6 +40,15 @@ class MapSequences:
         for start in range(0, count, _SUM_CHUNK):
             chunk = np.arange(start, min(count, start + _SUM_CHUNK))
             self._sum += database.descriptors(chunk).sum(axis=0, dtype=np.float64)
+
+    @staticmethod
+    def unavailable(database: PlaceDatabase) -> str:
+        """Why sequences cannot be matched against ``database`` ('' when they can)."""
+        spec = database.index_spec
+        if spec.keeps_vectors:
+            return ''
+        return (f'the map\'s {spec.factory_string} index keeps no full descriptors, which sequence matching reads; '
+                'build it with --index exact or hnsw (without pca_dim)')
 
     def retune(self, settings: SequenceSettings) -> None:
         """New slopes (the keyframe rule changed); the length and the recent keyframes stay."""
