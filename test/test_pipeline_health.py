@@ -161,8 +161,8 @@ def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_pa
     assert localize.sequences is None
     assert startup_notes(localize, odometry=False)[-1] == (
         logging.WARNING, 'sequence_length 10: candidates from single keyframes instead, because the map\'s '
-                         'PCA8,L2norm,HNSW8,Flat index keeps no full descriptors, which sequence matching reads; build it '
-                         'with --index exact or hnsw (without pca_dim)')
+                         'PCA8,L2norm,HNSW8,Flat index keeps no full descriptors, which sequence matching reads; '
+                         'build it with --index exact or hnsw (without pca_dim)')
 
 
 def test_verification_notes_say_whether_and_how_candidates_are_verified(checkpoint: tuple[Path, str],
