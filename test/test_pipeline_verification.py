@@ -178,7 +178,7 @@ def _candidate(**fields: object) -> Candidate:
     return Candidate(**values)
 
 
-def test_the_pose_comes_from_the_best_verified_match_with_a_documented_covariance() -> None:
+def test_the_pose_comes_from_the_verified_match_with_most_inliers_with_a_documented_covariance() -> None:
     place_heading, turn = math.radians(30.0), math.radians(10.0)  # the place camera turned 10 deg left
     rotation = (0.0, -math.sin(turn / 2), 0.0, math.cos(turn / 2))  # about the optical y (down) axis: left turn
     candidates = [_candidate(verified=False, inliers=10, place_id=1), _candidate(position=None, place_id=2),
@@ -195,6 +195,10 @@ def test_the_pose_comes_from_the_best_verified_match_with_a_documented_covarianc
     assert unknown.orientation == (0.0, 0.0, 0.0, 1.0) and not unknown.orientation_known
     np.testing.assert_allclose(np.diag(np.array(unknown.covariance).reshape(6, 6)), [25.0] * 3 + [UNKNOWN_VARIANCE] * 3)
     assert estimate_pose([_candidate(verified=False)], min_inliers=30, sigma_m=5.0, sigma_rad=0.1) is None
+    # Of several verified places, the one sharing the most geometry (inliers) gives the pose; ties by rank.
+    ranked = [_candidate(place_id=3, inliers=40), _candidate(place_id=4, inliers=90),
+              _candidate(place_id=5, inliers=90)]
+    assert estimate_pose(ranked, min_inliers=30, sigma_m=5.0, sigma_rad=0.1).place_id == 4
 
 
 def test_camera_info_sets_the_size_and_the_intrinsics_once_and_an_uncalibrated_one_only_the_size(checkpoint) -> None:

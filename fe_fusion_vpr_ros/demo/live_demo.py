@@ -37,6 +37,7 @@ from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, DescriptorExtractor
 from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command
+from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.sim.writer import manifest_path
 from fe_fusion_vpr_ros.verification import CameraIntrinsics
@@ -58,6 +59,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--query', default='sunset', choices=demo.QUERIES, help='held-out drive to play')
     parser.add_argument('--rate', type=float, default=1.0, help='playback speed (1 = real time)')
     parser.add_argument('--interval', type=float, default=1.0, help="the node's keyframe_interval_s")
+    parser.add_argument('--sequence-length', type=int, default=PipelineConfig.sequence_length,
+                        help="the node's sequence_length (1 = single keyframes; default %(default)s)")
     parser.add_argument('--route-length', type=float, default=240.0, help='closed route length (m)')
     parser.add_argument('--seed', type=int, default=7, help='world seed')
     parser.add_argument('--duration', type=float, default=None, help='cut each traverse after this many seconds')
@@ -204,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parameters = {'checkpoint': checkpoint, 'map_mode': 'localize', 'map_path': map_path, 'k': 5,
                   'keyframe_interval_s': args.interval, 'exclude_recent_s': 0.0, 'optimization': args.optimization,
                   'camera_fx': camera.fx, 'camera_fy': camera.fy, 'camera_cx': camera.cx, 'camera_cy': camera.cy,
-                  'camera_info_topic': ''}
+                  'camera_info_topic': '', 'sequence_length': args.sequence_length}
     node = ChildProcess('vpr_node', node_command(parameters), env)
     records: list[dict] = []
     pose_errors: list[float] = []
@@ -224,6 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = f'vpr_node exited with {returncode}:\n{node.output[-3000:]}'
         raise LiveDemoError(msg)
     summary = {'network': kind, 'checkpoint': str(checkpoint), 'query': args.query, 'rate': args.rate,
+               'sequence_length': args.sequence_length,
                'radius_m': args.radius, 'map_places': len(database), **_summary(records, pose_errors),
                'node_stopped_cleanly': True, 'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(args.out / 'live' / 'results.json', json.dumps(summary, indent=2) + '\n')

@@ -7,7 +7,7 @@
 - :mod:`.describer`: :class:`KeyframeDescriber`, keyframes to network inputs, descriptors and
   verification features, live and offline alike (one preprocessor cache, one small-frame policy).
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
-- :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the best verified match.
+- :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the verified match with the most inliers.
 - :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
   every counter (the node's ``/diagnostics``).
 - :mod:`.notes`: :func:`startup_notes` and :func:`verification_notes`, what to know before it runs.

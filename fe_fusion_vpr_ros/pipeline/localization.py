@@ -1,11 +1,14 @@
 """A pose for a localization filter from one query's candidates (localize mode's ``~/pose``).
 
-:func:`estimate_pose` takes the best-ranked *verified* candidate whose place has a
-position, and gives the query that place's position, with a covariance from the match
-quality. Monocular verification has no metric scale, so the query's offset from the place
-is not observable: the estimate says "the robot is near this mapped place", and the
-position standard deviation ``sigma_m`` (the ``pose_sigma_m`` setting, of the order of
-the spacing of mapped places) expresses that.
+:func:`estimate_pose` takes, of the *verified* candidates whose place has a position, the
+one with the most inliers (the place sharing the most geometry with the query: the nearest
+one; ties go to the better-ranked), and gives the query that place's position, with a
+covariance from the match quality. The ranking alone would do worse with sequence
+matching, whose best line may end a place or two beside the nearest one. Monocular
+verification has no metric scale, so the query's offset from the place is not
+observable: the estimate says "the robot is near this mapped place", and the position
+standard deviation ``sigma_m`` (the ``pose_sigma_m`` setting, of the order of the spacing
+of mapped places) expresses that.
 
 Covariance (row-major 6x6, x, y, z, rotation about x, y, z, as in
 ``geometry_msgs/PoseWithCovariance``), diagonal, with ``scale = sqrt(min_inliers / inliers)``
@@ -60,10 +63,11 @@ def _multiply(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float,
 
 def estimate_pose(candidates: Sequence[Candidate], *, min_inliers: int, sigma_m: float,
                   sigma_rad: float) -> PoseEstimate | None:
-    """The pose from the best verified candidate with a position; None when there is none."""
-    best = next((c for c in candidates if c.verified and c.position is not None and c.inliers > 0), None)
-    if best is None:
+    """The pose from the verified candidate with a position and the most inliers; None when there is none."""
+    verified = [c for c in candidates if c.verified and c.position is not None and c.inliers > 0]
+    if not verified:
         return None
+    best = max(verified, key=lambda c: c.inliers)  # the first of the most: ties keep the ranking's order
     scale = max(_MIN_SCALE, math.sqrt(min(1.0, min_inliers / best.inliers)))
     orientation_known = best.orientation is not None and best.rotation is not None
     orientation = best.orientation if best.orientation is not None else (0.0, 0.0, 0.0, 1.0)
