@@ -31,14 +31,15 @@ need installed and how close their descriptors stay to the reference:
   the first use of a model (seconds); later starts read the cache. CPU only. Its thread
   pool also suffers far less than torch's OpenMP one when other processes load the cores.
 
-``auto`` (:func:`select_optimization`) takes the fastest path whose descriptors stay
-within ``bf16_frozen``'s distance of eager's (issue 14's accuracy bound): ``bf16_frozen``
-on CPUs with bf16 units; on the others ``openvino`` where it is installed (faster than the
-torch fp32 paths with the same descriptors), else ``fp32_frozen``; and ``eager`` on CUDA
-(not measured: the project machines have no GPU). ``openvino_bf16`` is the fastest path on
-a CPU with bf16 units but is never ``auto``'s choice: its descriptors are a hair further
-from eager's than ``bf16_frozen``'s (OpenVINO also runs the attention's reductions,
-elementwise ops and upsampling in bf16), which misses that bound; ask for it where the
+``auto`` (:func:`select_optimization`) takes the fastest path that gives users what the
+fp32 reference gives them (the demo's Recall@N and F1-max) with descriptors within
+``bf16_frozen``'s distance of eager's: ``bf16_frozen`` on CPUs with bf16 units; on the
+others ``openvino`` where it is installed (faster than the torch fp32 paths with the same
+descriptors), else ``fp32_frozen``; and ``eager`` on CUDA (not measured: the project
+machines have no GPU). ``openvino_bf16`` is the fastest path on a CPU with bf16 units but
+is not ``auto``'s choice: OpenVINO also runs the attention's reductions, elementwise ops
+and upsampling in bf16, and although its descriptors are as close to eager's as
+``bf16_frozen``'s, a query the fp32 paths retrieve can be lost; ask for it where the
 speed matters more. A map and its queries should come from the same path
 (:attr:`DescriptorExtractor.optimization`) when the last digits of a similarity matter;
 pass ``optimization='fp32_frozen'`` (or ``'openvino'``) for results reproducible across
@@ -51,8 +52,10 @@ at run time. It is the torch way forward once ``torch.jit``, deprecated in torch
 
 The figures behind these choices, per path and CPU, with the commands that made them:
 ``bench/results/bench_network.md`` (a Xeon with AMX), ``bench/results/bench_network_avx2.md``
-(an AVX2-only EPYC), ``bench/results/bench_pipeline.md`` (the int8 projection) and
-``bench/results/bench_demo_paths.md`` (the demo's recall on each path).
+(an AVX2-only EPYC), ``bench/results/bench_network_epyc_bf16.md`` (an EPYC with
+AVX512-BF16), ``bench/results/bench_pipeline.md`` (the int8 projection) and
+``bench/results/bench_demo_paths.md`` / ``bench_demo_paths_epyc_bf16.md`` (the demo's recall
+on each path).
 
 Traced and compiled graphs are specialized to an input shape, so each path keeps a small
 cache keyed by (batch, height, width); batch inference should use one batch size.
