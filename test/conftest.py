@@ -20,10 +20,13 @@ def _private_export_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
     """Runtime exports (OpenVINO) of the tests go to a temporary cache, never the user's.
 
     So does torch's compile cache: the first optimizer of a process imports ``torch._dynamo``,
-    which creates that directory and sets ``TORCHINDUCTOR_CACHE_DIR`` to it when unset.
+    which creates that directory and sets ``TORCHINDUCTOR_CACHE_DIR`` to it when unset. And
+    OpenCV is imported here: its first import (through the package, in whichever test comes
+    first) prepends its libraries to ``LD_LIBRARY_PATH``, a change that no test makes.
     """
     os.environ['FE_FUSION_VPR_CACHE_DIR'] = str(tmp_path_factory.mktemp('export_cache'))
     os.environ['TORCHINDUCTOR_CACHE_DIR'] = str(tmp_path_factory.mktemp('torchinductor_cache'))
+    import cv2  # noqa: F401
 
 
 # pytest itself sets this one around each phase of a test.
