@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 from _common import command_line, cpu_model, isa_flags, machine_header, write_results
-from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 from fe_fusion_vpr_ros.database import IndexSpec, Place, PlaceDatabase
 from fe_fusion_vpr_ros.matching import LiveSequenceMatcher, SequenceSettings
+from fe_fusion_vpr_ros.testing.synthetic_routes import synthetic_route
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_sequence_cost.md'
 FINGERPRINT = '5e95e95e95e95e95'
