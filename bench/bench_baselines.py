@@ -45,13 +45,15 @@ SEEN = 'the training world, held-out drives: places and conditions seen in train
 CONDITIONS = ('daytime', 'sunset', 'night')
 
 
-def _unseen_world(out: Path, world_seed: int, route_length: float) -> dict[tuple[str, str], Path]:
-    """Daytime, sunset and night drives (traverse seeds 5-7) of another world, simulated once."""
-    seeds = dict(zip(CONDITIONS, (5, 6, 7), strict=True))
+def unseen_world(out: Path, world_seed: int, route_length: float,
+                 conditions: Sequence[str] = CONDITIONS) -> dict[tuple[str, str], Path]:
+    """One drive per condition (traverse seeds 5, 6, ... in order) of another world, simulated once."""
+    seeds = {condition: 5 + number for number, condition in enumerate(conditions)}
     bags = {('test', condition): out / bag_name(world_seed, condition, seed, 'mcap')
             for condition, seed in seeds.items()}
     if not all(bag.exists() for bag in bags.values()):
-        simulate_main(['--out', str(out), '--conditions', ','.join(CONDITIONS), '--traverse-seeds', '5,6,7',
+        simulate_main(['--out', str(out), '--conditions', ','.join(conditions),
+                       '--traverse-seeds', ','.join(str(seed) for seed in seeds.values()),
                        '--route-length', str(route_length), '--seed', str(world_seed), '--overwrite'])
     return bags
 
@@ -118,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     lengths = [int(part) for part in args.lengths.split(',')]
     summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
-    unseen = _unseen_world(args.demo_output / 'unseen_world', args.unseen_world_seed, summary['route_length_m'])
+    unseen = unseen_world(args.demo_output / 'unseen_world', args.unseen_world_seed, summary['route_length_m'])
     header = ('| world | query | matcher | ' + ' | '.join(f'R@1 L={n}' for n in lengths) + ' | '
               + ' | '.join(f'R@100%P L={n}' for n in lengths) + ' |')
     with tempfile.TemporaryDirectory(prefix='bench_baselines-') as scratch:

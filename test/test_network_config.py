@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -13,8 +15,10 @@ from fe_fusion_vpr_ros.network import (
     DEFAULT_MODEL,
     ModelConfig,
     ModelConfigError,
+    Normalization,
     build_model,
     load_model_config,
+    model_fingerprint,
     model_variants,
 )
 from fe_fusion_vpr_ros.network.attention import CBAM
@@ -103,6 +107,10 @@ def test_an_unknown_variant_name_lists_the_shipped_ones() -> None:
     ({'input': {'height': 250}}, 'input.height'),
     ({'normalization': {'frame_std': 0}}, 'frame_std'),
     ({'normalization': {'event_count_clip': 'ten'}}, 'event_count_clip'),
+    ({'normalization': {'frame_mode': 'gamma'}}, r"normalization.frame_mode: expected one of \['fixed'"),
+    ({'normalization': {'event_mode': 'log'}}, 'normalization.event_mode'),
+    ({'normalization': {'local_sigma_px': 0}}, 'local_sigma_px'),
+    ({'normalization': {'contrast_floor': float('nan')}}, 'contrast_floor'),
 ])
 def test_invalid_values_are_refused_naming_the_field(settings: dict, words: str) -> None:
     with pytest.raises(ModelConfigError, match=words):
@@ -123,9 +131,76 @@ def test_unreadable_and_invalid_yaml_files_name_the_file(tmp_path: Path) -> None
 
 
 def test_normalization_maps_raw_inputs_as_documented() -> None:
-    norm = load_model_config().normalization
+    norm = Normalization()
     gray = torch.tensor([0.0, norm.frame_mean, 1.0]).numpy()
     assert norm.apply_frame(gray).tolist() == pytest.approx(
         [-norm.frame_mean / norm.frame_std, 0.0, (1 - norm.frame_mean) / norm.frame_std])
     counts = torch.tensor([0.0, 5.0, 50.0]).numpy()
     assert norm.apply_events(counts).tolist() == pytest.approx([0.0, 5.0 / norm.event_count_clip, 1.0])
+
+
+def _scene(seed: int = 3, size: int = 64) -> np.ndarray:
+    """A textured frame in [0.2, 0.8]: smooth blobs plus fine noise, like a lit street."""
+    rng = np.random.default_rng(seed)
+    coarse = cv2.resize(rng.random((8, 8), dtype=np.float32), (size, size), interpolation=cv2.INTER_CUBIC)
+    fine = rng.random((size, size), dtype=np.float32)
+    return np.clip(0.2 + 0.4 * coarse + 0.2 * fine, 0.0, 1.0).astype(np.float32)
+
+
+@pytest.mark.parametrize('mode', ['image', 'local_contrast'])
+def test_the_per_frame_modes_do_not_see_exposure_or_gain(mode: str) -> None:
+    # A dusk camera: the same scene at a third of the brightness, or with a black level lifted.
+    norm = Normalization(frame_mode=mode)
+    day = _scene()
+    reference = norm.apply_frame(day)
+    for darker in (day / 3.0, day * 0.5 + 0.25):
+        assert np.abs(norm.apply_frame(darker) - reference).max() < 0.02
+    fixed = Normalization()
+    assert np.abs(fixed.apply_frame(day / 3.0) - fixed.apply_frame(day)).max() > 1.0
+
+
+def test_image_mode_standardizes_each_frame_of_a_batch_alone() -> None:
+    batch = np.stack([_scene(1), 0.1 * _scene(2)])[:, None]  # (2, 1, H, W)
+    out = Normalization(frame_mode='image').apply_frame(batch)
+    assert out.shape == batch.shape and out.dtype == np.float32
+    for frame in out:
+        assert float(frame.mean()) == pytest.approx(0.0, abs=1e-5)
+        assert float(frame.std()) == pytest.approx(1.0, abs=0.02)
+
+
+def test_local_contrast_keeps_texture_and_flattens_a_uniform_frame() -> None:
+    norm = Normalization(frame_mode='local_contrast', local_sigma_px=4.0)
+    assert np.array_equal(norm.apply_frame(np.full((32, 32), 0.7, np.float32)), np.zeros((32, 32), np.float32))
+    # A brightness ramp carries no local contrast; a checkerboard on it does, in sign with the squares.
+    ramp = np.tile(np.linspace(0.2, 0.8, 64, dtype=np.float32), (64, 1))
+    checker = ((np.indices((64, 64)).sum(axis=0) // 4) % 2).astype(np.float32)
+    out = norm.apply_frame(ramp + 0.1 * (checker - 0.5))
+    inner = (slice(8, -8), slice(8, -8))
+    assert np.corrcoef(out[inner].ravel(), checker[inner].ravel())[0, 1] > 0.95
+
+
+def test_rate_mode_scales_event_counts_by_their_own_mean() -> None:
+    rng = np.random.default_rng(0)
+    counts = rng.poisson(0.5, size=(2, 2, 16, 16)).astype(np.float32)
+    counts[1] = 0  # a frame without events stays zero
+    norm = Normalization(event_mode='rate')
+    out = norm.apply_events(counts)
+    assert np.array_equal(out[1], np.zeros_like(out[1]))
+    assert np.allclose(norm.apply_events(3.0 * counts), out)
+    active = counts[0][counts[0] > 0]
+    expected = np.minimum(counts[0] / active.mean(), norm.event_count_clip) / norm.event_count_clip
+    assert np.allclose(out[0], expected)
+
+
+def test_settings_at_their_first_defaults_keep_old_checkpoints_fingerprints() -> None:
+    # A checkpoint written before the modes existed recorded only these three settings.
+    model = build_model(DEFAULT_MODEL, seed=0)
+    config = model.config.to_dict()
+    assert set(config['normalization']) == {'frame_mean', 'frame_std', 'event_count_clip'}
+    state = model.state_dict()
+    explicit = ModelConfig.from_dict({**config, 'normalization': {**config['normalization'], 'frame_mode': 'fixed',
+                                                                   'event_mode': 'clip'}})
+    assert model_fingerprint(explicit, state, None) == model_fingerprint(model.config, state, None)
+    changed = ModelConfig.from_dict({**config, 'normalization': {**config['normalization'],
+                                                                  'frame_mode': 'local_contrast'}})
+    assert model_fingerprint(changed, state, None) != model_fingerprint(model.config, state, None)

@@ -11,6 +11,17 @@ what the weights were trained with: the intensity frame is grayscale in [0, 1], 
 as ``(gray - frame_mean) / frame_std``; the event frame holds ON/OFF counts per pixel,
 normalized as ``min(count, event_count_clip) / event_count_clip`` (clipping keeps a burst of
 events from dominating; the result is in [0, 1] like the frame before standardization).
+Those are the ``fixed`` frame mode and the ``clip`` event mode. Two more frame modes make
+the input independent of the camera's exposure and gain, which is what lets a network whose
+encoders never learned illumination invariance match a dusk frame against a day map:
+``image`` standardizes each frame by its own mean and deviation; ``local_contrast`` subtracts
+a Gaussian local mean (``local_sigma_px`` at the network's input size) and divides by the
+Gaussian local deviation plus ``contrast_floor`` times the frame's own deviation (a floor
+relative to the frame, so a dark frame is not flattened, and flat regions are not amplified
+into noise). The ``rate`` event mode divides the counts by the frame's mean count over pixels
+with events before clipping, so a faster drive or a more sensitive sensor gives the same input.
+Settings at their first defaults (``fixed``, ``clip``) are left out of :meth:`ModelConfig.to_dict`,
+so checkpoints written before the modes existed keep their contract and fingerprint.
 """
 
 from __future__ import annotations
@@ -22,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import yaml
 
@@ -32,6 +44,8 @@ from msg_adapters.registry import lookup
 
 __all__ = [
     'DEFAULT_MODEL',
+    'EVENT_MODES',
+    'FRAME_MODES',
     'MODALITY_CHANNELS',
     'SCALES',
     'InputSize',
@@ -45,6 +59,16 @@ __all__ = [
 DEFAULT_MODEL = 'fe_fusion'
 #: Input channels per modality: grayscale frame; ON and OFF event counts.
 MODALITY_CHANNELS: dict[str, int] = {'frame': 1, 'event': 2}
+#: How the intensity frame is normalized (see the module docstring).
+FRAME_MODES: tuple[str, ...] = ('fixed', 'image', 'local_contrast')
+#: How the event counts are scaled before clipping.
+EVENT_MODES: tuple[str, ...] = ('clip', 'rate')
+# Normalization settings added after checkpoints existed, at the values those were made with.
+_FIRST_DEFAULTS: dict[str, Any] = {'frame_mode': 'fixed', 'local_sigma_px': 8.0, 'contrast_floor': 0.1,
+                                   'event_mode': 'clip'}
+# A frame whose deviation is below this (a fortieth of an 8-bit step) has no contrast to
+# normalize: it becomes 0 rather than amplified rounding noise.
+_FLAT_STD = 1e-4
 #: Output scales of MSF-Net, named by map side at a 256x256 input (strides 32, 16, 8).
 SCALES: tuple[int, ...] = (8, 16, 32)
 _INPUT_MULTIPLE = 32  # the coarsest map has stride 32
@@ -72,9 +96,13 @@ class Normalization:
     frame_mean: float = 0.449
     frame_std: float = 0.226
     event_count_clip: float = 10.0
+    frame_mode: str = 'fixed'
+    local_sigma_px: float = 8.0
+    contrast_floor: float = 0.1
+    event_mode: str = 'clip'
 
     def __post_init__(self) -> None:
-        for name in ('frame_mean', 'frame_std', 'event_count_clip'):
+        for name in ('frame_mean', 'frame_std', 'event_count_clip', 'local_sigma_px', 'contrast_floor'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
                 msg = f'normalization.{name}: expected a finite number, got {value!r}'
@@ -84,15 +112,61 @@ class Normalization:
             msg = (f'normalization: frame_std and event_count_clip must be > 0, got '
                    f'{self.frame_std} and {self.event_count_clip}')
             raise ModelConfigError(msg)
+        if self.local_sigma_px <= 0 or self.contrast_floor <= 0:
+            msg = (f'normalization: local_sigma_px and contrast_floor must be > 0, got '
+                   f'{self.local_sigma_px} and {self.contrast_floor}')
+            raise ModelConfigError(msg)
+        for name, valid in (('frame_mode', FRAME_MODES), ('event_mode', EVENT_MODES)):
+            if getattr(self, name) not in valid:
+                msg = f'normalization.{name}: expected one of {list(valid)}, got {getattr(self, name)!r}'
+                raise ModelConfigError(msg)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a plain dict, less those at their first defaults (see the module docstring)."""
+        plain = dataclasses.asdict(self)
+        for name, first in _FIRST_DEFAULTS.items():
+            if plain[name] == first:
+                del plain[name]
+        return plain
 
     def apply_frame(self, gray: np.ndarray) -> np.ndarray:
-        """Standardize a grayscale frame in [0, 1] (any leading shape), as float32."""
-        return ((np.asarray(gray, dtype=np.float32) - self.frame_mean) / self.frame_std).astype(np.float32)
+        """Normalize a grayscale frame in [0, 1] (any leading shape, frames in the last two axes), as float32."""
+        gray = np.asarray(gray, dtype=np.float32)
+        if self.frame_mode == 'fixed':
+            return ((gray - self.frame_mean) / self.frame_std).astype(np.float32)
+        if gray.ndim < 2:
+            msg = f'normalization.frame_mode {self.frame_mode!r} needs frames of 2 or more axes, got shape {gray.shape}'
+            raise ModelConfigError(msg)
+        frames = gray.reshape(-1, *gray.shape[-2:])
+        normalized = np.zeros(frames.shape, dtype=np.float32)
+        for index, frame in enumerate(frames):
+            deviation = float(frame.std())
+            if deviation < _FLAT_STD:
+                continue
+            if self.frame_mode == 'image':
+                normalized[index] = (frame - frame.mean()) / deviation
+            else:
+                normalized[index] = self._local_contrast(frame, deviation)
+        return normalized.reshape(gray.shape)
+
+    def _local_contrast(self, frame: np.ndarray, deviation: float) -> np.ndarray:
+        # Reflected borders (OpenCV's default) keep the image edge from reading as contrast.
+        blur = (0, 0)
+        centred = frame - cv2.GaussianBlur(frame, blur, self.local_sigma_px)
+        local_std = np.sqrt(np.maximum(cv2.GaussianBlur(centred * centred, blur, self.local_sigma_px), 0.0))
+        return centred / (local_std + self.contrast_floor * deviation)
 
     def apply_events(self, counts: np.ndarray) -> np.ndarray:
-        """Clip and scale ON/OFF event counts to [0, 1], as float32."""
-        clipped = np.minimum(np.asarray(counts, dtype=np.float32), self.event_count_clip)
-        return clipped / np.float32(self.event_count_clip)
+        """Clip and scale ON/OFF event counts (any leading shape, (2, H, W) last) to [0, 1], as float32."""
+        counts = np.asarray(counts, dtype=np.float32)
+        if self.event_mode == 'rate' and counts.ndim >= 3:
+            per_frame = counts.reshape(-1, int(np.prod(counts.shape[-3:])))
+            active = (per_frame > 0).sum(axis=1)
+            # Mean count over pixels with events (1 where a frame has none: nothing to scale).
+            mean_count = np.where(active > 0, per_frame.sum(axis=1) / np.maximum(active, 1), 1.0)
+            counts = counts / mean_count.reshape(*counts.shape[:-3], 1, 1, 1).astype(np.float32)
+        clipped = np.minimum(counts, self.event_count_clip)
+        return (clipped / np.float32(self.event_count_clip)).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -148,6 +222,7 @@ class ModelConfig:
         plain = dataclasses.asdict(self)
         plain['modalities'] = list(self.modalities)
         plain['scales'] = list(self.scales)
+        plain['normalization'] = self.normalization.to_dict()
         return plain
 
     @classmethod

@@ -112,6 +112,6 @@ def traverse_samples(cache: str | os.PathLike[str], traverses: Sequence[Traverse
             'max_latency_s', 'restart_threshold_s')},
         'enu_origin': reference.frame.to_dict() if reference.frame else None,
         'model_input': {'input': dataclasses.asdict(model.input),
-                        'normalization': dataclasses.asdict(model.normalization), 'modalities': list(model.modalities)},
+                        'normalization': model.normalization.to_dict(), 'modalities': list(model.modalities)},
     }
     return ensure_sample_cache(cache, description, _samples(traverses, model, config, options, reference))

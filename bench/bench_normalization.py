@@ -1,0 +1,125 @@
+"""Input normalization against generalisation: each frame/event mode on seen and unseen worlds, beside SAD.
+
+The network's encoders are random on a CPU budget (only NetVLAD and DRW-Net train), so
+whatever illumination invariance it has must come from its input. For each normalization
+variant this builds the demo's untrained network (the same random weights: ``--seed``) with
+that normalization, fits its NetVLAD centroids by k-means on the demo's training daytime
+drive under that normalization (as the demo does), and evaluates, on the very keyframes the
+SAD baseline gets:
+
+- the demo world's held-out drives (places and conditions seen by the k-means data's world),
+- another world (``--unseen-world-seed``): new places, the demo's conditions (sunset, night)
+  and one condition the demo never uses (sunrise).
+
+Each: daytime map, one place per 4 m, correct within 10 m, Recall@1 of single keyframes and
+of sequences of 10 (the node's default). The drives are simulated once into ``DATA``.
+
+Example (what produced the committed results)::
+
+    .venv/bin/python bench/bench_normalization.py /work/data
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from _common import command_line, cpu_model, isa_flags, machine_header, write_results
+from bench_baselines import unseen_world
+
+from fe_fusion_vpr_ros.demo import demo
+from fe_fusion_vpr_ros.evaluation import compare_matchers, descriptor_differences
+from fe_fusion_vpr_ros.matching import sad_differences
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
+
+RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_normalization.md'
+#: Variant name -> the normalization settings it changes (see fe_fusion_vpr_ros.network.config).
+VARIANTS: dict[str, dict[str, Any]] = {
+    'fixed': {},
+    'image': {'frame_mode': 'image'},
+    'local_contrast': {'frame_mode': 'local_contrast'},
+    'local_contrast floor 0.5': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5},
+    'local_contrast sigma 4': {'frame_mode': 'local_contrast', 'local_sigma_px': 4.0},
+    'local_contrast + event rate': {'frame_mode': 'local_contrast', 'event_mode': 'rate'},
+}
+SEQUENCE = 10
+
+
+def variant_model(base: str, changes: dict[str, Any]) -> dict[str, Any]:
+    """The ``base`` model's config as a dict with the normalization ``changes`` applied."""
+    config = load_model_config(base).to_dict()
+    config['normalization'] = {**config['normalization'], **changes}
+    return config
+
+
+def evaluate_world(extractor: Any, bags: dict, queries: Sequence[str], spacing: float, radius: float,
+                   with_sad: bool) -> dict[tuple[str, str, int], float]:
+    """Recall@1 by (query condition, matcher, sequence length) on one world's daytime map."""
+    reference = demo.describe_drive(bags[('test', 'daytime')], extractor, spacing, thumbnails=with_sad)
+    results = {}
+    for condition in queries:
+        described = demo.describe_drive(bags[('test', condition)], extractor, spacing, thumbnails=with_sad)
+        differences = {'network': descriptor_differences(described.descriptors, reference.descriptors)}
+        if with_sad:
+            differences['sad'] = sad_differences(described.thumbnails, reference.thumbnails)
+        for row in compare_matchers(differences, reference.positions, described.positions, radius_m=radius,
+                                    ns=(1,), sequence_lengths=[1, SEQUENCE]):
+            results[(condition, row.matcher, row.sequence_length)] = row.evaluation.recall[1]
+    return results
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('data', type=Path, help='directory for the simulated drives (reused when there)')
+    parser.add_argument('--seed', type=int, default=7, help='demo world seed (and the weights seed)')
+    parser.add_argument('--unseen-world-seed', type=int, default=11)
+    parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated names from VARIANTS')
+    parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
+    args = parser.parse_args(argv)
+    started = time.monotonic()
+    demo_args = argparse.Namespace(seed=args.seed, route_length=240.0, duration=None, spacing=4.0, radius=10.0,
+                                   optimization='auto', model=None)
+    seen = demo.simulate_drives(args.data / 'demo', demo_args)
+    unseen = unseen_world(args.data / f'world{args.unseen_world_seed}', args.unseen_world_seed,
+                          demo_args.route_length, conditions=('daytime', 'sunset', 'night', 'sunrise'))
+    worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES),
+              f'world {args.unseen_world_seed} (unseen places)': (unseen, ('sunset', 'night', 'sunrise'))}
+    columns = [(world, condition) for world, (_, queries) in worlds.items() for condition in queries]
+    rows: list[str] = []
+    with tempfile.TemporaryDirectory(prefix='bench_normalization-') as scratch:
+        for number, name in enumerate(args.variants.split(',')):
+            demo_args.model = variant_model(DEFAULT_MODEL, VARIANTS[name])
+            extractor = demo.untrained_network(seen[('train', 'daytime')], demo_args, Path(scratch) / f'{number}.pt')
+            results = {world: evaluate_world(extractor, bags, queries, demo_args.spacing, demo_args.radius,
+                                             with_sad=number == 0)
+                       for world, (bags, queries) in worlds.items()}
+            matchers = ('sad', 'network') if number == 0 else ('network',)
+            for matcher in matchers:
+                label = 'SAD baseline' if matcher == 'sad' else f'untrained, {name}'
+                for length in (1, SEQUENCE):
+                    cells = ' | '.join(f'{results[world][(condition, matcher, length)]:.2f}'
+                                       for world, condition in columns)
+                    rows.append(f'| {label} | {length} | {cells} |')
+            print('\n'.join(rows[-2:]), flush=True)
+    names = [f'{world.split(" (")[0]} {condition}' for world, condition in columns]
+    header = '| matcher | L | ' + ' | '.join(names) + ' |'
+    text = '\n'.join([
+        '# Input normalization and generalisation (untrained network, k-means centroids per variant)', '',
+        machine_header(cpu_model(), isa_flags(), '2 vCPUs'), '', f'Command: `{command_line(__file__, argv)}`', '',
+        'Recall@1, daytime map, one place per 4 m, correct within 10 m; L = sequence length. Random weights '
+        f'(seed {args.seed}) and k-means centroids from world {args.seed}\'s training daytime drive under each '
+        'variant; no triplet training. Conditions: sunset and night are the demo\'s training conditions, sunrise '
+        'is in no training set.', '',
+        *[f'- {world}' for world in worlds], '',
+        header, '|' + ' --- |' * (2 + len(columns)), *rows, '',
+        f'{time.monotonic() - started:.0f} s in all.']) + '\n'
+    write_results(args.output, text, keep_notes=True)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
