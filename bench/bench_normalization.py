@@ -45,8 +45,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     'local_contrast floor 0.5': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5},
     'local_contrast sigma 4': {'frame_mode': 'local_contrast', 'local_sigma_px': 4.0},
     'local_contrast + event rate': {'frame_mode': 'local_contrast', 'event_mode': 'rate'},
+    'local_contrast floor 1': {'frame_mode': 'local_contrast', 'contrast_floor': 1.0},
+    'local_contrast floor 2': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0},
+    'local_contrast floor 0.5 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5,
+                                          'local_sigma_px': 16.0},
+    'local_contrast floor 0.5 + event rate': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5,
+                                              'event_mode': 'rate'},
+    'local_contrast floor 1 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 1.0,
+                                        'local_sigma_px': 16.0},
+    'local_contrast floor 2 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0,
+                                        'local_sigma_px': 16.0},
 }
 SEQUENCE = 10
+UNSEEN_QUERIES = ('sunset', 'night', 'sunrise')
 
 
 def variant_model(base: str, changes: dict[str, Any]) -> dict[str, Any]:
@@ -76,7 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('data', type=Path, help='directory for the simulated drives (reused when there)')
     parser.add_argument('--seed', type=int, default=7, help='demo world seed (and the weights seed)')
-    parser.add_argument('--unseen-world-seed', type=int, default=11)
+    parser.add_argument('--unseen-world-seeds', default='11,13',
+                        help='world seeds never trained on, comma separated (the last one: kept out of choosing)')
     parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated names from VARIANTS')
     parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
     args = parser.parse_args(argv)
@@ -84,10 +96,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo_args = argparse.Namespace(seed=args.seed, route_length=240.0, duration=None, spacing=4.0, radius=10.0,
                                    optimization='auto', model=None)
     seen = demo.simulate_drives(args.data / 'demo', demo_args)
-    unseen = unseen_world(args.data / f'world{args.unseen_world_seed}', args.unseen_world_seed,
-                          demo_args.route_length, conditions=('daytime', 'sunset', 'night', 'sunrise'))
-    worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES),
-              f'world {args.unseen_world_seed} (unseen places)': (unseen, ('sunset', 'night', 'sunrise'))}
+    worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES)}
+    for seed in (int(part) for part in args.unseen_world_seeds.split(',')):
+        bags = unseen_world(args.data / f'world{seed}', seed, demo_args.route_length,
+                            conditions=('daytime', *UNSEEN_QUERIES))
+        worlds[f'world {seed} (unseen places)'] = (bags, UNSEEN_QUERIES)
     columns = [(world, condition) for world, (_, queries) in worlds.items() for condition in queries]
     rows: list[str] = []
     with tempfile.TemporaryDirectory(prefix='bench_normalization-') as scratch:

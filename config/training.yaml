@@ -1,10 +1,10 @@
 # Training settings of `fe-fusion-vpr train` (fe_fusion_vpr_ros.training.TrainingConfig); every
 # key is listed with its default and an unknown key is an error. The whole file is written into
 # the trained checkpoint. Override one value with `--set name=value`.
-optimizer: sgd              # sgd or adam (the paper varies them per experiment)
-lr: 0.0001
+optimizer: null             # sgd or adam; null: by trainable (aggregation adam, all sgd)
+lr: null                    # null: by trainable (aggregation 0.001, all 0.0001)
 momentum: 0.9               # sgd only
-weight_decay: 0.001
+weight_decay: null          # null: by trainable (aggregation 0, all 0.001)
 lr_step_epochs: 5           # StepLR: lr *= lr_gamma every this many epochs
 lr_gamma: 0.5
 epochs: 30

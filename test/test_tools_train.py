@@ -36,7 +36,9 @@ def setup(tiny_model: str, simulated_drive: SimulatedDrives) -> dict:
 
 def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
     values = yaml.safe_load((config_dir() / 'training.yaml').read_text())
-    assert values == dataclasses.asdict(TrainingConfig())
+    # The declared defaults: null where a setting follows `trainable` (resolved in the config).
+    assert values == {item.name: item.default for item in dataclasses.fields(TrainingConfig)}
+    assert TrainingConfig.from_dict(values) == TrainingConfig()
 
 
 @pytest.mark.slow

@@ -16,7 +16,16 @@ import torch
 from fe_fusion_vpr_ros.evaluation import positives_within, recall_at_n
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, load_checkpoint
 from fe_fusion_vpr_ros.testing.training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
-from fe_fusion_vpr_ros.training import Samples, StepReport, TrainingConfig, TrainingError, TrainingResult, train
+from fe_fusion_vpr_ros.training import (
+    Samples,
+    StepReport,
+    TrainingConfig,
+    TrainingError,
+    TrainingResult,
+    TrainingStalledWarning,
+    train,
+)
+from fe_fusion_vpr_ros.training.config import STALL_EPOCHS
 
 torch.set_num_threads(1)
 TINY_ONE_SCALE = {**TINY, 'scales': [32], 'aggregation': 'concat'}  # no conv5_x: the cheapest full network
@@ -249,3 +258,25 @@ def test_a_training_state_is_never_overwritten_or_resumed_with_other_settings(tm
 def test_invalid_training_settings_name_the_setting(settings: dict, words: str) -> None:
     with pytest.raises(TrainingError, match=words):
         TrainingConfig.from_dict(settings)
+
+
+def test_unset_optimizer_settings_follow_what_is_trained_and_set_ones_are_kept() -> None:
+    head = TrainingConfig(trainable='aggregation')
+    assert (head.optimizer, head.lr, head.weight_decay) == ('adam', 1e-3, 0.0)
+    whole = TrainingConfig(trainable='all')
+    assert (whole.optimizer, whole.lr, whole.weight_decay) == ('sgd', 1e-4, 1e-3)
+    mine = TrainingConfig(trainable='aggregation', optimizer='sgd', lr=0.05)
+    assert (mine.optimizer, mine.lr, mine.weight_decay) == ('sgd', 0.05, 0.0)
+    # The file's nulls mean the same; the resolved values are what a checkpoint records.
+    assert TrainingConfig.from_dict({'trainable': 'aggregation', 'lr': None}).to_dict()['lr'] == 1e-3
+
+
+@pytest.mark.slow
+def test_a_run_whose_recall_never_leaves_the_start_is_warned_about(tmp_path: Path) -> None:
+    # A learning rate too small to move a weight: every epoch validates exactly like the start.
+    sets = corridor_sets(300.0, query_passes=1)
+    config = _short_config(epochs=STALL_EPOCHS, lr=1e-30, patience=STALL_EPOCHS + 1)
+    with pytest.warns(TrainingStalledWarning, match=f'no better than the k-means start .* after {STALL_EPOCHS} '
+                                                     'epochs with adam lr 1e-30'):
+        result = train(build_model(TINY, seed=0), *sets, config, tmp_path)
+    assert result.best_epoch == 0

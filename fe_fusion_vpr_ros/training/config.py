@@ -18,11 +18,21 @@ from typing import Any
 from fe_fusion_vpr_ros.settings import setting
 from fe_fusion_vpr_ros.training.errors import TrainingError
 
-__all__ = ['OPTIMIZERS', 'TRAINABLE', 'TrainingConfig']
+__all__ = ['OPTIMIZERS', 'STALL_EPOCHS', 'TRAINABLE', 'TRAINABLE_DEFAULTS', 'TrainingConfig']
 
 #: Parts of the network that training updates (see :mod:`fe_fusion_vpr_ros.training.trainer`).
 TRAINABLE = ('all', 'aggregation')
 OPTIMIZERS = ('adam', 'sgd')
+#: ``optimizer``, ``lr`` and ``weight_decay`` left unset, by ``trainable``. The aggregation
+#: head on frozen maps learns within minutes with Adam 1e-3 (the demo); with the paper-style
+#: SGD 1e-4 its loss and validation recall did not move in 380 steps. The whole network keeps
+#: NetVLAD's reference SGD settings, which suit pretrained encoders.
+TRAINABLE_DEFAULTS: dict[str, dict[str, Any]] = {
+    'aggregation': {'optimizer': 'adam', 'lr': 1e-3, 'weight_decay': 0.0},
+    'all': {'optimizer': 'sgd', 'lr': 1e-4, 'weight_decay': 1e-3},
+}
+#: ``train`` warns when validation Recall@5 is no better than the k-means start after this many epochs.
+STALL_EPOCHS = 5
 
 # Inclusive bounds; > 0 is "at least the smallest positive float".
 _POSITIVE = (math.ulp(0.0), math.inf)
@@ -35,10 +45,12 @@ _AT_LEAST_ZERO = (0, math.inf)
 class TrainingConfig:
     """Training settings. Defaults follow NetVLAD's PyTorch reference training and the paper."""
 
-    optimizer: str = setting('sgd', f'one of {list(OPTIMIZERS)} (the paper varies them per experiment)')
-    lr: float = setting(1e-4, 'learning rate', bounds=_POSITIVE)
+    optimizer: str | None = setting(
+        None, f'one of {list(OPTIMIZERS)} (the paper varies them per experiment); None: by trainable')
+    lr: float | None = setting(None, 'learning rate; None: by trainable', bounds=_POSITIVE)
     momentum: float = setting(0.9, 'SGD momentum (sgd only)', bounds=_NON_NEGATIVE)
-    weight_decay: float = setting(1e-3, 'weight decay of the optimizer', bounds=_NON_NEGATIVE)
+    weight_decay: float | None = setting(None, 'weight decay of the optimizer; None: by trainable',
+                                         bounds=_NON_NEGATIVE)
     lr_step_epochs: int = setting(
         5, 'StepLR: multiply the learning rate by lr_gamma every this many epochs', bounds=_AT_LEAST_ONE)
     lr_gamma: float = setting(0.5, 'StepLR: the learning-rate factor', bounds=_POSITIVE)
@@ -73,6 +85,9 @@ class TrainingConfig:
         bounds=_NON_NEGATIVE)
 
     def __post_init__(self) -> None:
+        for name, value in TRAINABLE_DEFAULTS.get(self.trainable, {}).items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         if self.optimizer not in OPTIMIZERS or self.trainable not in TRAINABLE:
             msg = (f'training: optimizer must be one of {list(OPTIMIZERS)} and trainable one of '
                    f'{list(TRAINABLE)}, got {self.optimizer!r} and {self.trainable!r}')

@@ -56,6 +56,7 @@ import signal
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,9 +73,9 @@ from fe_fusion_vpr_ros.network.clustering import initialize_netvlad
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 from fe_fusion_vpr_ros.training.cache import Samples
-from fe_fusion_vpr_ros.training.config import TrainingConfig
+from fe_fusion_vpr_ros.training.config import STALL_EPOCHS, TrainingConfig
 from fe_fusion_vpr_ros.training.distributed import DistributedContext, current_context
-from fe_fusion_vpr_ros.training.errors import TrainingError
+from fe_fusion_vpr_ros.training.errors import TrainingError, TrainingStalledWarning
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import Triplet, TripletMiner, require_positions
 from fe_fusion_vpr_ros.training.report import RECALL_NS, epoch_entry, recall_fields, start_entry, write_report
@@ -340,6 +341,12 @@ class _Run:
             steps_in_epoch=progress.steps_in_epoch, queries=progress.queries, triplets=progress.triplets,
             skipped=progress.skipped, train_seconds=progress.train_seconds))
         self._improved(progress, recalls, epoch=progress.epoch)
+        if progress.epoch == STALL_EPOCHS and progress.best_epoch == 0 and self.dist.is_main:
+            start = progress.history[0]['recall@5']
+            warnings.warn(f'training: validation Recall@5 is still no better than the k-means start ({start:.3f}) '
+                          f'after {STALL_EPOCHS} epochs with {self.config.optimizer} lr {self.config.lr:g} '
+                          f'(trainable {self.config.trainable}); the weights may not be learning: see the '
+                          'per-trainable defaults in config/training.yaml', TrainingStalledWarning, stacklevel=2)
         progress.epoch += 1
         progress.order, progress.block, progress.mined, progress.next = None, 0, None, 0
         progress.loss_sum, progress.steps_in_epoch, progress.triplets = 0.0, 0, 0
