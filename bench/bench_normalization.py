@@ -39,22 +39,15 @@ from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_model_config
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_normalization.md'
 #: Variant name -> the normalization settings it changes (see fe_fusion_vpr_ros.network.config).
 VARIANTS: dict[str, dict[str, Any]] = {
-    'fixed': {},
-    'image': {'frame_mode': 'image'},
-    'local_contrast': {'frame_mode': 'local_contrast'},
-    'local_contrast floor 0.5': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5},
-    'local_contrast sigma 4': {'frame_mode': 'local_contrast', 'local_sigma_px': 4.0},
-    'local_contrast + event rate': {'frame_mode': 'local_contrast', 'event_mode': 'rate'},
-    'local_contrast floor 1': {'frame_mode': 'local_contrast', 'contrast_floor': 1.0},
-    'local_contrast floor 2': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0},
-    'local_contrast floor 0.5 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5,
-                                          'local_sigma_px': 16.0},
-    'local_contrast floor 0.5 + event rate': {'frame_mode': 'local_contrast', 'contrast_floor': 0.5,
-                                              'event_mode': 'rate'},
-    'local_contrast floor 1 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 1.0,
-                                        'local_sigma_px': 16.0},
+    'fixed': {'frame_mode': 'fixed', 'event_mode': 'clip'},
+    'image': {'frame_mode': 'image', 'event_mode': 'clip'},
+    **{f'local_contrast floor {floor:g}': {'frame_mode': 'local_contrast', 'contrast_floor': floor,
+                                            'local_sigma_px': 8.0, 'event_mode': 'clip'}
+       for floor in (0.1, 0.5, 1.0, 2.0)},
     'local_contrast floor 2 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0,
-                                        'local_sigma_px': 16.0},
+                                        'local_sigma_px': 16.0, 'event_mode': 'clip'},
+    'local_contrast floor 2 + event rate': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0,
+                                            'local_sigma_px': 8.0, 'event_mode': 'rate'},
 }
 SEQUENCE = 10
 UNSEEN_QUERIES = ('sunset', 'night', 'sunrise')

@@ -15,6 +15,10 @@ input:                    # network input size, multiples of 32
   height: 256
   width: 256
 normalization:            # applied by preprocessing, stored in checkpoints
-  frame_mean: 0.449       # gray in [0, 1] -> (gray - mean) / std
+  frame_mode: local_contrast  # fixed, image or local_contrast (bench/results/bench_normalization.md)
+  local_sigma_px: 8.0     # local_contrast: Gaussian local mean and deviation, at the input size
+  contrast_floor: 2.0     # local_contrast: divide by local deviation + floor x the frame's deviation
+  frame_mean: 0.449       # fixed: gray in [0, 1] -> (gray - mean) / std
   frame_std: 0.226
+  event_mode: clip        # clip, or rate (counts / their mean over pixels with events first)
   event_count_clip: 10.0  # counts -> min(count, clip) / clip

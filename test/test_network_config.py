@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import replace
 from pathlib import Path
 
@@ -194,7 +195,7 @@ def test_rate_mode_scales_event_counts_by_their_own_mean() -> None:
 
 def test_settings_at_their_first_defaults_keep_old_checkpoints_fingerprints() -> None:
     # A checkpoint written before the modes existed recorded only these three settings.
-    model = build_model(DEFAULT_MODEL, seed=0)
+    model = build_model(replace(load_model_config(), normalization=Normalization()), seed=0)
     config = model.config.to_dict()
     assert set(config['normalization']) == {'frame_mean', 'frame_std', 'event_count_clip'}
     state = model.state_dict()
@@ -204,3 +205,5 @@ def test_settings_at_their_first_defaults_keep_old_checkpoints_fingerprints() ->
     changed = ModelConfig.from_dict({**config, 'normalization': {**config['normalization'],
                                                                   'frame_mode': 'local_contrast'}})
     assert model_fingerprint(changed, state, None) != model_fingerprint(model.config, state, None)
+    # Any other contract records every setting.
+    assert set(changed.to_dict()['normalization']) == {item for item in dataclasses.asdict(Normalization())}

@@ -20,8 +20,10 @@ Gaussian local deviation plus ``contrast_floor`` times the frame's own deviation
 relative to the frame, so a dark frame is not flattened, and flat regions are not amplified
 into noise). The ``rate`` event mode divides the counts by the frame's mean count over pixels
 with events before clipping, so a faster drive or a more sensitive sensor gives the same input.
-Settings at their first defaults (``fixed``, ``clip``) are left out of :meth:`ModelConfig.to_dict`,
-so checkpoints written before the modes existed keep their contract and fingerprint.
+The first contract (``fixed`` and ``clip``) is written without those later settings (which
+change nothing there), so checkpoints made before the modes existed keep their contract and
+fingerprint; :class:`Normalization`'s own defaults are that contract, while a new
+:class:`ModelConfig` (and every file in ``models/``) normalizes by ``local_contrast``.
 """
 
 from __future__ import annotations
@@ -63,9 +65,8 @@ MODALITY_CHANNELS: dict[str, int] = {'frame': 1, 'event': 2}
 FRAME_MODES: tuple[str, ...] = ('fixed', 'image', 'local_contrast')
 #: How the event counts are scaled before clipping.
 EVENT_MODES: tuple[str, ...] = ('clip', 'rate')
-# Normalization settings added after checkpoints existed, at the values those were made with.
-_FIRST_DEFAULTS: dict[str, Any] = {'frame_mode': 'fixed', 'local_sigma_px': 8.0, 'contrast_floor': 0.1,
-                                   'event_mode': 'clip'}
+# Normalization settings added after checkpoints existed (whose contract is fixed + clip).
+_LATER_SETTINGS = ('frame_mode', 'local_sigma_px', 'contrast_floor', 'event_mode')
 # A frame whose deviation is below this (a fortieth of an 8-bit step) has no contrast to
 # normalize: it becomes 0 rather than amplified rounding noise.
 _FLAT_STD = 1e-4
@@ -98,7 +99,7 @@ class Normalization:
     event_count_clip: float = 10.0
     frame_mode: str = 'fixed'
     local_sigma_px: float = 8.0
-    contrast_floor: float = 0.1
+    contrast_floor: float = 2.0
     event_mode: str = 'clip'
 
     def __post_init__(self) -> None:
@@ -122,10 +123,10 @@ class Normalization:
                 raise ModelConfigError(msg)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as a plain dict, less those at their first defaults (see the module docstring)."""
+        """The settings as a plain dict; the first contract (fixed, clip) without the later settings."""
         plain = dataclasses.asdict(self)
-        for name, first in _FIRST_DEFAULTS.items():
-            if plain[name] == first:
+        if (self.frame_mode, self.event_mode) == ('fixed', 'clip'):  # they change nothing there
+            for name in _LATER_SETTINGS:
                 del plain[name]
         return plain
 
@@ -182,7 +183,9 @@ class ModelConfig:
     netvlad_clusters: int = 128
     fusion_channels: int = 256
     input: InputSize = field(default_factory=InputSize)
-    normalization: Normalization = field(default_factory=Normalization)
+    # New configs normalize by local contrast (measured: bench_normalization); a checkpoint's
+    # recorded section without frame_mode reads as Normalization's own first default, fixed.
+    normalization: Normalization = field(default_factory=lambda: Normalization(frame_mode='local_contrast'))
 
     def __post_init__(self) -> None:
         for name in ('modalities', 'scales'):
