@@ -12,6 +12,8 @@ imports them (``test/test_package_layers.py`` checks that), and none imports rcl
   frames, normalized as network inputs (network tests);
 - :mod:`~fe_fusion_vpr_ros.testing.training_inputs`: a textured corridor driven in
   passes, as training samples (training tests and the torchrun worker);
+- :mod:`~fe_fusion_vpr_ros.testing.two_view_scenes`: synthetic two-camera scenes with a
+  known relative pose (relative-pose tests and bench);
 - :mod:`~fe_fusion_vpr_ros.testing.simulated_drives`: simulated drives written as bags
   once per set of parameters (the ``simulated_drive`` fixture of ``test/conftest.py``).
 

@@ -6,7 +6,8 @@
 - :mod:`.geometry`: :func:`verify` (and :func:`verify_candidates` for a top-k list),
   ratio-test Hamming matching and a RANSAC essential matrix (with
   :class:`CameraIntrinsics`; relative rotation and translation direction) or a
-  fundamental/homography fallback (inliers only), giving a :class:`Verification`.
+  fundamental/homography fallback (inliers only), giving a :class:`Verification`;
+  :func:`verify_matches` is the same fit on matched points (synthetic scenes).
 - :mod:`.intrinsics`: :class:`CameraIntrinsics` from a ``sensor_msgs/CameraInfo``-like
   object or a simulated bag's manifest.
 - :mod:`.packing`: :func:`pack_features`/:func:`unpack_features`, all places' features as
@@ -36,10 +37,12 @@ from fe_fusion_vpr_ros.verification.geometry import (
     METHODS,
     MIN_INLIERS,
     Verification,
+    quaternion_to_rotation,
     relative_yaw,
     rotation_to_quaternion,
     verify,
     verify_candidates,
+    verify_matches,
 )
 from fe_fusion_vpr_ros.verification.intrinsics import DISTORTION_MODELS, CameraIntrinsics
 from fe_fusion_vpr_ros.verification.packing import FEATURES_FORMAT_VERSION, pack_features, unpack_features
@@ -64,9 +67,11 @@ __all__ = [
     'extract_features',
     'frame_quality',
     'pack_features',
+    'quaternion_to_rotation',
     'relative_yaw',
     'rotation_to_quaternion',
     'unpack_features',
     'verify',
     'verify_candidates',
+    'verify_matches',
 ]

@@ -10,19 +10,26 @@ and is the closest one to its place keypoint (one-to-one), and a two-view model 
 by RANSAC (OpenCV's USAC, iterations bounded by what finding ``min_inliers`` inliers among
 the matches needs, see :func:`_iterations`):
 
-- with :class:`CameraIntrinsics`: the essential matrix (``cv2.findEssentialMat``, five
-  point solver, ``ransac_threshold_px`` in pixels) and ``cv2.recoverPose`` for the
-  relative pose; ``method='essential'``. The essential pose is checked against the
-  least-squares pure rotation of the inliers' bearing vectors: when the parallax left
-  after that rotation (median over the inliers) is below half the threshold, the
-  translation is not observable (the same pose seen twice); when the essential rotation
-  differs from the pure rotation by more than 2 degrees plus the parallax angle, the
-  essential decomposition is not trusted (little parallax, inliers near one plane). In
-  both cases the place is still verified, with the pure rotation and no translation;
-  ``method='rotation'`` (also when no essential matrix exists but half the matches fit a
-  pure rotation). Measured (bench/results/bench_verification.md): essential-only poses
-  had yaw errors up to 50 degrees on 1-4 m baselines; with the check, at most 3.8 degrees
-  for sunset queries (intensity features) and 16 at night (event features);
+- with :class:`CameraIntrinsics`: the essential matrix (``cv2.findEssentialMat`` with
+  MAGSAC++, ``ransac_threshold_px`` in pixels; inliers: Sampson distance within it) and
+  ``cv2.recoverPose`` for the relative pose; ``method='essential'``. Five-point samples
+  cannot find a true place whose matches are mostly outliers in the iterations a keyframe
+  can afford (60 true among 460: one clean sample in 26 000), so when MAGSAC++ leaves most
+  matches outliers, two-point samples of a planar motion (a ground vehicle's turn and
+  drive) pick the matches near one, and MAGSAC++ refits the general model on those; the
+  model with more inliers wins (:func:`_fit_essential`). The essential pose is kept
+  whenever it is supported: the parallax left after the least-squares pure rotation of the
+  inliers' bearings exceeds half the threshold (median), at least a fifth of the inliers
+  are off that rotation by more than the noise and most of those triangulate in front of
+  both cameras (cheirality), and its rotation is within 2 degrees plus four times the
+  parallax angle of the pure rotation (the pure rotation absorbs the translation's mean
+  parallax, so it is the biased one: up to 2.5 times the residual parallax on the
+  synthetic grid; beyond that the essential decomposition is off, e.g. inliers sliding
+  along epipolar lines). Otherwise the translation is not observable and the place is
+  verified with the pure rotation and no translation: ``method='rotation'`` (also when no
+  essential matrix exists but half the matches fit a pure rotation). Measured:
+  bench/results/bench_relative_pose.md (synthetic two-camera grid, ground truth known)
+  and bench/results/bench_verification.md (simulated revisits);
 - without: the fundamental matrix (``cv2.findFundamentalMat``), or, when that fails
   (fewer than 8 matches or a degenerate set), a homography (``cv2.findHomography``);
   ``method='fundamental'``/``'homography'``: an inlier count but no pose (rotation and
@@ -57,8 +64,8 @@ from fe_fusion_vpr_ros.verification.errors import VerificationError
 from fe_fusion_vpr_ros.verification.features import FeatureSet, PlaceFeatures
 from fe_fusion_vpr_ros.verification.intrinsics import CameraIntrinsics
 
-__all__ = ['METHODS', 'MIN_INLIERS', 'Verification', 'relative_yaw', 'rotation_to_quaternion', 'verify',
-           'verify_candidates']
+__all__ = ['METHODS', 'MIN_INLIERS', 'Verification', 'quaternion_to_rotation', 'relative_yaw', 'rotation_to_quaternion',
+           'verify', 'verify_candidates', 'verify_matches']
 
 #: ``essential`` (pose), ``rotation`` (zero baseline: rotation only), ``fundamental``/``homography``
 #: (no intrinsics: inliers only), ``none`` (no model fitted).
@@ -74,9 +81,27 @@ _ROTATION_MIN_SHARE = 0.5  # of the matches a pure rotation must fit when there 
 # Median parallax (x ransac_threshold_px) below which the translation is not observable: the same
 # pose seen twice measured 0.01-0.02 px, a 5 degree turn in place 0.65-0.75 px.
 _NO_PARALLAX = 0.5
-# An essential rotation further than this plus the parallax angle from the pure rotation is not
-# trusted (measured on 350 verified sunset pairs: largest yaw error 50.8 -> 5.3 degrees, median 0.2).
-_AGREEMENT_DEG = 2.0
+# The essential pose is kept when at least _INFORMATIVE_SHARE of its inliers are informative (a pure
+# rotation leaves them more than _INFORMATIVE thresholds off: they carry the translation) and at least
+# _CHEIRALITY_SHARE of those triangulate in front of both cameras. Measured: simulated true revisits
+# 1-3 m apart had 39-84% informative inliers, 72-100% of them in front (matches slid along an epipolar
+# line by a repeated texture take the rest); the synthetic grid at zero baseline with 0.5 px noise
+# about 2%, with an essential matrix fitted to that noise putting half of all points behind a camera.
+_INFORMATIVE, _INFORMATIVE_SHARE, _CHEIRALITY_SHARE = 2.0, 0.2, 0.6
+_FAR = 1e6  # recoverPose's distance limit, in baselines: far points count for cheirality too
+# A pure rotation fitted to a translated view absorbs the inliers' mean parallax, so it is off by a
+# few times their median residual parallax (synthetic grid: at most 2.5 times). An essential rotation
+# further than _AGREEMENT_DEG plus _PARALLAX_BIAS times that from it is the one that is off (a
+# simulated sunset pair: 9.9 degrees apart at 0.8 degrees of parallax, the essential 11 degrees wrong).
+_AGREEMENT_DEG, _PARALLAX_BIAS = 2.0, 4.0
+# Planar-motion seed (see _planar_seed): run when MAGSAC++ left more than this share of the matches
+# outliers, at most _PLANAR_MAX_SAMPLES two-point samples (30 inliers among 500 at 0.999 confidence:
+# 1915), scored _PLANAR_CHUNK at a time; matches within _SEED_LOOSE thresholds of it are refitted.
+_SEED_SKIP_SHARE = 0.5
+_PLANAR_MAX_SAMPLES, _PLANAR_CHUNK = 2000, 250
+_SEED_LOOSE = 3.0
+_REFITS = 3
+_SEED = 20
 
 
 @dataclass(frozen=True)
@@ -100,7 +125,7 @@ class Verification:
 
 def relative_yaw(rotation: tuple[float, float, float, float]) -> float:
     """Heading change (rad, left positive) of a relative rotation R_qp (x, y, z, w) in optical frames."""
-    matrix = _quaternion_to_rotation(rotation)
+    matrix = quaternion_to_rotation(rotation)
     # The place camera's optical axis (third column) seen in the query camera's x-z plane.
     return math.atan2(-matrix[0, 2], matrix[2, 2])
 
@@ -127,7 +152,8 @@ def rotation_to_quaternion(matrix: np.ndarray) -> tuple[float, float, float, flo
     return (x, y, z, w)
 
 
-def _quaternion_to_rotation(q: tuple[float, float, float, float]) -> np.ndarray:
+def quaternion_to_rotation(q: tuple[float, float, float, float]) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion (x, y, z, w): the inverse of :func:`rotation_to_quaternion`."""
     x, y, z, w = q
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -214,7 +240,8 @@ def verify(query: PlaceFeatures, place: PlaceFeatures, *, intrinsics: CameraIntr
     if matches < min_inliers:  # min_inliers >= 5 covers every model's minimal set
         return failed(f'{matches} matches, fewer than min_inliers={min_inliers}', matches, modality=modality)
     if intrinsics is not None:
-        return _essential(q_points, p_points, intrinsics, min_inliers, ransac_threshold_px, confidence, modality)
+        return _essential(q_points.astype(np.float64), p_points.astype(np.float64), intrinsics, min_inliers,
+                          ransac_threshold_px, confidence, modality)
     return _uncalibrated(q_points, p_points, min_inliers, ransac_threshold_px, confidence, modality, method)
 
 
@@ -231,7 +258,8 @@ def verify_candidates(query: PlaceFeatures, places: Sequence[PlaceFeatures | Non
             for place in places]
 
 
-def _iterations(matches: int, min_inliers: int, confidence: float, sample: int = _MIN_ESSENTIAL) -> int:
+def _iterations(matches: int, min_inliers: int, confidence: float, sample: int = _MIN_ESSENTIAL,
+                cap: int = _MAX_ITERATIONS) -> int:
     """RANSAC iterations that find a model with min_inliers of matches inliers with this confidence.
 
     A model with fewer inliers is rejected anyway, so sampling longer only spends time on
@@ -240,21 +268,182 @@ def _iterations(matches: int, min_inliers: int, confidence: float, sample: int =
     """
     share = min(min_inliers / matches, 0.999)
     needed = math.log(1 - confidence) / math.log1p(-share ** sample)
-    return int(min(max(math.ceil(needed), _MIN_ITERATIONS), _MAX_ITERATIONS))
+    return int(min(max(math.ceil(needed), _MIN_ITERATIONS), cap))
 
 
-def _essential(q_points: np.ndarray, p_points: np.ndarray, intrinsics: CameraIntrinsics, min_inliers: int,
-               threshold: float, confidence: float, modality: str) -> Verification:
-    matches = len(q_points)
-    k = intrinsics.matrix
-    q64, p64 = q_points.astype(np.float64), p_points.astype(np.float64)
+def verify_matches(query_points: np.ndarray, place_points: np.ndarray, *, intrinsics: CameraIntrinsics,
+                   min_inliers: int = MIN_INLIERS, ransac_threshold_px: float = 1.0, confidence: float = 0.999,
+                   modality: str = '') -> Verification:
+    """Fit the essential matrix and the relative pose to matched points; what :func:`verify` does after matching.
+
+    ``query_points`` and ``place_points`` are (M, 2) pixel coordinates of the same scene
+    points, already undistorted to ``intrinsics``' ideal pinhole (:meth:`CameraIntrinsics.undistort`).
+    Public so that the pose can be checked on synthetic scenes with a known answer, without
+    features or matching in the way. See the module docstring for the pose rule and convention.
+    """
+    if not isinstance(intrinsics, CameraIntrinsics):
+        msg = f'verify_matches: intrinsics must be CameraIntrinsics, got {type(intrinsics).__name__}'
+        raise VerificationError(msg)
+    q64 = np.asarray(query_points, dtype=np.float64).reshape(-1, 2)
+    p64 = np.asarray(place_points, dtype=np.float64).reshape(-1, 2)
+    if q64.shape != p64.shape:
+        msg = f'verify_matches: query_points {q64.shape} and place_points {p64.shape} differ'
+        raise VerificationError(msg)
+    if len(q64) < min_inliers:
+        return Verification(False, 0, len(q64), 'essential', modality=modality,
+                            reason=f'{len(q64)} matches, fewer than min_inliers={min_inliers}')
+    return _essential(q64, p64, intrinsics, min_inliers, ransac_threshold_px, confidence, modality)
+
+
+def _normalized(points: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """Pixel coordinates (M, 2) on the z = 1 plane of the camera."""
+    return np.c_[(points[:, 0] - intrinsics.cx) / intrinsics.fx, (points[:, 1] - intrinsics.cy) / intrinsics.fy]
+
+
+def _sampson_px(essential: np.ndarray, query: np.ndarray, place: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distance (pixels) of each normalized match (query, place) to place^T E query = 0."""
+    q = np.c_[query, np.ones(len(query))]
+    p = np.c_[place, np.ones(len(place))]
+    line_p, line_q = q @ essential.T, p @ essential  # E q (a line in the place image), E^T p
+    residual = np.sum(p * line_p, axis=1)
+    scale = line_p[:, 0] ** 2 + line_p[:, 1] ** 2 + line_q[:, 0] ** 2 + line_q[:, 1] ** 2
+    return np.sqrt(residual ** 2 / np.maximum(scale, 1e-300)) * focal
+
+
+def _usac_essential(q64: np.ndarray, p64: np.ndarray, k: np.ndarray, threshold: float, confidence: float,
+                    iterations: int) -> np.ndarray | None:
+    """MAGSAC++ essential matrix (3x3) of pixel matches, or None (no model, or a degenerate set)."""
     try:
-        essential, mask = cv2.findEssentialMat(q64, p64, k, method=cv2.USAC_DEFAULT, prob=confidence,
-                                               threshold=threshold,
-                                               maxIters=_iterations(matches, min_inliers, confidence))
+        essential, _ = cv2.findEssentialMat(q64, p64, k, method=cv2.USAC_MAGSAC, prob=confidence,
+                                            threshold=threshold, maxIters=iterations)
     except cv2.error:  # degenerate sets (no parallax, all points on a line) trip OpenCV's solver
-        essential = None
-    if essential is None or mask is None or essential.shape[0] < 3:
+        return None
+    # findEssentialMat may stack several solutions; RANSAC scored the first one.
+    return essential[:3] if essential is not None and essential.shape[0] >= 3 else None
+
+
+def _planar_essentials(query: np.ndarray, place: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Essential matrices (N, 4: tz, tx, a, b) of planar motions through each pair of normalized matches.
+
+    Planar motion (a turn about the optical y axis by theta, a translation (tx, 0, tz)) has
+    E = [[0, -tz, 0], [a, 0, b], [0, tx, 0]] with a = tz cos + tx sin, b = tz sin - tx cos,
+    so a^2 + b^2 = tx^2 + tz^2: two matches leave a pencil of solutions (the null space of
+    a 2x4 linear system) and that quadratic constraint picks up to two (Ortin and Montiel's
+    two-point solver).
+    """
+    u1, v1, u2, v2 = query[pairs, 0], query[pairs, 1], place[pairs, 0], place[pairs, 1]
+    rows = np.stack([-u2 * v1, v1, v2 * u1, v2], axis=-1)  # (N, 2, 4): coefficients of (tz, tx, a, b)
+    null = np.linalg.svd(rows)[2][:, 2:]  # (N, 2, 4): the pencil's two ends
+    e1, e2 = null[:, 0], null[:, 1]
+    sign = np.array([-1.0, -1.0, 1.0, 1.0])  # e^T diag(sign) e = a^2 + b^2 - tz^2 - tx^2 = 0
+    qa, qb, qc = np.sum(e2 * e2 * sign, 1), 2 * np.sum(e1 * e2 * sign, 1), np.sum(e1 * e1 * sign, 1)
+    discriminant = qb * qb - 4 * qa * qc
+    ok = (discriminant >= 0) & (np.abs(qa) > 1e-12)
+    root, qa = np.sqrt(np.where(ok, discriminant, 0.0)), np.where(ok, qa, 1.0)
+    return np.concatenate([(e1 + ((-qb + side * root) / (2 * qa))[:, None] * e2)[ok] for side in (1.0, -1.0)])
+
+
+def _planar_fits(models: np.ndarray, query: np.ndarray, place: np.ndarray, limit_px: float,
+                 focal: float) -> np.ndarray:
+    """(N, M) bool: match m is within ``limit_px`` (Sampson distance) of planar model n (:func:`_planar_essentials`).
+
+    Squared and in float32: this is the seed's inner loop, and a threshold needs no root.
+    """
+    tz, tx, a, b = (models[:, i:i + 1].astype(np.float32) for i in range(4))
+    q32, p32 = query.astype(np.float32), place.astype(np.float32)
+    u1, v1, u2, v2 = q32[None, :, 0], q32[None, :, 1], p32[None, :, 0], p32[None, :, 1]
+    middle = a * u1 + b  # the only non-trivial entry of E q
+    residual = -tz * u2 * v1 + v2 * middle + tx * v1
+    scale = (tz * v1) ** 2 + middle ** 2 + (a * v2) ** 2 + (tx - tz * u2) ** 2
+    return residual * residual <= np.float32((limit_px / focal) ** 2) * scale
+
+
+def _planar_seed(query: np.ndarray, place: np.ndarray, min_inliers: int, threshold: float, confidence: float,
+                 focal: float) -> np.ndarray:
+    """Which matches (bool mask) fit the best planar motion within ``_SEED_LOOSE`` thresholds.
+
+    Two-point samples find a ground vehicle's motion among many outliers where five-point
+    samples cannot (60 true matches among 460: one in 26 000 five-point samples is clean,
+    one in 60 two-point samples), and the loose band keeps a mildly non-planar motion's
+    matches for the general fit that follows. Seeded, so a pair always gives the same answer.
+    """
+    rng = np.random.default_rng(_SEED)
+    count = len(query)
+    budget = _iterations(count, min_inliers, confidence, sample=2, cap=_PLANAR_MAX_SAMPLES)
+    best_mask, best = np.zeros(count, dtype=bool), 0
+    done = 0
+    while done < budget:
+        pairs = rng.integers(0, count, (_PLANAR_CHUNK, 2))
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        done += _PLANAR_CHUNK
+        models = _planar_essentials(query, place, pairs)
+        if not len(models):
+            continue
+        scores = np.count_nonzero(_planar_fits(models, query, place, threshold, focal), axis=1)
+        top = int(np.argmax(scores))
+        if scores[top] > best:
+            best = int(scores[top])
+            best_mask = _planar_fits(models[top:top + 1], query, place, _SEED_LOOSE * threshold, focal)[0]
+            # Adaptive stop: enough samples for this share of inliers to have been found.
+            budget = min(budget, _iterations(count, best, confidence, sample=2, cap=_PLANAR_MAX_SAMPLES))
+    return best_mask
+
+
+def _fit_essential(q64: np.ndarray, p64: np.ndarray, intrinsics: CameraIntrinsics, min_inliers: int,
+                   threshold: float, confidence: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The essential matrix with the most inliers (Sampson distance <= threshold) and its inlier mask.
+
+    MAGSAC++ over all matches, its iterations bounded by what finding ``min_inliers``
+    needs (:func:`_iterations`); when that leaves most matches outliers, a planar-motion
+    seed (:func:`_planar_seed`) picks a subset too. Each start is refitted by MAGSAC++ on the
+    matches near it (:func:`_refits`).
+    """
+    k, focal = intrinsics.matrix, 0.5 * (intrinsics.fx + intrinsics.fy)
+    query, place = _normalized(q64, intrinsics), _normalized(p64, intrinsics)
+    models = []
+    essential = _usac_essential(q64, p64, k, threshold, confidence, _iterations(len(q64), min_inliers, confidence))
+    if essential is not None:
+        models.append(essential)
+        models += _refits(_sampson_px(essential, query, place, focal) <= _SEED_LOOSE * threshold, q64, p64, k,
+                          query, place, min_inliers, threshold, confidence, focal)
+    best = max((int(np.count_nonzero(_sampson_px(e, query, place, focal) <= threshold)) for e in models), default=0)
+    if best < _SEED_SKIP_SHARE * len(q64):
+        models += _refits(_planar_seed(query, place, min_inliers, threshold, confidence, focal), q64, p64, k,
+                          query, place, min_inliers, threshold, confidence, focal)
+    if not models:
+        return None
+    masks = [_sampson_px(e, query, place, focal) <= threshold for e in models]
+    chosen = max(range(len(models)), key=lambda i: int(np.count_nonzero(masks[i])))
+    return models[chosen], masks[chosen]
+
+
+def _refits(near: np.ndarray, q64: np.ndarray, p64: np.ndarray, k: np.ndarray, query: np.ndarray,
+            place: np.ndarray, min_inliers: int, threshold: float, confidence: float,
+            focal: float) -> list[np.ndarray]:
+    """Essential matrices refitted on the matches ``near`` a model, then near each refit, up to _REFITS times.
+
+    A local optimization: a start that holds part of the true matches (a model from a sample
+    with noise, or a planar model of a motion with some pitch) gathers more of them with each
+    refit on the loose band around it, where the true matches are a large share.
+    """
+    refits: list[np.ndarray] = []
+    for _ in range(_REFITS):
+        if np.count_nonzero(near) < min_inliers:
+            break
+        refit = _usac_essential(q64[near], p64[near], k, threshold, confidence, _MAX_ITERATIONS)
+        if refit is None:
+            break
+        refits.append(refit)
+        near = _sampson_px(refit, query, place, focal) <= _SEED_LOOSE * threshold
+    return refits
+
+
+def _essential(q64: np.ndarray, p64: np.ndarray, intrinsics: CameraIntrinsics, min_inliers: int,
+               threshold: float, confidence: float, modality: str) -> Verification:
+    matches = len(q64)
+    k = intrinsics.matrix
+    fitted = _fit_essential(q64, p64, intrinsics, min_inliers, threshold, confidence)
+    if fitted is None:
         # No essential matrix: the views may differ by a rotation only (a zero baseline).
         found = _pure_rotation(q64, p64, intrinsics, threshold, confidence)
         fitting = int(np.count_nonzero(found[1])) if found is not None else 0
@@ -263,32 +452,39 @@ def _essential(q_points: np.ndarray, p_points: np.ndarray, intrinsics: CameraInt
                                 reason='essential matrix: RANSAC found no model, nor a pure rotation of '
                                        f'min_inliers={min_inliers}')
         return _rotation_result(found[0], fitting, matches, modality)
-    inliers = int(np.count_nonzero(mask))
+    essential, chosen = fitted
+    inliers = int(np.count_nonzero(chosen))
     if inliers < min_inliers:
         return Verification(False, inliers, matches, 'essential', modality=modality,
                             reason=f'{inliers} inliers < min_inliers={min_inliers}')
-    chosen = mask.ravel().astype(bool)
     query, place = _bearings(q64[chosen], intrinsics), _bearings(p64[chosen], intrinsics)
     r_pure = _kabsch(query, place)
     focal = 0.5 * (intrinsics.fx + intrinsics.fy)
     # What is left of the inliers' motion once the best pure rotation is taken out: the parallax.
-    parallax_px = float(np.median(_angles(place, query @ r_pure.T))) * focal
+    residual_px = _angles(place, query @ r_pure.T) * focal
+    parallax_px = float(np.median(residual_px))
     if parallax_px <= _NO_PARALLAX * threshold:
-        # The same pose seen twice: the essential matrix is degenerate (measured: its
-        # decomposition turned such a pair into a 162 degree turn), the rotation is exact.
+        # A pure rotation explains the inliers to within the noise: the translation is not
+        # observable and the essential decomposition is arbitrary (measured: it turned the
+        # same pose seen twice into a 162 degree turn); the rotation is exact.
         return _rotation_result(r_pure, inliers, matches, modality)
-    # findEssentialMat may stack several solutions; RANSAC scored the first one.
+    mask = chosen.astype(np.uint8).reshape(-1, 1)
     try:
-        _, rotation, translation, _ = cv2.recoverPose(essential[:3], q64, p64, k, mask=mask.copy())
+        # A far distance limit: every inlier counts for cheirality, near or far.
+        _, rotation, translation, front, _ = cv2.recoverPose(essential, q64, p64, k, distanceThresh=_FAR,
+                                                             mask=mask.copy())
     except cv2.error as err:
         return Verification(False, inliers, matches, 'essential', modality=modality,
                             reason=f'recoverPose failed: {str(err).strip().splitlines()[-1]}')
-    # With little parallax, or inliers near one plane, the essential pose can be far off
-    # (measured: up to 50 degrees at 1-4 m baselines) while the pure rotation is off by at
-    # most about the parallax angle: an essential rotation further than that from it is not
-    # trusted, and the pure rotation is the pose.
+    # Support for the translation: enough inliers with parallax beyond the noise, and those (the
+    # only ones whose side of the cameras is decided by the data) mostly in front of both cameras.
+    informative = residual_px > _INFORMATIVE * threshold
+    voters = int(np.count_nonzero(informative))
+    in_front = int(np.count_nonzero(front.ravel()[chosen].astype(bool) & informative))
+    if voters < max(_MIN_ESSENTIAL, _INFORMATIVE_SHARE * inliers) or in_front < _CHEIRALITY_SHARE * voters:
+        return _rotation_result(r_pure, inliers, matches, modality)
     disagreement = math.degrees(math.acos(min(max((float(np.trace(rotation.T @ r_pure)) - 1) / 2, -1.0), 1.0)))
-    if disagreement > _AGREEMENT_DEG + math.degrees(parallax_px / focal):
+    if disagreement > _AGREEMENT_DEG + _PARALLAX_BIAS * math.degrees(parallax_px / focal):
         return _rotation_result(r_pure, inliers, matches, modality)
     # recoverPose: X_place = R X_query + t. The place camera in the query frame: R^T, centre -R^T t.
     r_qp = rotation.T
@@ -356,7 +552,7 @@ def _uncalibrated(q_points: np.ndarray, p_points: np.ndarray, min_inliers: int, 
     model, mask = None, None
     if matches >= _MIN_FUNDAMENTAL:
         try:
-            model, mask = cv2.findFundamentalMat(q_points, p_points, cv2.USAC_DEFAULT, threshold, confidence,
+            model, mask = cv2.findFundamentalMat(q_points, p_points, cv2.USAC_MAGSAC, threshold, confidence,
                                                  _iterations(matches, min_inliers, confidence, _MIN_FUNDAMENTAL))
         except cv2.error:
             model = None
