@@ -394,20 +394,20 @@ def _fit_essential(q64: np.ndarray, p64: np.ndarray, intrinsics: CameraIntrinsic
     """The essential matrix with the most inliers (Sampson distance <= threshold) and its inlier mask.
 
     MAGSAC++ over all matches, its iterations bounded by what finding ``min_inliers``
-    needs (:func:`_iterations`); when that leaves most matches outliers, a planar-motion
-    seed (:func:`_planar_seed`) picks a subset too. Each start is refitted by MAGSAC++ on the
-    matches near it (:func:`_refits`).
+    needs (:func:`_iterations`). When that leaves most matches outliers, its model and a
+    planar-motion seed (:func:`_planar_seed`) are both starts, refitted by MAGSAC++ on the
+    matches near them (:func:`_refits`).
     """
     k, focal = intrinsics.matrix, 0.5 * (intrinsics.fx + intrinsics.fy)
     query, place = _normalized(q64, intrinsics), _normalized(p64, intrinsics)
-    models = []
     essential = _usac_essential(q64, p64, k, threshold, confidence, _iterations(len(q64), min_inliers, confidence))
-    if essential is not None:
-        models.append(essential)
-        models += _refits(_sampson_px(essential, query, place, focal) <= _SEED_LOOSE * threshold, q64, p64, k,
-                          query, place, min_inliers, threshold, confidence, focal)
-    best = max((int(np.count_nonzero(_sampson_px(e, query, place, focal) <= threshold)) for e in models), default=0)
+    models = [] if essential is None else [essential]
+    best = 0 if essential is None else int(np.count_nonzero(_sampson_px(essential, query, place, focal) <= threshold))
     if best < _SEED_SKIP_SHARE * len(q64):
+        # Mostly outliers: MAGSAC++'s model may hold only part of the true matches, or none.
+        if essential is not None:
+            models += _refits(_sampson_px(essential, query, place, focal) <= _SEED_LOOSE * threshold, q64, p64, k,
+                              query, place, min_inliers, threshold, confidence, focal)
         models += _refits(_planar_seed(query, place, min_inliers, threshold, confidence, focal), q64, p64, k,
                           query, place, min_inliers, threshold, confidence, focal)
     if not models:
