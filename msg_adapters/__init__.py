@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from msg_adapters.candidates import (
     CANDIDATE_DTYPE,
+    VERIFY_METHODS,
+    VERIFY_MODALITIES,
     candidate_pointcloud_fields,
     candidate_record,
     decode_candidate_pointcloud,
@@ -75,6 +77,8 @@ __all__ = [
     'SensorToRosTime',
     'StampedPose',
     'TRIGGER_DTYPE',
+    'VERIFY_METHODS',
+    'VERIFY_MODALITIES',
     'candidate_pointcloud_fields',
     'candidate_record',
     'compressed_image_size',

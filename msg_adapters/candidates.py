@@ -4,7 +4,7 @@
 one point per candidate, best first, with ``header.stamp`` set to the query image stamp
 and ``header.frame_id`` to the frame of the positions (the odometry's). A point cloud needs
 no custom message package, RViz draws it at the matched places' positions, and any tool
-reads it by field name. Every field is 4 bytes, little-endian, 96 bytes per point:
+reads it by field name. Every field is 4 bytes, little-endian, 108 bytes per point:
 
 =========================  =========  ====================================================
 ``x``, ``y``, ``z``        FLOAT32    position of the matched place (NaN if unknown)
@@ -16,23 +16,36 @@ reads it by field name. Every field is 4 bytes, little-endian, 96 bytes per poin
 ``place_stamp_nanosec``    UINT32     ... and nanoseconds
 ``query_place_id``         INT32      the query's own id in a slam map; -1 in localize mode
 ``rank``                   UINT32     0 = best
-``verified``               UINT32     1 = passed geometric verification, 0 = not (or not run)
+``verified``               UINT32     1 = passed geometric verification, 0 = not (or not run;
+                                      ``verify_method`` tells which)
 ``inliers``                UINT32     RANSAC inliers of the verification (0 if not run)
 ``ox``, ``oy``, ``oz``,    FLOAT32    orientation of the matched place, quaternion (NaN if
 ``ow``                                unknown)
 ``qx``, ``qy``, ``qz``,    FLOAT32    rotation of the matched place's camera relative to the
 ``qw``                                query's, quaternion (NaN if not verified)
 ``tx``, ``ty``, ``tz``     FLOAT32    unit translation direction of the same (monocular:
-                                      scale unknown; NaN if not verified)
+                                      scale unknown; NaN unless ``verify_method`` is essential:
+                                      a rotation-only edge carries no translation)
 ``frame_similarity``       FLOAT32    the query keyframe's own cosine similarity to the place
                                       (equals ``similarity`` without sequence matching)
 ``sequence_length``        UINT32     keyframes the score spans: 1 = single frame; fewer than
                                       the node's ``sequence_length`` until that many were seen
+``verify_method``          UINT32     what verification gave, an index into
+                                      :data:`VERIFY_METHODS`: 0 not run, 1 failed, 2 essential
+                                      (rotation and translation direction), 3 rotation (rotation
+                                      only: too little parallax for a translation), 4 fundamental,
+                                      5 homography (no intrinsics: inliers only, no pose);
+                                      ``verified`` is 1 exactly when this is 2 or more
+``verify_modality``        UINT32     the features matched, an index into :data:`VERIFY_MODALITIES`:
+                                      0 none (not run, or nothing to match), 1 intensity (the
+                                      frame), 2 events (the event image)
+``verify_matches``         UINT32     ratio-test matches RANSAC ran on (0 if not run)
 =========================  =========  ====================================================
 
 In memory candidates are a numpy structured array of :data:`CANDIDATE_DTYPE`. The decoder
 reads fields by name, so extra fields or another order are accepted; clouds written before
-the fields after ``place_stamp_nanosec`` existed decode with those at their defaults.
+the fields after ``place_stamp_nanosec`` existed decode with those at their defaults (the
+``verify_*`` fields at 0, so an old verified row reads as method "not run").
 :func:`candidate_record` is the one JSON form of a row (``run-bag`` and ``listen`` write it).
 """
 
@@ -49,6 +62,8 @@ from msg_adapters.stamp import NS_PER_S
 __all__ = [
     'CANDIDATE_DTYPE',
     'CANDIDATE_POINT_FIELDS',
+    'VERIFY_METHODS',
+    'VERIFY_MODALITIES',
     'candidate_pointcloud_fields',
     'candidate_record',
     'decode_candidate_pointcloud',
@@ -61,6 +76,11 @@ __all__ = [
 
 _FLOAT32, _INT32, _UINT32 = 7, 5, 6  # sensor_msgs/PointField datatype constants
 _QUATERNION = ('x', 'y', 'z', 'w')
+#: ``verify_method`` codes: the index of the name. "failed" is any verification that ran and did not
+#: verify; the others are the model of a verified row (its ``Verification.method``).
+VERIFY_METHODS: tuple[str, ...] = ('not_run', 'failed', 'essential', 'rotation', 'fundamental', 'homography')
+#: ``verify_modality`` codes: the index of the name (the package's ``Verification.modality``; '' is none).
+VERIFY_MODALITIES: tuple[str, ...] = ('none', 'intensity', 'events')
 
 #: One candidate, as the cloud carries it but with the stamp as int64 nanoseconds.
 CANDIDATE_DTYPE = np.dtype([
@@ -68,6 +88,7 @@ CANDIDATE_DTYPE = np.dtype([
     ('verified', '<u4'), ('inliers', '<u4'), ('x', '<f4'), ('y', '<f4'), ('z', '<f4'),
     *((f'o{a}', '<f4') for a in _QUATERNION), *((f'q{a}', '<f4') for a in _QUATERNION),
     ('tx', '<f4'), ('ty', '<f4'), ('tz', '<f4'), ('frame_similarity', '<f4'), ('sequence_length', '<u4'),
+    ('verify_method', '<u4'), ('verify_modality', '<u4'), ('verify_matches', '<u4'),
 ])
 
 _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point order
@@ -75,7 +96,8 @@ _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point or
     ('place_stamp_sec', _UINT32), ('place_stamp_nanosec', _UINT32), ('query_place_id', _INT32), ('rank', _UINT32),
     ('verified', _UINT32), ('inliers', _UINT32), *((f'o{a}', _FLOAT32) for a in _QUATERNION),
     *((f'q{a}', _FLOAT32) for a in _QUATERNION), ('tx', _FLOAT32), ('ty', _FLOAT32), ('tz', _FLOAT32),
-    ('frame_similarity', _FLOAT32), ('sequence_length', _UINT32),
+    ('frame_similarity', _FLOAT32), ('sequence_length', _UINT32), ('verify_method', _UINT32),
+    ('verify_modality', _UINT32), ('verify_matches', _UINT32),
 )
 #: (name, offset, datatype, count) of the points the encoder writes.
 CANDIDATE_POINT_FIELDS: tuple[tuple[str, int, int, int], ...] = tuple(
@@ -111,13 +133,16 @@ def _rows(values: Any, width: int, count: int, what: str) -> np.ndarray:
 def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions: Any = None, *,
                     query_place_id: int = -1, orientations: Any = None, verified: Any = None, inliers: Any = None,
                     rotations: Any = None, translations: Any = None, frame_similarities: Any = None,
-                    sequence_lengths: Any = None) -> np.ndarray:
+                    sequence_lengths: Any = None, verify_methods: Any = None, verify_modalities: Any = None,
+                    verify_matches: Any = None) -> np.ndarray:
     """A :data:`CANDIDATE_DTYPE` array from columns, in rank order.
 
     ``positions`` (n, 3), ``orientations`` and ``rotations`` (n, 4) quaternions x, y, z, w,
     ``translations`` (n, 3): arrays, or sequences whose rows may be None (unknown: NaN).
     ``frame_similarities`` default to ``similarities`` and ``sequence_lengths`` to 1 (single
-    frames).
+    frames). ``verify_methods`` and ``verify_modalities`` are names of :data:`VERIFY_METHODS`
+    and :data:`VERIFY_MODALITIES` or their codes (default: not run, none);
+    ``verify_matches`` default to 0.
     """
     ids = np.asarray(place_ids, dtype=np.int64).reshape(-1)
     count = ids.size
@@ -142,6 +167,10 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
         msg = f'candidate sequence lengths must be at least 1, got {lengths}'
         raise MessageAdapterError(msg)
     candidates['sequence_length'] = lengths
+    candidates['verify_method'] = _codes(verify_methods, VERIFY_METHODS, count, 'verify method')
+    candidates['verify_modality'] = _codes(verify_modalities, VERIFY_MODALITIES, count, 'verify modality')
+    candidates['verify_matches'] = 0 if verify_matches is None else np.asarray(verify_matches,
+                                                                               dtype=np.uint32).reshape(-1)
     for names, values, what in ((('x', 'y', 'z'), positions, 'positions'),
                                 (tuple(f'o{a}' for a in _QUATERNION), orientations, 'orientations'),
                                 (tuple(f'q{a}' for a in _QUATERNION), rotations, 'rotations'),
@@ -151,9 +180,29 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     return candidates
 
 
+def _codes(values: Any, names: tuple[str, ...], count: int, what: str) -> np.ndarray:
+    """Codes (indices into ``names``) of names or codes; None: all 0. Unknown ones raise, listing the valid."""
+    if values is None:
+        return np.zeros(count, dtype=np.uint32)
+    by_name = {name: code for code, name in enumerate(names)} | {'': 0}
+    codes = [by_name.get(v, -1) if isinstance(v, str) else int(v) for v in (
+        values.tolist() if isinstance(values, np.ndarray) else values)]
+    bad = [v for v, code in zip(values, codes, strict=True) if not 0 <= code < len(names)]
+    if bad:
+        msg = f'candidate {what}: {bad[0]!r} is none of {list(names)} (or their codes 0-{len(names) - 1})'
+        raise MessageAdapterError(msg)
+    return np.asarray(codes, dtype=np.uint32)
+
+
 def _known(row: np.void, names: tuple[str, ...]) -> list[float] | None:
     values = [float(row[name]) for name in names]
     return None if np.isnan(values).any() else values
+
+
+def _name(names: tuple[str, ...], code: Any) -> str:
+    """The name of a code; a code from a newer writer reads as ``code N``."""
+    code = int(code)
+    return names[code] if code < len(names) else f'code {code}'
 
 
 def candidate_record(row: np.void) -> dict[str, Any]:
@@ -162,16 +211,20 @@ def candidate_record(row: np.void) -> dict[str, Any]:
     Keys: ``rank``, ``place_id``, ``stamp_ns`` and ``place_stamp_ns`` (both the matched
     place's stamp: run-bag wrote the one, listen the other), ``similarity`` (rounded to 6
     decimals; the ranking score), ``frame_similarity`` (the keyframe's own, rounded alike),
-    ``sequence_length``, ``verified`` (bool), ``inliers``, and ``position`` [x, y, z],
-    ``orientation`` and ``rotation`` [x, y, z, w], ``translation`` [x, y, z], each None when
-    unknown (NaN in the row). The query's own stamp and place id are the caller's envelope.
+    ``sequence_length``, ``verified`` (bool), ``inliers``, ``verify_method`` and
+    ``verify_modality`` (names of :data:`VERIFY_METHODS` and :data:`VERIFY_MODALITIES`),
+    ``verify_matches``, and ``position`` [x, y, z], ``orientation`` and ``rotation``
+    [x, y, z, w], ``translation`` [x, y, z], each None when unknown (NaN in the row). The
+    query's own stamp and place id are the caller's envelope.
     """
     stamp = int(row['stamp_ns'])
     return {'rank': int(row['rank']), 'place_id': int(row['place_id']), 'stamp_ns': stamp, 'place_stamp_ns': stamp,
             'similarity': round(float(row['similarity']), 6),
             'frame_similarity': round(float(row['frame_similarity']), 6),
             'sequence_length': int(row['sequence_length']), 'verified': bool(row['verified']),
-            'inliers': int(row['inliers']), 'position': _known(row, ('x', 'y', 'z')),
+            'inliers': int(row['inliers']), 'verify_method': _name(VERIFY_METHODS, row['verify_method']),
+            'verify_modality': _name(VERIFY_MODALITIES, row['verify_modality']),
+            'verify_matches': int(row['verify_matches']), 'position': _known(row, ('x', 'y', 'z')),
             'orientation': _known(row, tuple(f'o{a}' for a in _QUATERNION)),
             'rotation': _known(row, tuple(f'q{a}' for a in _QUATERNION)),
             'translation': _known(row, ('tx', 'ty', 'tz'))}
@@ -243,6 +296,10 @@ def decode_candidate_pointcloud(msg: Any) -> np.ndarray:
         inliers=columns.get('inliers'), rotations=stacked([f'q{a}' for a in _QUATERNION]),
         translations=stacked(['tx', 'ty', 'tz']), frame_similarities=columns.get('frame_similarity'),
         sequence_lengths=columns.get('sequence_length'))
+    # Codes as written (a newer writer's unknown code included): the decoder reads, it does not judge.
+    for name in ('verify_method', 'verify_modality', 'verify_matches'):
+        if name in columns:
+            candidates[name] = columns[name]
     if 'rank' in columns:
         candidates['rank'] = columns['rank']
     return candidates

@@ -8,8 +8,11 @@ from rosbags.typesys import Stores, get_typestore
 
 from msg_adapters import (
     CANDIDATE_DTYPE,
+    VERIFY_METHODS,
+    VERIFY_MODALITIES,
     MessageAdapterError,
     candidate_pointcloud_fields,
+    candidate_record,
     decode_candidate_pointcloud,
     fill_candidate_pointcloud,
     make_candidates,
@@ -26,7 +29,9 @@ def _candidates() -> np.ndarray:
                            [1_588_384_800 * _NS + 123, 5, 2 * _NS], positions, query_place_id=42,
                            orientations=[half_turn, None, (0.0, 0.0, 0.0, 1.0)], verified=[True, False, False],
                            inliers=[57, 3, 0], rotations=[(0.0, 0.0, 0.0871557, 0.9961947), None, None],
-                           translations=[(0.0, 0.0, 1.0), None, None])
+                           translations=[(0.0, 0.0, 1.0), None, None],
+                           verify_methods=['essential', 'failed', 'not_run'],
+                           verify_modalities=['intensity', 'events', ''], verify_matches=[80, 12, 0])
 
 
 def _assert_same(decoded: np.ndarray, expected: np.ndarray) -> None:
@@ -43,6 +48,28 @@ def test_every_row_names_both_ends_of_the_constraint_and_unknowns_are_nan() -> N
     assert rows['qw'][0] == np.float32(0.9961947) and rows['tz'][0] == 1.0
 
 
+def test_the_verification_outcome_is_a_code_per_row_and_a_name_in_the_record() -> None:
+    rows = _candidates()
+    assert rows['verify_method'].tolist() == [2, 1, 0] and rows['verify_modality'].tolist() == [1, 2, 0]
+    assert rows['verify_matches'].tolist() == [80, 12, 0]
+    # verified exactly where the method is a model (code 2 or more).
+    assert (rows['verified'] == (rows['verify_method'] >= VERIFY_METHODS.index('essential'))).all()
+    records = [candidate_record(row) for row in rows]
+    assert [(r['verify_method'], r['verify_modality'], r['verify_matches']) for r in records] == [
+        ('essential', 'intensity', 80), ('failed', 'events', 12), ('not_run', 'none', 0)]
+    # Codes are accepted as well as names; the codes are the documented ones.
+    assert VERIFY_METHODS == ('not_run', 'failed', 'essential', 'rotation', 'fundamental', 'homography')
+    assert VERIFY_MODALITIES == ('none', 'intensity', 'events')
+    coded = make_candidates([1, 2], [0.5, 0.4], [0, 1], verified=[True, True], verify_methods=[3, 'homography'],
+                            verify_modalities=np.array([1, 2]))
+    assert coded['verify_method'].tolist() == [3, 5] and coded['verify_modality'].tolist() == [1, 2]
+    assert candidate_record(coded[0])['verify_method'] == 'rotation'
+    with pytest.raises(MessageAdapterError, match=r"'ransac' is none of \['not_run', 'failed'"):
+        make_candidates([1], [0.5], [0], verify_methods=['ransac'])
+    with pytest.raises(MessageAdapterError, match='verify modality: 7'):
+        make_candidates([1], [0.5], [0], verify_modalities=[7])
+
+
 def test_a_cloud_from_before_the_full_schema_decodes_with_defaults() -> None:
     """Bags recorded with the 7-field cloud (x, y, z, similarity, place id, stamp) still read."""
     old_fields = ('x', 'y', 'z', 'similarity', 'place_id', 'place_stamp_sec', 'place_stamp_nanosec')
@@ -54,6 +81,7 @@ def test_a_cloud_from_before_the_full_schema_decodes_with_defaults() -> None:
                                                                                                'fields': kept}))
     assert decoded['place_id'].tolist() == [7, 0, 4_000_000_000] and set(decoded['query_place_id']) == {-1}
     assert not decoded['verified'].any() and np.isnan(decoded['qw']).all()
+    assert not decoded['verify_method'].any() and not decoded['verify_matches'].any()
 
 
 def test_rclpy_round_trip_through_serialization() -> None:
@@ -63,7 +91,7 @@ def test_rclpy_round_trip_through_serialization() -> None:
 
     expected = _candidates()
     msg = fill_candidate_pointcloud(PointCloud2(), expected, PointField)
-    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 96, 288)
+    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 108, 324)
     assert [f.name for f in msg.fields][:7] == ['x', 'y', 'z', 'similarity', 'place_id', 'place_stamp_sec',
                                                 'place_stamp_nanosec']
     _assert_same(decode_candidate_pointcloud(msg), expected)
@@ -77,6 +105,9 @@ def test_rosbags_round_trip_through_cdr() -> None:
     expected = _candidates()
     types = TYPESTORE.types
     fields = candidate_pointcloud_fields(expected)
+    # 27 fields of 4 bytes: the schema of the module docstring and the README's table.
+    assert (fields['point_step'], fields['row_step'], len(fields['fields'])) == (108, 324, 27)
+    assert [f[0] for f in fields['fields']][-3:] == ['verify_method', 'verify_modality', 'verify_matches']
     fields['fields'] = [types['sensor_msgs/msg/PointField'](*field) for field in fields['fields']]
     header = types['std_msgs/msg/Header'](stamp=types['builtin_interfaces/msg/Time'](sec=10, nanosec=5),
                                           frame_id='map')

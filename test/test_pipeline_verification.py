@@ -39,6 +39,7 @@ from fe_fusion_vpr_ros.pipeline import (
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
 from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulation
 from fe_fusion_vpr_ros.verification import MIN_INLIERS, CameraIntrinsics
+from msg_adapters import VERIFY_METHODS
 
 SIM_CAMERA = CameraModel().intrinsics()
 TRUE_M = 2.0
@@ -105,7 +106,18 @@ def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(
     wrong = [c for _, result in other_world for c in result.candidates]
     assert len(true) >= 10 and len(wrong) >= 10, (len(true), len(wrong))
     assert not any(c.verified for c in wrong), [c.inliers for c in wrong]
+    assert all(c.verify_method == 'failed' for c in wrong)
     verified = [(k, c) for k, c in true if c.verified]
+    # Each edge says what it is: the model, the features matched, how many matches; a
+    # rotation-only edge carries no translation, an essential one does.
+    for _, candidate in true:
+        assert candidate.verify_method in (('essential', 'rotation') if candidate.verified else ('failed',))
+        assert candidate.modality == 'intensity' and candidate.matches >= candidate.inliers
+        assert (candidate.translation is not None) == (candidate.verify_method == 'essential')
+    rows = np.concatenate([result.candidate_rows() for _, result in second])
+    assert rows['verify_method'].tolist() == [VERIFY_METHODS.index(c.verify_method)
+                                              for _, result in second for c in result.candidates]
+    assert (rows['verified'] == (rows['verify_method'] >= VERIFY_METHODS.index('essential'))).all()
     assert len(verified) >= 0.8 * len(true), [c.inliers for _, c in true]
     # The simulator renders in the route frame (its corners are not seen as turns), so the
     # true heading change is the place camera's yaw to the route minus the query's.
@@ -131,12 +143,14 @@ def test_drop_keeps_only_verified_candidates_and_verify_off_stores_no_features(l
     assert published and all(c.verified for c in published)
     assert dropping.intrinsics_source == 'none'  # fundamental/homography: inliers, no rotation
     assert all(c.rotation is None and c.inliers >= MIN_INLIERS for c in published)
+    assert all(c.verify_method in ('fundamental', 'homography') for c in published)
     assert dropping.stats.unverified_candidates > 0
 
     plain = _pipeline(checkpoint, verify=False)
     results = _drive(plain, laps[0][:40])
     assert plain.database.places_with_features == 0
     assert all(not r.verification_ran and not any(c.verified for c in r.candidates) for _, r in results)
+    assert all(c.verify_method == 'not_run' and c.matches == 0 for _, r in results for c in r.candidates)
     plain.reconfigure(verify=True, min_inliers=40, verify_failed='drop')  # dynamic settings
     with pytest.raises(Exception, match='verify_failed'):
         plain.reconfigure(verify_failed='discard')

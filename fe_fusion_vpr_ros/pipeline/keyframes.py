@@ -33,6 +33,11 @@ class Candidate:
     :mod:`fe_fusion_vpr_ros.verification.geometry`: the place camera's orientation and
     centre direction in the query camera's optical frame; None when not recovered (not
     verified, no intrinsics, or no parallax for the translation).
+    ``verify_method`` is a name of ``msg_adapters.VERIFY_METHODS``: ``not_run`` (verification
+    did not run for this keyframe), ``failed`` (it ran and did not verify, for any reason), or
+    the model of a verified candidate (``essential``, ``rotation``: no translation,
+    ``fundamental``/``homography``: no pose); ``modality`` the features matched
+    (``intensity``, ``events``, '' none) and ``matches`` the ratio-test matches.
     """
 
     place_id: int
@@ -48,6 +53,9 @@ class Candidate:
     frame_similarity: float | None = None
     #: Keyframes ``similarity`` spans: 1 = single frame; shorter than asked until that many were seen.
     sequence_length: int = 1
+    verify_method: str = 'not_run'
+    modality: str = ''
+    matches: int = 0
 
 
 @dataclass(frozen=True)
@@ -77,7 +85,9 @@ class LoopClosureResult:
             translations=[c.translation for c in candidates],
             frame_similarities=[c.similarity if c.frame_similarity is None else c.frame_similarity
                                 for c in candidates],
-            sequence_lengths=[c.sequence_length for c in candidates])
+            sequence_lengths=[c.sequence_length for c in candidates],
+            verify_methods=[c.verify_method for c in candidates], verify_modalities=[c.modality for c in candidates],
+            verify_matches=[c.matches for c in candidates])
 
 
 @dataclass(frozen=True)

@@ -267,7 +267,9 @@ class LoopClosurePipeline:
         checks = verify_candidates(features, self.database.features([c.place_id for c in candidates]),
                                    intrinsics=self.intrinsics_for(width, height), min_inliers=config.min_inliers)
         verified = tuple(dataclasses.replace(c, verified=v.verified, inliers=v.inliers, rotation=v.rotation,
-                                             translation=v.translation)
+                                             translation=v.translation,
+                                             verify_method=v.method if v.verified else 'failed',
+                                             modality=v.modality, matches=v.matches)
                          for c, v in zip(candidates, checks, strict=True))
         passed = sum(c.verified for c in verified)
         self._counts.add('verified_candidates', passed)

@@ -6,7 +6,8 @@ mode: every keyframe is searched, then added; localize mode with ``--map``), and
 keyframe's result is written as one JSON line: query stamp, query place id, and the
 ranked candidates as ``listen`` prints them (:func:`msg_adapters.candidate_record`: rank,
 place id, stamp, similarity, position, orientation, and the geometric verification:
-verified, inliers, relative rotation and translation direction). ``-p name:=value`` sets
+verified, inliers, verify method, modality and matches, relative rotation and translation
+direction). ``-p name:=value`` sets
 any pipeline parameter of the node, as ``--ros-args -p`` does (e.g. ``camera_fx`` for
 the verification intrinsics: a bag's CameraInfo topic is not read).
 """
