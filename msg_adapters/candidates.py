@@ -52,6 +52,7 @@ the fields after ``place_stamp_nanosec`` existed decode with those at their defa
 from __future__ import annotations
 
 import array
+import math
 from typing import Any
 
 import numpy as np
@@ -195,8 +196,9 @@ def _codes(values: Any, names: tuple[str, ...], count: int, what: str) -> np.nda
 
 
 def _known(row: np.void, names: tuple[str, ...]) -> list[float] | None:
-    values = [float(row[name]) for name in names]
-    return None if np.isnan(values).any() else values
+    """The row's values of ``names`` as a list; None when any is unknown (NaN) or infinite."""
+    values = _finite([row[name] for name in names], len(names))
+    return None if values is None else list(values)
 
 
 def _name(names: tuple[str, ...], code: Any) -> str:
@@ -323,20 +325,39 @@ def fill_candidate_pointcloud(msg: Any, candidates: np.ndarray, point_field: Any
 
 
 def fill_candidate_pose_array(msg: Any, pose_type: Any, positions: Any, orientations: Any) -> Any:
-    """Append one ``geometry_msgs/Pose`` per candidate to a PoseArray, row for row; returns it.
+    """Append a ``geometry_msgs/Pose`` per candidate that has a position to a PoseArray; returns it.
 
-    ``positions`` are (x, y, z) or None, ``orientations`` (x, y, z, w) or None; an unknown
-    one is NaN, so the poses align 1:1 with the rows of the candidates cloud (RViz skips NaN
-    poses). ``pose_type`` is the caller's ``Pose`` class (rclpy or rosbags).
+    ``positions`` are (x, y, z) or None, ``orientations`` (x, y, z, w) or None, one per row
+    of the candidates cloud in rank order. The array never holds a NaN (rviz2 drops a whole
+    PoseArray with one non-finite pose): a row without a finite position is left out, and a
+    row with a position but no finite orientation (a map built from GPS) gets the identity
+    orientation. The rule for a consumer: the poses are, in order, the cloud's rows whose
+    ``x``, ``y``, ``z`` are finite (``rows[np.isfinite(rows['x'])]`` of
+    :func:`decode_candidate_pointcloud`); a pose's orientation is meaningful only where that
+    row's ``ox``..``ow`` are finite. ``pose_type`` is the caller's ``Pose`` class, called
+    with no arguments (rclpy's; rosbags' classes need their fields at construction).
     """
     for position, orientation in zip(positions, orientations, strict=True):
+        point = _finite(position, 3)
+        if point is None:
+            continue
         pose = pose_type()
-        x, y, z = (float(v) for v in position) if position is not None else (float('nan'),) * 3
-        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.position.x, pose.position.y, pose.position.z = point
         q = pose.orientation
-        q.x, q.y, q.z, q.w = (float(v) for v in orientation) if orientation is not None else (float('nan'),) * 4
+        q.x, q.y, q.z, q.w = _finite(orientation, 4) or (0.0, 0.0, 0.0, 1.0)
         msg.poses.append(pose)
     return msg
+
+
+def _finite(values: Any, width: int) -> tuple[float, ...] | None:
+    """``width`` floats of ``values``, or None when it is None or holds a NaN or an infinity."""
+    if values is None:
+        return None
+    numbers = tuple(float(v) for v in values)
+    if len(numbers) != width:
+        msg = f'candidate pose: expected {width} numbers, got {len(numbers)}'
+        raise MessageAdapterError(msg)
+    return numbers if all(math.isfinite(v) for v in numbers) else None
 
 
 def fill_pose_with_covariance(msg: Any, position: Any, orientation: Any, covariance: Any) -> Any:

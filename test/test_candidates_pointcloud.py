@@ -15,6 +15,7 @@ from msg_adapters import (
     candidate_record,
     decode_candidate_pointcloud,
     fill_candidate_pointcloud,
+    fill_candidate_pose_array,
     make_candidates,
 )
 
@@ -151,3 +152,31 @@ def test_bad_clouds_and_columns_are_refused_naming_the_field() -> None:
         candidate_pointcloud_fields(np.zeros(3))
     with pytest.raises(MessageAdapterError, match='stamp_ns'):
         candidate_pointcloud_fields(make_candidates([1], [0.5], [-5]))
+
+
+def test_the_pose_array_for_rviz_holds_no_nan_and_follows_the_rows_with_a_position() -> None:
+    """rviz2 drops a whole PoseArray with one NaN: rows without a position are left out, by a rule the cloud states."""
+    pytest.importorskip('rclpy')
+    from geometry_msgs.msg import Pose, PoseArray
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    positions = [(1.0, 2.0, 0.0), None, (3.0, -1.0, 0.5), (np.nan, 0.0, 0.0), (5.0, 5.0, 0.0)]
+    turn = (0.0, 0.0, 0.7071068, 0.7071068)
+    orientations = [turn, turn, None, (0.0, 0.0, 0.0, 1.0), (np.nan,) * 4]  # None / NaN: a map from GPS
+    rows = make_candidates(range(5), np.linspace(0.9, 0.5, 5), range(5), positions, orientations=orientations)
+    poses = fill_candidate_pose_array(PoseArray(), Pose, positions, orientations)
+    values = np.array([(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                        p.orientation.z, p.orientation.w) for p in poses.poses])
+    assert np.isfinite(values).all()
+    # The documented rule: the poses are the cloud's rows with a finite position, in rank order.
+    with_position = decode_candidate_pointcloud(fill_candidate_pointcloud(PointCloud2(), rows, PointField))
+    with_position = with_position[np.isfinite(with_position['x'])]
+    assert with_position['place_id'].tolist() == [0, 2, 4] and len(poses.poses) == 3
+    np.testing.assert_allclose(values[:, :3], np.c_[with_position['x'], with_position['y'], with_position['z']])
+    # An unknown orientation is the identity; the row's NaN ox..ow says it means nothing.
+    np.testing.assert_allclose(values[:, 3:], [turn, (0, 0, 0, 1), (0, 0, 0, 1)], atol=1e-7)
+    assert np.isnan(with_position['ow'][1:]).all()
+    assert len(deserialize_message(serialize_message(poses), PoseArray).poses) == 3
+    with pytest.raises(MessageAdapterError, match='expected 3 numbers'):
+        fill_candidate_pose_array(PoseArray(), Pose, [(1.0, 2.0)], [None])

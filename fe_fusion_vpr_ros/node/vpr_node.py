@@ -321,7 +321,7 @@ class VprNode(Node):
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _publish(self, result: LoopClosureResult) -> None:
-        """Worker thread: one candidates cloud and one pose array (row for row) per keyframe."""
+        """Worker thread: one candidates cloud and one pose array (its rows with a position) per keyframe."""
         if not self.context.ok():
             return  # shutting down: publishers are gone
         candidates = result.candidates
