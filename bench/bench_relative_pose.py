@@ -31,14 +31,7 @@ from pathlib import Path
 import numpy as np
 from _common import command_line, cpu_model, machine_header, write_results
 
-from fe_fusion_vpr_ros.testing.two_view_scenes import (
-    CAMERA,
-    TwoViewScene,
-    add_outliers,
-    direction_error_deg,
-    rotation_error_deg,
-    two_view_scene,
-)
+from fe_fusion_vpr_ros.testing import two_view_scenes as scenes
 from fe_fusion_vpr_ros.verification import MIN_INLIERS, Verification, quaternion_to_rotation, verify_matches
 
 # The old rule is rebuilt from the module's own helpers, so it measures what that code did.
@@ -52,24 +45,24 @@ def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(v) for v in text.split(','))
 
 
-def _verify(scene: TwoViewScene) -> Verification:
-    return verify_matches(scene.query_points, scene.place_points, intrinsics=CAMERA, min_inliers=MIN_INLIERS)
+def _verify(scene: scenes.TwoViewScene) -> Verification:
+    return verify_matches(scene.query_points, scene.place_points, intrinsics=scenes.CAMERA, min_inliers=MIN_INLIERS)
 
 
-def _old_rule(scene: TwoViewScene, result: Verification) -> float | None:
+def _old_rule(scene: scenes.TwoViewScene, result: Verification) -> float | None:
     """The pure rotation's error where the old rule would have replaced this essential pose by it, else None.
 
     All the scene's matches are true ones (0.5 px noise, 1 px threshold), so they stand for the inliers.
     """
-    query, place = _bearings(scene.query_points, CAMERA), _bearings(scene.place_points, CAMERA)
+    query, place = _bearings(scene.query_points, scenes.CAMERA), _bearings(scene.place_points, scenes.CAMERA)
     r_pure = _kabsch(query, place)  # place bearings = R_pq query bearings
-    focal = 0.5 * (CAMERA.fx + CAMERA.fy)
+    focal = 0.5 * (scenes.CAMERA.fx + scenes.CAMERA.fy)
     parallax_px = float(np.median(_angles(place, query @ r_pure.T))) * focal
     essential = quaternion_to_rotation(result.rotation)  # R_qp
-    disagreement = rotation_error_deg(essential, r_pure.T)
+    disagreement = scenes.rotation_error_deg(essential, r_pure.T)
     fired = (parallax_px <= OLD_NO_PARALLAX or
              disagreement > OLD_AGREEMENT_DEG + math.degrees(parallax_px / focal))
-    return rotation_error_deg(r_pure.T, scene.r_qp) if fired else None
+    return scenes.rotation_error_deg(r_pure.T, scene.r_qp) if fired else None
 
 
 def _stats(values: list[float], separator: str = ' | ') -> str:
@@ -80,10 +73,10 @@ def _stats(values: list[float], separator: str = ' | ') -> str:
     return separator.join(f'{v:.2f}' for v in (np.median(finite), np.percentile(finite, 90), max(finite)))
 
 
-def _timed(scenes: list[TwoViewScene]) -> tuple[list[float], list[Verification]]:
-    _verify(scenes[0])  # warm-up: OpenCV's first call allocates
+def _timed(pairs: list[scenes.TwoViewScene]) -> tuple[list[float], list[Verification]]:
+    _verify(pairs[0])  # warm-up: OpenCV's first call allocates
     seconds, results = [], []
-    for scene in scenes:
+    for scene in pairs:
         started = time.perf_counter()
         results.append(_verify(scene))
         seconds.append(time.perf_counter() - started)
@@ -106,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     grid_scenes = []
     for index, (yaw, lateral, forward, _) in enumerate(
             itertools.product(args.yaws, args.laterals, args.forwards, range(args.seeds))):
-        scene = two_view_scene(yaw, lateral, forward, noise_px=args.noise_px, seed=index)
+        scene = scenes.two_view_scene(yaw, lateral, forward, noise_px=args.noise_px, seed=index)
         grid_scenes.append(scene)
         result = _verify(scene)
         cells += 1
@@ -114,21 +107,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             unverified += 1
             continue
         rotation, direction = errors.setdefault(result.method, ([], []))
-        rotation.append(rotation_error_deg(quaternion_to_rotation(result.rotation), scene.r_qp))
-        direction.append(direction_error_deg(result.translation, scene))
+        rotation.append(scenes.rotation_error_deg(quaternion_to_rotation(result.rotation), scene.r_qp))
+        direction.append(scenes.direction_error_deg(result.translation, scene))
         if result.method == 'essential':
             old = _old_rule(scene, result)
             if old is not None:
                 old_fired += 1
                 old_errors.append(old)
 
-    grid_s, _ = _timed(grid_scenes)
-    true_scenes = [add_outliers(two_view_scene(20.0, 1.0, 2.0, points=60, noise_px=args.noise_px, seed=s), 400,
-                                seed=100 + s) for s in range(args.repeats)]
-    true_s, true_results = _timed(true_scenes)
-    wrong_scenes = [add_outliers(two_view_scene(0.0, 0.0, 2.0, points=1, seed=s), 459, seed=100 + s)
-                    for s in range(args.repeats)]
-    wrong_s, wrong_results = _timed(wrong_scenes)
+    seeds = range(args.repeats)
+    cases = {'grid (400 true matches)': grid_scenes,
+             '60 true among 460': [scenes.add_outliers(scenes.two_view_scene(
+                 20.0, 1.0, 2.0, points=60, noise_px=args.noise_px, seed=s), 400, seed=100 + s) for s in seeds]}
+    for count in (150, 460):  # a wrong place: one point of a scene, the rest uniform
+        cases[f'wrong place, {count} uniform matches'] = [scenes.add_outliers(scenes.two_view_scene(
+            0.0, 0.0, 2.0, points=1, seed=s), count - 1, seed=100 + s) for s in seeds]
+    timings = {name: _timed(pairs) for name, pairs in cases.items()}
 
     grid = (f'yaw {", ".join(f"{v:g}" for v in args.yaws)} deg x lateral {", ".join(f"{v:g}" for v in args.laterals)}'
             f' m x forward {", ".join(f"{v:g}" for v in args.forwards)} m, {args.seeds} seeds per cell, '
@@ -151,11 +145,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f'and no translation.', '',
               '| case | pairs | verified | inliers min-max | ms per pair p50 / p95 |',
               '| --- | --- | --- | --- | --- |']
-    for name, seconds, results in (('grid (400 true matches)', grid_s, None),
-                                   ('60 true among 460', true_s, true_results),
-                                   ('wrong place, 460 uniform matches', wrong_s, wrong_results)):
-        verified = '-' if results is None else f'{sum(r.verified for r in results)}'
-        inliers = '-' if results is None else f'{min(r.inliers for r in results)}-{max(r.inliers for r in results)}'
+    for name, (seconds, results) in timings.items():
+        verified = f'{sum(r.verified for r in results)}'
+        inliers = f'{min(r.inliers for r in results)}-{max(r.inliers for r in results)}'
         lines.append(f'| {name} | {len(seconds)} | {verified} | {inliers} | '
                      f'{np.percentile(seconds, 50) * 1e3:.1f} / {np.percentile(seconds, 95) * 1e3:.1f} |')
     write_results(args.output, '\n'.join(lines) + '\n', keep_notes=True)

@@ -21,7 +21,7 @@ the matches needs, see :func:`_iterations`):
   whenever it is supported: the parallax left after the least-squares pure rotation of the
   inliers' bearings exceeds half the threshold (median), at least a fifth of the inliers
   are off that rotation by more than the noise and most of those triangulate in front of
-  both cameras (cheirality), and its rotation is within 2 degrees plus four times the
+  both cameras (cheirality), and its rotation is within 2 degrees plus three times the
   parallax angle of the pure rotation (the pure rotation absorbs the translation's mean
   parallax, so it is the biased one: up to 2.5 times the residual parallax on the
   synthetic grid; beyond that the essential decomposition is off, e.g. inliers sliding
@@ -90,10 +90,14 @@ _NO_PARALLAX = 0.5
 _INFORMATIVE, _INFORMATIVE_SHARE, _CHEIRALITY_SHARE = 2.0, 0.2, 0.6
 _FAR = 1e6  # recoverPose's distance limit, in baselines: far points count for cheirality too
 # A pure rotation fitted to a translated view absorbs the inliers' mean parallax, so it is off by a
-# few times their median residual parallax (synthetic grid: at most 2.5 times). An essential rotation
-# further than _AGREEMENT_DEG plus _PARALLAX_BIAS times that from it is the one that is off (a
-# simulated sunset pair: 9.9 degrees apart at 0.8 degrees of parallax, the essential 11 degrees wrong).
-_AGREEMENT_DEG, _PARALLAX_BIAS = 2.0, 4.0
+# few times their median residual parallax (synthetic grid: at most 2.5 times, e.g. 4.9 degrees at
+# 2.4 degrees of parallax for a 20 degree turn 1 m sideways and 2 m ahead). An essential rotation
+# further than _AGREEMENT_DEG plus _PARALLAX_BIAS times that from it is the one that is off: with
+# few inliers (30-60) and small baselines it can be. Measured on the 197 verified simulated revisits
+# of bench_verification: factor 3 keeps 144 essential poses, yaw error p90 1.6 degrees, 7 above 3;
+# factor 1 (the rule before) 119, p90 1.8, 5 above 3; factor 4 150, p90 1.8, 10 above 3; no check
+# at all 167, p90 2.7, 18 above 3.
+_AGREEMENT_DEG, _PARALLAX_BIAS = 2.0, 3.0
 # Planar-motion seed (see _planar_seed): run when MAGSAC++ left more than this share of the matches
 # outliers, at most _PLANAR_MAX_SAMPLES two-point samples (30 inliers among 500 at 0.999 confidence:
 # 1915), scored _PLANAR_CHUNK at a time; matches within _SEED_LOOSE thresholds of it are refitted.
@@ -373,9 +377,10 @@ def _planar_seed(query: np.ndarray, place: np.ndarray, min_inliers: int, thresho
     best_mask, best = np.zeros(count, dtype=bool), 0
     done = 0
     while done < budget:
-        pairs = rng.integers(0, count, (_PLANAR_CHUNK, 2))
+        chunk = min(_PLANAR_CHUNK, budget - done)
+        pairs = rng.integers(0, count, (chunk, 2))
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        done += _PLANAR_CHUNK
+        done += chunk
         models = _planar_essentials(query, place, pairs)
         if not len(models):
             continue
@@ -424,17 +429,26 @@ def _refits(near: np.ndarray, q64: np.ndarray, p64: np.ndarray, k: np.ndarray, q
 
     A local optimization: a start that holds part of the true matches (a model from a sample
     with noise, or a planar model of a motion with some pitch) gathers more of them with each
-    refit on the loose band around it, where the true matches are a large share.
+    refit on the loose band around it, where the true matches are a large share. A refit
+    samples what finding ``min_inliers`` in the band needs, and the loop stops when the
+    inliers stop growing (a wrong place's band does not converge: it costs one or two fits).
     """
     refits: list[np.ndarray] = []
+    best = 0
     for _ in range(_REFITS):
-        if np.count_nonzero(near) < min_inliers:
+        count = int(np.count_nonzero(near))
+        if count < min_inliers:
             break
-        refit = _usac_essential(q64[near], p64[near], k, threshold, confidence, _MAX_ITERATIONS)
+        refit = _usac_essential(q64[near], p64[near], k, threshold, confidence,
+                                _iterations(count, min_inliers, confidence))
         if refit is None:
             break
+        distances = _sampson_px(refit, query, place, focal)
+        inliers = int(np.count_nonzero(distances <= threshold))
+        if inliers <= best:
+            break
         refits.append(refit)
-        near = _sampson_px(refit, query, place, focal) <= _SEED_LOOSE * threshold
+        best, near = inliers, distances <= _SEED_LOOSE * threshold
     return refits
 
 
