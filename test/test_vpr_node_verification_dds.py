@@ -32,7 +32,10 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
 from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulation  # noqa: E402
 from fe_fusion_vpr_ros.verification import MIN_INLIERS  # noqa: E402
-from msg_adapters import decode_candidate_pointcloud  # noqa: E402
+from msg_adapters import VERIFY_METHODS, VERIFY_MODALITIES, decode_candidate_pointcloud  # noqa: E402
+
+# The map is built in this process by a pipeline that sets torch's threads, as the node's own process would.
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 
 QUERY_OFFSET_NS = 60_000_000_000
 _NS = 1_000_000_000
@@ -109,6 +112,14 @@ def test_localize_mode_publishes_verified_candidates_a_pose_and_markers(tmp_path
     assert np.isfinite(verified['qw']).all()  # with intrinsics: a relative rotation for every verified row
     unverified = np.concatenate([r[r['verified'] == 0] for r in rows])
     assert np.isnan(unverified['qw']).all()
+    # The edge says what it is: essential rows carry a translation, rotation-only rows none,
+    # and an unverified row ran and failed (verification is on), with its matches counted.
+    assert set(verified['verify_method']) <= {VERIFY_METHODS.index('essential'), VERIFY_METHODS.index('rotation')}
+    essential = verified['verify_method'] == VERIFY_METHODS.index('essential')
+    assert np.isfinite(verified['tz'][essential]).all() and np.isnan(verified['tz'][~essential]).all()
+    assert (unverified['verify_method'] == VERIFY_METHODS.index('failed')).all()
+    assert (verified['verify_matches'] >= verified['inliers']).all()
+    assert (verified['verify_modality'] == VERIFY_MODALITIES.index('intensity')).all()
 
     truth = {frame.stamp_ns + QUERY_OFFSET_NS: (frame.x, frame.y) for frame in queries}
     assert len(poses) >= 0.5 * len(rows)
