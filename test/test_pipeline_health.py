@@ -197,19 +197,38 @@ def test_the_pose_estimate_follows_the_current_settings(checkpoint: tuple[Path, 
     assert not estimate.orientation_known
 
 
-def test_the_positions_frame_is_the_maps_then_the_first_odometry_frame(checkpoint: tuple[Path, str],
-                                                                       tmp_path: Path) -> None:
+def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tuple[Path, str],
+                                                                  tmp_path: Path) -> None:
+    """Issue 20: a slam run's frame_id used to switch from map_frame to the odometry's mid-run."""
+    # Slam with odometry: nothing to name before the first odometry message, then its frame for good.
     pipeline = _pipeline(checkpoint[0])
-    assert pipeline.positions_frame('map') == 'map'
-    pipeline.note_positions_frame('')  # odometry without a frame_id names nothing
-    assert pipeline.positions_frame('map') == 'map'
+    assert pipeline.positions_frame('map', odometry_expected=True) is None
     pipeline.note_positions_frame('odom')
     pipeline.note_positions_frame('other')  # the first one stays: the places already stored are in odom
-    assert pipeline.positions_frame('map') == 'odom' and pipeline.database.reference_frame == {'frame_id': 'odom'}
+    assert pipeline.positions_frame('map', odometry_expected=True) == 'odom'
+    assert pipeline.database.reference_frame == {'frame_id': 'odom'}
+    # Odometry without a frame_id names nothing: the default, and a later name does not change it
+    # (nor does the map claim it: the results already out were labelled map).
+    unnamed = _pipeline(checkpoint[0])
+    unnamed.note_positions_frame('')
+    assert unnamed.positions_frame('map', odometry_expected=True) == 'map'
+    unnamed.note_positions_frame('odom')
+    assert unnamed.positions_frame('map', odometry_expected=True) == 'map' and unnamed.database.reference_frame == {}
+    # Without odometry: the default from the first result on.
+    assert _pipeline(checkpoint[0]).positions_frame('map') == 'map'
+    # A map that names its frame: that one, from the start.
     map_path = tmp_path / 'map'
     database = PlaceDatabase.create(TINY_DIM, checkpoint[1])
     database.reference_frame['frame_id'] = 'enu'
     database.save(map_path)
     loaded = _pipeline(checkpoint[0], map_path=str(map_path))  # a slam map continued
+    assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
     loaded.note_positions_frame('odom')
-    assert loaded.positions_frame('map') == 'enu'
+    assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
+    # Localize: the map's positions are never named after the live odometry.
+    bare = tmp_path / 'bare'
+    PlaceDatabase.create(TINY_DIM, checkpoint[1]).save(bare)
+    localize = _pipeline(checkpoint[0], map_mode='localize', map_path=str(bare))
+    localize.note_positions_frame('odom')
+    assert localize.positions_frame('map', odometry_expected=True) == 'map'
+    assert localize.database.reference_frame == {}

@@ -114,7 +114,7 @@ class NodeConfig:
         '/dvs/camera_info', 'sensor_msgs/CameraInfo topic: intrinsics for verification and the image size; '
         'empty = none')
     map_frame: str = setting('map', "frame_id of ~/candidates and ~/candidate_poses when neither the map nor "
-                             'the odometry names one')
+                             "(slam mode) the first odometry message names one; fixed for the run")
     diagnostics_period_s: float = setting(1.0, 'period of /diagnostics messages', bounds=(0.01, 3600.0))
     shutdown_save_timeout_s: float = setting(
         8.0, 'at shutdown, wait at most this long for the map save (launch escalates to SIGKILL)',
@@ -162,6 +162,7 @@ class VprNode(Node):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = self._start_worker()
         self.internal_errors = 0  # exceptions that are not the package's (bugs): counted, logged, survived
+        self.results_before_frame = 0  # slam results not published: no odometry had named the frame yet
         self.worker_restarts = 0
         # Without a frame camera (event_frame_period_s > 0) event frames follow event time: no image topic.
         frames_from_images = self.pipeline.config.event_frame_period_s == 0
@@ -324,10 +325,14 @@ class VprNode(Node):
         """Worker thread: one candidates cloud and one pose array (its rows with a position) per keyframe."""
         if not self.context.ok():
             return  # shutting down: publishers are gone
+        frame = self.pipeline.positions_frame(self.settings.map_frame, odometry_expected=bool(self.settings.odom_topic))
+        if frame is None:  # a slam run before its first odometry message: no frame to name yet
+            self.results_before_frame += 1
+            return
         candidates = result.candidates
         cloud = fill_candidate_pointcloud(PointCloud2(), result.candidate_rows(), PointField)
         cloud.header.stamp = rclpy.time.Time(nanoseconds=result.stamp_ns).to_msg()
-        cloud.header.frame_id = self.pipeline.positions_frame(self.settings.map_frame)
+        cloud.header.frame_id = frame
         poses = fill_candidate_pose_array(PoseArray(header=cloud.header), Pose, [c.position for c in candidates],
                                           [c.orientation for c in candidates])
         self._candidates.publish(cloud)
@@ -371,7 +376,7 @@ class VprNode(Node):
         settings = self.settings
         counters = CallerCounters(dropped_keyframes=self._worker.dropped, internal_errors=self.internal_errors,
                                   dds_lost=dict(self.dds_lost), worker_restarts=self.worker_restarts,
-                                  worker_restarted=worker_restarted)
+                                  worker_restarted=worker_restarted, results_before_frame=self.results_before_frame)
         health = self._health.check(self.pipeline, counters, context={
             'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
             'odom_topic': settings.odom_topic})

@@ -45,6 +45,7 @@ class CallerCounters:
     dds_lost: Mapping[str, int] = field(default_factory=dict)  # input role -> messages DDS reported lost
     worker_restarts: int = 0
     worker_restarted: bool = False  # the worker died since the last check (and was restarted)
+    results_before_frame: int = 0  # slam results not published: no odometry had named the frame yet
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
     values = {**dataclasses.asdict(stats), **stream_counters,
               'dropped_keyframes': counters.dropped_keyframes, 'internal_errors': counters.internal_errors,
               **{f'dds_lost_{role}': count for role, count in counters.dds_lost.items()},
-              'worker_restarts': counters.worker_restarts,
+              'worker_restarts': counters.worker_restarts, 'results_before_frame': counters.results_before_frame,
               **{f'{role}_age_s': f'{age:.2f}' for role, age in ages_s.items()},
               **{name: f'{rate:.1f}' for name, rate in rates_hz.items()},
               'map_mode': map_mode, 'untrained_network': untrained, 'verification_intrinsics': intrinsics_source,

@@ -91,6 +91,10 @@ class LoopClosurePipeline:
         self._camera_intrinsics: CameraIntrinsics | None = None  # from set_intrinsics (CameraInfo)
         self._intrinsics_cache: tuple[tuple[object, int, int], CameraIntrinsics | None] | None = None
         self._camera_info: tuple[int, int, CameraIntrinsics | None] | None = None  # the last one applied
+        # The frame of this run's published positions, once decided (positions_frame); written by the
+        # worker only. _odometry_seen: the ingestion has noted an odometry frame (named or not).
+        self._run_frame: str | None = None
+        self._odometry_seen = False
 
     @property
     def config(self) -> PipelineConfig:
@@ -176,17 +180,35 @@ class LoopClosurePipeline:
         return self._config
 
     def note_positions_frame(self, frame_id: str) -> None:
-        """The frame of the live poses (odometry ``header.frame_id``): the map records the first one given.
+        """The frame of the live poses (odometry ``header.frame_id``): a slam map records the first one given.
 
-        Place positions are those poses, so a map saved later names their frame; a map that
-        already names one (loaded, or noted before) keeps it.
+        In slam mode place positions are those poses, so a map saved later names their frame; a
+        map that already names one (loaded, or noted before) keeps it. In localize mode the
+        positions are the map's, whatever the live odometry calls its own frame: nothing is noted.
         """
-        if frame_id and not self.database.reference_frame.get('frame_id'):
+        self._odometry_seen = True
+        # Recorded only while it can still be this run's frame: once results went out under
+        # another name, the saved map must not claim their positions were in this one.
+        if (self._config.map_mode == 'slam' and frame_id and not self.database.reference_frame.get('frame_id')
+                and self._run_frame in (None, frame_id)):
             self.database.reference_frame['frame_id'] = frame_id
 
-    def positions_frame(self, default: str) -> str:
-        """The frame the place positions are in: the map's (or the noted odometry's), else ``default``."""
-        return self.database.reference_frame.get('frame_id') or default
+    def positions_frame(self, default: str, *, odometry_expected: bool = False) -> str | None:
+        """The ``frame_id`` of this run's published positions: decided once, then never changed.
+
+        Decided at the first call that can: the map's recorded frame (a loaded map's, or in slam
+        mode the first odometry frame noted); else ``default`` (the node's ``map_frame``). A slam
+        run whose positions come from odometry (``odometry_expected``) waits for the first
+        odometry message to name the frame: until then the answer is None (the node publishes
+        nothing: at the start of a run every place is within ``exclude_recent_s`` anyway), so
+        one run never labels its results with two frames.
+        """
+        if self._run_frame is None:
+            recorded = self.database.reference_frame.get('frame_id')
+            waiting = self._config.map_mode == 'slam' and odometry_expected and not self._odometry_seen
+            if recorded or not waiting:
+                self._run_frame = recorded or default
+        return self._run_frame
 
     def pose_estimate(self, result: LoopClosureResult) -> PoseEstimate | None:
         """Localize mode's pose of the query from ``result``'s best verified candidate (:func:`estimate_pose`).
