@@ -67,8 +67,8 @@ from fe_fusion_vpr_ros.verification.intrinsics import CameraIntrinsics
 __all__ = ['METHODS', 'MIN_INLIERS', 'Verification', 'quaternion_to_rotation', 'relative_yaw', 'rotation_to_quaternion',
            'verify', 'verify_candidates', 'verify_matches']
 
-#: ``essential`` (pose), ``rotation`` (zero baseline: rotation only), ``fundamental``/``homography``
-#: (no intrinsics: inliers only), ``none`` (no model fitted).
+#: ``essential`` (pose), ``rotation`` (too little parallax for a translation: rotation only),
+#: ``fundamental``/``homography`` (no intrinsics: inliers only), ``none`` (no model fitted).
 METHODS: tuple[str, ...] = ('essential', 'rotation', 'fundamental', 'homography', 'none')
 #: Default inlier threshold. Measured (bench/results/bench_verification.md and ~3500 more
 #: pairs of scripted drives): wrong places more than 50 m away reached at most 20-25 inliers
