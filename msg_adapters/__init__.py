@@ -56,7 +56,7 @@ from msg_adapters.positions import (
     navsatfix_to_fix,
     pose_message_to_pose,
 )
-from msg_adapters.stamp import NS_PER_S, stamp_to_ns
+from msg_adapters.stamp import MAX_STAMP_NS, NS_PER_S, checked_stamp_ns, stamp_to_ns
 
 __all__ = [
     'CANDIDATE_DTYPE',
@@ -67,6 +67,7 @@ __all__ = [
     'FeFusionVprError',
     'GeoFix',
     'MAX_IMAGE_PIXELS',
+    'MAX_STAMP_NS',
     'MessageAdapterError',
     'NS_PER_S',
     'POSITION_MESSAGE_TYPES',
@@ -77,6 +78,7 @@ __all__ = [
     'TRIGGER_DTYPE',
     'candidate_pointcloud_fields',
     'candidate_record',
+    'checked_stamp_ns',
     'compressed_image_size',
     'compressed_image_to_array',
     'decode_candidate_pointcloud',

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
-from msg_adapters.stamp import NS_PER_S
+from msg_adapters.stamp import MAX_STAMP_NS, NS_PER_S
 
 __all__ = [
     'CANDIDATE_DTYPE',
@@ -187,7 +187,7 @@ def candidate_pointcloud_fields(candidates: np.ndarray) -> dict[str, Any]:
         msg = f'candidates: expected a 1-d array of CANDIDATE_DTYPE, got {getattr(candidates, "dtype", candidates)!r}'
         raise MessageAdapterError(msg)
     stamps = candidates['stamp_ns']
-    if stamps.size and (stamps.min() < 0 or stamps.max() // NS_PER_S > np.iinfo(np.uint32).max):
+    if stamps.size and (stamps.min() < 0 or stamps.max() > MAX_STAMP_NS):
         msg = 'candidates: stamp_ns must be non-negative and fit builtin_interfaces/Time (uint32 seconds)'
         raise MessageAdapterError(msg)
     points = np.zeros(candidates.size, dtype=_POINT_DTYPE)

@@ -91,19 +91,46 @@ def test_edited_manifest_is_detected(saved: Path) -> None:
         _load(saved)
 
 
-def test_count_disagreement_is_detected(saved: Path) -> None:
-    """A consistent-looking manifest (re-digested) over a table with a row too few."""
+def _edit_table_and_reseal(root: Path, statement: str) -> None:
+    """Run one SQL statement on the saved place table, then re-digest the manifest (a forger's edit)."""
     import sqlite3
 
-    version = _version(saved)
+    version = _version(root)
     with sqlite3.connect(version / TABLE_NAME) as connection:
-        connection.execute('DELETE FROM places WHERE id = 299')
+        connection.execute(statement)
     connection.close()
     manifest = read_manifest(version)
     files = tuple(file_digest(version / d.name) for d in manifest.files)
     (version / MANIFEST_NAME).write_text(manifest.with_files(files).to_json())
+
+
+def test_count_disagreement_is_detected(saved: Path) -> None:
+    """A consistent-looking manifest (re-digested) over a table with a row too few."""
+    _edit_table_and_reseal(saved, 'DELETE FROM places WHERE id = 299')
     with pytest.raises(CorruptDatabaseError, match=r'index.faiss ntotal = 300.*places.sqlite rows = 299'):
         _load(saved)
+
+
+@pytest.mark.parametrize(('value', 'shown'), [
+    ('-1000000000', '-1000000000 (integer)'),  # a negative image stamp, as maps saved before 2026-12 could hold
+    (str(2**32 * 10**9), f'{2**32 * 10**9} (integer)'),  # past the candidates cloud's uint32 seconds
+    ("'noon'", "'noon' (text)"),  # (a numeric text would become an integer: the column's affinity)
+    ('1e30', '1e+30 (real)'),
+])
+def test_a_stamp_no_place_can_have_is_refused_at_load(saved: Path, value: str, shown: str) -> None:
+    """A resealed table (digests pass) with one bad stamp: refused at load, naming the file, field and place."""
+    _edit_table_and_reseal(saved, f'UPDATE places SET stamp_ns = {value} WHERE id = 7')
+    with pytest.raises(CorruptDatabaseError) as caught:
+        _load(saved)
+    message = str(caught.value)
+    assert TABLE_NAME in message and '1 place(s) have a stamp_ns' in message
+    assert f'first: place id 7, stamp_ns {shown}' in message
+
+
+@pytest.mark.parametrize('stamp_ns', [-1, 2**32 * 10**9])
+def test_a_place_cannot_be_made_with_a_stamp_before_the_epoch_or_past_uint32_seconds(stamp_ns: int) -> None:
+    with pytest.raises(DatabaseError, match=rf'Place.stamp_ns: expected nanoseconds since the Unix epoch.* {stamp_ns}'):
+        Place(stamp_ns=stamp_ns)
 
 
 def test_missing_pieces_are_reported(saved: Path, tmp_path: Path) -> None:

@@ -16,6 +16,7 @@ from msg_adapters import (
     image_fields,
     image_to_array,
     message_to_gray,
+    stamp_to_ns,
 )
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -158,3 +159,15 @@ def test_bad_compressed_images(fmt: str, data: bytes, text: str) -> None:
 def test_array_that_does_not_fit_the_encoding_is_refused() -> None:
     with pytest.raises(MessageAdapterError, match="does not fit encoding 'rgb8'"):
         image_fields(np.zeros((4, 4), dtype=np.uint8), 'rgb8')
+
+
+@pytest.mark.parametrize(('sec', 'nanosec'), [(-1, 0), (-2**31, 999_999_999), (5, 10**9), (5, 2**32 - 1)])
+def test_an_image_stamp_before_the_epoch_or_with_a_second_of_nanoseconds_is_refused(sec: int, nanosec: int) -> None:
+    """rclpy and rosbags stamps alike; the error names the field and the accepted range."""
+    from builtin_interfaces.msg import Time as RclpyTime
+
+    for stamp in (RclpyTime(sec=sec, nanosec=nanosec), BagTime(sec=sec, nanosec=nanosec)):
+        with pytest.raises(MessageAdapterError, match=rf'/cam header.stamp: sec {sec}, nanosec {nanosec}; expected '
+                                                      r'a time since the Unix epoch \(sec >= 0 and 0 <= nanosec < '):
+            stamp_to_ns(stamp, '/cam header.stamp')
+    assert stamp_to_ns(BagTime(sec=0, nanosec=999_999_999)) == 999_999_999  # the last valid nanosec

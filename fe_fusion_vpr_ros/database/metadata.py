@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fe_fusion_vpr_ros.database.errors import CorruptDatabaseError, DatabaseError
+from msg_adapters import MAX_STAMP_NS
 
 __all__ = ['Place', 'PlaceTable', 'SCHEMA_VERSION']
 
@@ -71,6 +72,9 @@ class Place:
     def __post_init__(self) -> None:
         if isinstance(self.stamp_ns, bool) or not isinstance(self.stamp_ns, (int, np.integer)):
             msg = f'Place.stamp_ns: expected integer nanoseconds, got {self.stamp_ns!r}'
+            raise DatabaseError(msg)
+        if not 0 <= self.stamp_ns <= MAX_STAMP_NS:  # a place the candidates cloud could never publish
+            msg = f'Place.stamp_ns: expected nanoseconds since the Unix epoch, 0..{MAX_STAMP_NS}, got {self.stamp_ns}'
             raise DatabaseError(msg)
         object.__setattr__(self, 'stamp_ns', int(self.stamp_ns))
         object.__setattr__(self, 'position', _finite(self.position, 3, 'position'))
@@ -203,7 +207,27 @@ class PlaceTable:
         if count and (low != 0 or high != count - 1):
             msg = f'{path}: place ids span {low}..{high} for {count} rows; expected 0..{count - 1}'
             raise CorruptDatabaseError(msg)
+        _check_stamps(memory, path)
         return cls(memory)
+
+
+def _check_stamps(connection: sqlite3.Connection, path: Path) -> None:
+    """Refuse a table with a stamp no place can have (see :class:`Place`), naming the first.
+
+    The digests only say the file is the one saved: a map saved by a version that took
+    negative image stamps, or edited and resealed, must fail here, at load, and not in
+    every later query whose candidates include such a place.
+    """
+    bad, first = connection.execute(
+        "SELECT COUNT(*), MIN(id) FROM places WHERE typeof(stamp_ns) != 'integer' OR stamp_ns < 0 OR stamp_ns > ?",
+        (MAX_STAMP_NS,)).fetchone()
+    if bad:
+        value, kind = connection.execute('SELECT stamp_ns, typeof(stamp_ns) FROM places WHERE id = ?',
+                                         (first,)).fetchone()
+        msg = (f'{path}: {bad} place(s) have a stamp_ns that is not integer nanoseconds in 0..{MAX_STAMP_NS} '
+               f'(first: place id {first}, stamp_ns {value!r} ({kind})); the map is refused, as no query could '
+               'publish those places')
+        raise CorruptDatabaseError(msg)
 
 
 def _memory_connection() -> sqlite3.Connection:

@@ -288,8 +288,9 @@ class VprNode(Node):
 
     def _add_image(self, msg: Any) -> None:
         def add() -> list[Keyframe]:
+            stamp_ns = stamp_to_ns(msg.header.stamp, f'{self.settings.image_topic} header.stamp')  # before decoding
             gray = message_to_gray(msg, max_pixels=self.pipeline.config.max_image_pixels)
-            return self.pipeline.ingestion.add_image(gray, stamp_to_ns(msg.header.stamp), now_ns=self._now_ns())
+            return self.pipeline.ingestion.add_image(gray, stamp_ns, now_ns=self._now_ns())
         self._ingest('images', self.settings.image_topic, add)
 
     def _add_events(self, data: bytes) -> None:
@@ -321,7 +322,20 @@ class VprNode(Node):
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _publish(self, result: LoopClosureResult) -> None:
-        """Worker thread: one candidates cloud and one pose array (row for row) per keyframe."""
+        """Worker thread: publish one answer; a failure is counted, as no counter of the pipeline's sees it.
+
+        The query itself succeeded (``queries`` counted it), so an answer that cannot be
+        published is the node's bug, whatever its type: an internal error.
+        """
+        try:
+            self._publish_answer(result)
+        except Exception as err:
+            self.internal_errors += 1
+            self.get_logger().error(f'the answer to the keyframe at {result.stamp_ns} ns was not published '
+                                    f'({type(err).__name__}: {err})', throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _publish_answer(self, result: LoopClosureResult) -> None:
+        """One candidates cloud and one pose array (row for row); the pose and markers where they apply."""
         if not self.context.ok():
             return  # shutting down: publishers are gone
         candidates = result.candidates
@@ -346,9 +360,11 @@ class VprNode(Node):
             self._markers.publish(MarkerArray(markers=[marker]))
 
     def _on_query_error(self, err: Exception) -> None:
+        # The pipeline counted the failure (failed_queries); a bug is an internal error as well.
         if isinstance(err, FeFusionVprError):
             self.get_logger().warning(f'keyframe skipped: {err}', throttle_duration_sec=_LOG_THROTTLE_S)
         else:
+            self.internal_errors += 1
             self.get_logger().error(f'keyframe skipped after an internal error {type(err).__name__}: {err}',
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 

@@ -8,7 +8,7 @@ worker restarts). :class:`HealthMonitor` keeps what a check needs from the previ
 (when each input last arrived, the input counts of the last check for the rates).
 
 Levels (:class:`HealthLevel`): ERROR when the keyframe worker died (and was restarted);
-WARN on any problem: an input silent for over ``stale_input_s``, rejected messages,
+WARN on any problem: an input silent for over ``stale_input_s``, rejected messages, failed queries,
 messages lost (DDS, event sequence gaps, images discarded by event-stream restarts), an
 untrained network, internal errors; OK otherwise.
 """
@@ -81,6 +81,7 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
             'images discarded by event-stream restarts': stream_counters.get('frames_reset_images', 0)}
     problems = ([f'no {role} for over {stale_input_s:g} s' for role in stale]
                 + ([f'{rejected} messages rejected'] if rejected else [])
+                + ([f'{stats.failed_queries} failed queries'] if stats.failed_queries else [])
                 + [f'{count} {what}' for what, count in lost.items() if count]
                 + (['untrained network'] if untrained else [])
                 + ([f'{counters.internal_errors} internal errors'] if counters.internal_errors else []))

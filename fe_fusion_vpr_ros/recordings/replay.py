@@ -137,7 +137,7 @@ def _ingest(reader: BagReader, ingestion: KeyframeIngestion, message: BagMessage
         return ingestion.add_events(message.data, message.msgtype, message.serialization, now_ns=now)
     decoded = reader.deserialize(message)
     if role == 'images':
-        stamp = stamp_to_ns(decoded.header.stamp)
+        stamp = stamp_to_ns(decoded.header.stamp, f'{message.topic} header.stamp')
         report.first_image_ns = stamp if report.first_image_ns is None else report.first_image_ns
         report.last_image_ns = stamp
         return ingestion.add_image(message_to_gray(decoded, max_pixels=ingestion.config.max_image_pixels), stamp,

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from msg_adapters.errors import MessageAdapterError
-from msg_adapters.stamp import NS_PER_S
+from msg_adapters.stamp import NS_PER_S, checked_stamp_ns
 
 __all__ = [
     'CDR_LITTLE_ENDIAN',
@@ -151,4 +151,4 @@ class WireCursor:
             self.scalar('I', 'header.seq')
         sec = self.scalar('i' if self.cdr else 'I', 'header.stamp.sec')
         nanosec = self.scalar('I', 'header.stamp.nanosec')
-        return sec * NS_PER_S + nanosec, self.string('header.frame_id')
+        return checked_stamp_ns(sec, nanosec, f'{self.what} header.stamp'), self.string('header.frame_id')

@@ -201,7 +201,7 @@ def dvs_event_array_to_content(msg: Any) -> EventArrayContent:
     events = np.empty(count, dtype=EVENT_DTYPE)
     events['x'] = np.fromiter((item.x for item in items), dtype=np.int64, count=count)
     events['y'] = np.fromiter((item.y for item in items), dtype=np.int64, count=count)
-    events['t'] = np.fromiter((stamp_to_ns(item.ts) for item in items), dtype=np.int64, count=count)
+    events['t'] = np.fromiter((stamp_to_ns(item.ts, 'events[].ts') for item in items), dtype=np.int64, count=count)
     events['p'] = np.fromiter((bool(item.polarity) for item in items), dtype=bool, count=count)
     header = msg.header
     return EventArrayContent(
