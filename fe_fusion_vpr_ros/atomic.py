@@ -277,13 +277,15 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[VersionBuild]:
     fills the disk; versions no longer named by ``CURRENT`` are deleted after publishing.
 
     Refuses (:class:`AtomicWriteError`) to write into an existing non-empty directory that
-    is not a versioned directory, so it never mixes its files into unrelated data.
+    is not a versioned directory, so it never mixes its files into unrelated data; the
+    ``.lock`` it made there to find that out is removed again.
     """
     root = Path(path)
     if root.exists() and not root.is_dir():
         msg = f'{root}: expected a directory for a versioned save, found a file'
         raise AtomicWriteError(msg)
     root.mkdir(parents=True, exist_ok=True)
+    lock_existed = (root / _LOCK_NAME).exists()
     # Opened for writing: NFS emulates flock with fcntl locks, and an exclusive one needs it.
     lock_fd = os.open(root / _LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
     try:
@@ -294,6 +296,8 @@ def versioned_directory(path: str | os.PathLike[str]) -> Iterator[VersionBuild]:
     try:
         previous = current_version(root)
         if previous is None and not all(_is_own_artifact(child) for child in root.iterdir()):
+            if not lock_existed:  # the refused save leaves the unrelated directory as it found it
+                (root / _LOCK_NAME).unlink(missing_ok=True)
             msg = (f'{root}: not empty and has no {CURRENT_POINTER} pointer; refusing to save '
                    'a versioned directory over unrelated files')
             raise AtomicWriteError(msg)

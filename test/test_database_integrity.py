@@ -157,7 +157,7 @@ def test_save_never_writes_into_unrelated_directory(tmp_path: Path) -> None:
     database = PlaceDatabase.create(DIMENSION, FINGERPRINT)
     with pytest.raises(DatabaseError, match='refusing to save'):
         database.save(target)
-    assert sorted(p.name for p in target.iterdir()) == ['.lock', 'holiday.jpg']
+    assert sorted(p.name for p in target.iterdir()) == ['holiday.jpg']  # no .lock left behind either
 
 
 def test_resave_keeps_one_version_and_manifest_api(saved: Path) -> None:
