@@ -13,7 +13,8 @@ pipeline's health (:class:`~fe_fusion_vpr_ros.pipeline.HealthMonitor`) on ``/dia
 A ``sensor_msgs/CameraInfo`` topic, when one is published, gives verification its
 intrinsics and fixes the image size. A bad message is logged (throttled), counted by the
 pipeline and skipped; the node keeps running. A map that does not fit the network, or an
-invalid parameter, is fatal at start-up (exit code 1).
+invalid parameter, is fatal at start-up (exit code 1); a shutdown save that fails or runs
+out of time while places are not saved ends it with :data:`EXIT_MAP_NOT_SAVED`.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -35,6 +37,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -76,7 +79,11 @@ from msg_adapters import (
 from msg_adapters.events import EVENT_MESSAGE_FORMATS
 from msg_adapters.registry import lookup
 
-__all__ = ['NodeConfig', 'VprNode', 'event_message_class', 'main']
+__all__ = ['EXIT_MAP_NOT_SAVED', 'NodeConfig', 'VprNode', 'event_message_class', 'main']
+
+#: Exit code of a node whose shutdown save failed or ran out of time while its map held
+#: places that ``save_map_path`` does not (1 is a failed start, 0 a clean stop).
+EXIT_MAP_NOT_SAVED = 2
 
 _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least this often
 # A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
@@ -161,6 +168,9 @@ class VprNode(Node):
         self.create_service(Trigger, '~/save_map', self._on_save_map,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = self._start_worker()
+        # Places known to be in save_map_path (loaded from it, or written by a save there): the
+        # shutdown save tells from this what a failure would lose.
+        self._places_at_save_path = len(self.pipeline.database) if self._loaded_from_save_path() else 0
         self.internal_errors = 0  # exceptions that are not the package's (bugs): counted, logged, survived
         self.worker_restarts = 0
         # Without a frame camera (event_frame_period_s > 0) event frames follow event time: no image topic.
@@ -190,7 +200,10 @@ class VprNode(Node):
                                      qos_overriding_options=overrides)
         self._log_notes(verification_notes(self.pipeline, camera_info_topic=settings.camera_info_topic))
         self.create_timer(_POLL_PERIOD_S, self._poll)
-        self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
+        # On the steady clock: with use_sim_time and no /clock, a ROS-time timer never fires, and
+        # /diagnostics is what has to say so.
+        self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         config = self.pipeline.config
         self.get_logger().info(
             'vpr_node ready: ' + (f'frames on {settings.image_topic}, ' if frames_from_images else
@@ -210,6 +223,19 @@ class VprNode(Node):
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
+
+    def _loaded_from_save_path(self) -> bool:
+        config = self.pipeline.config
+        return bool(config.map_path and config.save_map_path) and (
+            Path(config.map_path).resolve() == Path(config.save_map_path).resolve())
+
+    def _clock_problems(self) -> tuple[list[str], str]:
+        """The time source for /diagnostics, and the problem when sim time has no /clock yet."""
+        if not self.get_parameter('use_sim_time').value:
+            return [], 'system time'
+        if self.get_clock().now().nanoseconds == 0:  # the ROS clock holds 0 until the first /clock message
+            return ['use_sim_time is true but no /clock has arrived: node time stands at 0'], 'sim time, no /clock'
+        return [], 'sim time (/clock)'
 
     def _lost_counter(self, role: str) -> SubscriptionEventCallbacks:
         def count(info: Any) -> None:
@@ -388,9 +414,10 @@ class VprNode(Node):
         counters = CallerCounters(dropped_keyframes=self._worker.dropped, internal_errors=self.internal_errors,
                                   dds_lost=dict(self.dds_lost), worker_restarts=self.worker_restarts,
                                   worker_restarted=worker_restarted)
-        health = self._health.check(self.pipeline, counters, context={
+        clock_problems, time_source = self._clock_problems()
+        health = self._health.check(self.pipeline, counters, problems=clock_problems, context={
             'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
-            'odom_topic': settings.odom_topic})
+            'odom_topic': settings.odom_topic, 'time_source': time_source})
         status = DiagnosticStatus(level=_DIAGNOSTIC_LEVELS[health.level],
                                   name=f'{self.get_fully_qualified_name()}: loop closure',
                                   message=health.message, hardware_id=settings.image_topic,
@@ -402,8 +429,10 @@ class VprNode(Node):
         saved = Future()
 
         def save() -> None:
+            places = len(self.pipeline.database)  # at least these are in the version written
             try:
                 saved.set_result(str(self.pipeline.save_map()))
+                self._places_at_save_path = places
             except Exception as err:  # reported in the response below
                 saved.set_exception(err)
 
@@ -416,16 +445,22 @@ class VprNode(Node):
             response.message = str(err) if isinstance(err, FeFusionVprError) else f'{type(err).__name__}: {err}'
         return response
 
-    def close(self) -> None:
+    def close(self) -> bool:
         """Stop the worker; save the map when save_map_path is set (slam mode), within a bounded time.
 
+        Returns False when places are not saved: the save failed or did not finish while the
+        map held places that ``save_map_path`` does not (the log line says how many).
         A launch system escalates to SIGKILL a few seconds after SIGINT: a save still running
         after ``shutdown_save_timeout_s`` is left to finish in the background and reported;
         the save is atomic, so being killed then leaves the previously saved version intact.
+        Signals that arrive meanwhile do not interrupt it (:func:`main`).
         """
         self._worker.stop()
-        if not self.pipeline.config.save_map_path:
-            return
+        target = self.pipeline.config.save_map_path
+        if not target:
+            return True
+        places = len(self.pipeline.database)  # the worker has stopped: no place is added from here on
+        self.get_logger().info(f'saving {places} places to {target} before exiting')
         outcome: list[object] = []
 
         def save() -> None:
@@ -437,21 +472,41 @@ class VprNode(Node):
         saver = threading.Thread(target=save, name='shutdown-save', daemon=True)
         saver.start()
         saver.join(self.settings.shutdown_save_timeout_s)
+        if outcome and not isinstance(outcome[0], Exception):
+            self.get_logger().info(f'saved {places} places to {outcome[0]}')
+            return True
+        unsaved = places - self._places_at_save_path
+        lost = (f'{unsaved} of its {places} places are not saved' if unsaved > 0
+                else f'nothing is lost: all {places} places are in the version there')
         if not outcome:
-            self.get_logger().error(f'the map save to {self.pipeline.config.save_map_path} did not finish within '
-                                    f'{self.settings.shutdown_save_timeout_s:g} s; the last complete version stays')
-        elif isinstance(outcome[0], Exception):
-            self.get_logger().error(f'could not save the map on shutdown: {outcome[0]}')
+            self.get_logger().error(f'the map save to {target} did not finish within '
+                                    f'{self.settings.shutdown_save_timeout_s:g} s (shutdown_save_timeout_s); '
+                                    f'the last complete version there stays; {lost}')
         else:
-            self.get_logger().info(f'saved {len(self.pipeline.database)} places to {outcome[0]}')
+            self.get_logger().error(f'could not save the map to {target} on shutdown ({outcome[0]}); {lost}')
+        return unsaved <= 0
 
 
 def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _keep_saving(signum: int, _frame: object) -> None:
+    """A signal during shutdown (``ros2 launch`` sends SIGINT, then SIGTERM): logged, not obeyed.
+
+    Raising here would abandon the map save half-way (a KeyboardInterrupt inside
+    :meth:`VprNode.close`); the save is already bounded by ``shutdown_save_timeout_s``.
+    """
+    rclpy.logging.get_logger('vpr_node').warning(
+        f'{signal.Signals(signum).name} during shutdown: the map save goes on (bounded by shutdown_save_timeout_s)')
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``; returns the exit code."""
+    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``; returns the exit code.
+
+    0: stopped cleanly; 1: could not start; :data:`EXIT_MAP_NOT_SAVED`: the shutdown save
+    failed or ran out of time and places were not saved.
+    """
     # Jazzy's rclpy.init() is not a context manager yet (it is from Kilted on). rclpy's own
     # signal handlers would close the context at Ctrl-C, before the shutdown save could log
     # (to /rosout too): SIGINT and SIGTERM end spin() instead, and the context closes last.
@@ -466,6 +521,7 @@ def main(args: Sequence[str] | None = None) -> int:
     # bench/results/bench_executor.md); the map save has a thread of its own (_on_save_map).
     executor = SingleThreadedExecutor()
     node = None
+    code = 0
     try:
         node = VprNode()
         executor.add_node(node)
@@ -474,15 +530,19 @@ def main(args: Sequence[str] | None = None) -> int:
         pass  # Ctrl-C / SIGTERM is the normal way to stop a node
     except FeFusionVprError as err:
         rclpy.logging.get_logger('vpr_node').fatal(f'cannot start: {err}')
-        return 1
+        code = 1
     finally:
+        # From here on a signal must not interrupt the shutdown save (see _keep_saving).
+        signal.signal(signal.SIGINT, _keep_saving)
+        signal.signal(signal.SIGTERM, _keep_saving)
         if node is not None:
-            node.close()
+            if not node.close():
+                code = EXIT_MAP_NOT_SAVED
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 if __name__ == '__main__':

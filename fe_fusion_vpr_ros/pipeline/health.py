@@ -19,7 +19,7 @@ import dataclasses
 import enum
 import math
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from fe_fusion_vpr_ros.pipeline.keyframes import PipelineStats
@@ -59,12 +59,13 @@ class Health:
 def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], counters: CallerCounters, *,
                   ages_s: Mapping[str, float], rates_hz: Mapping[str, float], stale_input_s: float,
                   map_mode: str, untrained: bool, intrinsics_source: str,
-                  context: Mapping[str, str] | None = None) -> Health:
+                  context: Mapping[str, str] | None = None, problems: Sequence[str] = ()) -> Health:
     """The health of one check; see the module docstring.
 
     ``ages_s``: seconds since each watched input last arrived (``inf``: never);
     ``rates_hz``: input rates, keyed by value name (``images_hz``); ``context``: values
-    appended as they are (the node's topics).
+    appended as they are (the node's topics); ``problems``: what the caller found wrong
+    itself (the node: sim time without /clock), each a WARN.
     """
     values = {**dataclasses.asdict(stats), **stream_counters,
               'dropped_keyframes': counters.dropped_keyframes, 'internal_errors': counters.internal_errors,
@@ -79,18 +80,18 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
     lost = {'messages lost in DDS': sum(counters.dds_lost.values()),
             'event packets lost (seq gaps)': stream_counters.get('decoder_lost_packets', 0),
             'images discarded by event-stream restarts': stream_counters.get('frames_reset_images', 0)}
-    problems = ([f'no {role} for over {stale_input_s:g} s' for role in stale]
-                + ([f'{rejected} messages rejected'] if rejected else [])
-                + ([f'{stats.failed_queries} failed queries'] if stats.failed_queries else [])
-                + [f'{count} {what}' for what, count in lost.items() if count]
-                + (['untrained network'] if untrained else [])
-                + ([f'{counters.internal_errors} internal errors'] if counters.internal_errors else []))
+    found = ([*problems] + [f'no {role} for over {stale_input_s:g} s' for role in stale]
+             + ([f'{rejected} messages rejected'] if rejected else [])
+             + ([f'{stats.failed_queries} failed queries'] if stats.failed_queries else [])
+             + [f'{count} {what}' for what, count in lost.items() if count]
+             + (['untrained network'] if untrained else [])
+             + ([f'{counters.internal_errors} internal errors'] if counters.internal_errors else []))
     if counters.worker_restarted:
-        level, problems = HealthLevel.ERROR, ['keyframe worker died and was restarted', *problems]
+        level, found = HealthLevel.ERROR, ['keyframe worker died and was restarted', *found]
     else:
-        level = HealthLevel.WARN if problems else HealthLevel.OK
+        level = HealthLevel.WARN if found else HealthLevel.OK
     summary = '; '.join([f'{stats.map_size} places, {stats.queries} queries, last '
-                         f'{stats.last_latency_s * 1e3:.0f} ms', *problems])
+                         f'{stats.last_latency_s * 1e3:.0f} ms', *found])
     return Health(level, summary, {key: str(value) for key, value in values.items()})
 
 
@@ -129,11 +130,12 @@ class HealthMonitor:
         return {f'{name}_hz': (count - previous.get(name, 0)) / elapsed for name, count in totals.items()}
 
     def check(self, pipeline: LoopClosurePipeline, counters: CallerCounters, *,
-              context: Mapping[str, str] | None = None, now: float | None = None) -> Health:
-        """The pipeline's health now (:func:`assess_health`); starts the next rate period."""
+              context: Mapping[str, str] | None = None, problems: Sequence[str] = (),
+              now: float | None = None) -> Health:
+        """The pipeline's health now (:func:`assess_health`, with the caller's ``problems``); starts the next period."""
         now = time.monotonic() if now is None else now
         stats = pipeline.stats
         return assess_health(stats, pipeline.ingestion.stream_counters, counters, ages_s=self.ages(now),
                              rates_hz=self.rates(stats, now), stale_input_s=self._stale_input_s,
                              map_mode=pipeline.config.map_mode, untrained=pipeline.untrained,
-                             intrinsics_source=pipeline.intrinsics_source, context=context)
+                             intrinsics_source=pipeline.intrinsics_source, context=context, problems=problems)
