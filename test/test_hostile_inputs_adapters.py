@@ -305,6 +305,54 @@ def test_evt3_ignores_time_base_whatever_its_value() -> None:
     assert events['t'].tolist() == [0, 1000, 2000]
 
 
+# EVT 3.0 words (top 4 bits the type): TIME_HIGH 8, TIME_LOW 6, ADDR_Y 0, ADDR_X 2, VECT_BASE_X 3, VECT_12 4.
+_TIME_HIGH_0, _TIME_LOW, _ADDR_Y, _ADDR_X, _BASE_X_0, _VECT_12_ALL = 0x8000, 0x6000, 0x0000, 0x2000, 0x3000, 0x4FFF
+
+
+def _evt3_packet(words: list[int], *, width: int, height: int) -> bytes:
+    return encode_event_packet_cdr(np.array(words, dtype='<u2').tobytes(), encoding='evt3', stamp_ns=STAMP,
+                                   frame_id='cam', width=width, height=height)
+
+
+def test_evt3_vector_words_claiming_more_than_one_event_per_pixel_per_tick_are_refused_and_counted() -> None:
+    """A 24 x 2 sensor emits at most 48 events in one microsecond: 48 pass, 60 are refused."""
+    full_rows = [_TIME_HIGH_0, _TIME_LOW | 1, _ADDR_Y | 0, _BASE_X_0, _VECT_12_ALL, _VECT_12_ALL,
+                 _ADDR_Y | 1, _BASE_X_0, _VECT_12_ALL, _VECT_12_ALL]
+    decoder = EventStreamDecoder()
+    events = decoder.decode_serialized(_evt3_packet(full_rows, width=24, height=2), PACKET).events
+    assert events.size == 48 and set(events['t'].tolist()) == {1000}  # every pixel once, at 1 us
+    with pytest.raises(MessageAdapterError, match=r'evt3 EventPacket\.events: 11 words claim 60 events at 1 '
+                                                  r'distinct time\(s\); expected at most one event per pixel per '
+                                                  r'microsecond, 48 pixels x 1 = 48; the packet is refused'):
+        decoder.decode_serialized(_evt3_packet([*full_rows, _VECT_12_ALL], width=24, height=2), PACKET)
+    assert decoder.stats.refused_events == 60 and decoder.stats.events == 48
+    # The refused packet's time and row words still hold: an ADDR_X after TIME_LOW 2 us is at row 1.
+    after = decoder.decode_serialized(_evt3_packet([_TIME_LOW | 2, _ADDR_X | 3], width=24, height=2), PACKET).events
+    assert after[['t', 'x', 'y']].tolist() == [(2000, 3, 1)]
+
+
+def test_evt3_packet_of_a_million_vector_words_is_refused_before_it_expands() -> None:
+    """The probe's attack (2 MB of VECT_12 at one time): refused in a small multiple of its size.
+
+    Expanded, it would be 12 million events of 13 bytes, about 80x the payload before the
+    intermediate arrays (the probe measured 240x); the check reads the words only.
+    """
+    import tracemalloc
+
+    words = [_TIME_HIGH_0, _TIME_LOW, _ADDR_Y, _BASE_X_0] + [_VECT_12_ALL] * 1_000_000
+    raw = _evt3_packet(words, width=640, height=480)
+    decoder = EventStreamDecoder()
+    tracemalloc.start()
+    try:
+        with pytest.raises(MessageAdapterError, match=r'claim 12000000 events at 1 distinct time\(s\).*307200 pixels'):
+            decoder.decode_serialized(raw, PACKET)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * len(raw), f'peak {peak / len(raw):.0f}x the message'
+    assert decoder.stats.refused_events == 12_000_000
+
+
 def test_libcaer_packet_of_wraps_that_overflow_int64_is_an_adapter_error() -> None:
     count = 4_300_001  # each record's timestamp below the last: one 2^31 us wrap per record
     records = np.zeros(count, dtype=[('data', '<u4'), ('ts', '<i4')])
@@ -448,7 +496,7 @@ def test_guard_keeps_the_cause_of_errors_raised_inside_codecs(monkeypatch: pytes
         class Codec:
             def reset(self) -> None: ...
 
-            def decode(self, payload: np.ndarray, *, time_base: int) -> object:
+            def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> object:
                 return struct.unpack('<I', payload[:2].tobytes())  # struct.error on 2 bytes
 
         return Codec()

@@ -2,7 +2,9 @@
 
 The quickest check that a recording (or a simulated bag) carries events this package
 understands: message type and encoding, sensor size, counts, time span and rate, and
-the decoder's counters of skipped events and unknown words, which should all be zero.
+the decoder's counters of skipped events and unknown words, which should all be zero. A
+message that does not decode (an evt3 packet claiming more events than its sensor can
+emit, for one) ends the summary with an error naming the bag, the topic and the message.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.events import EventStream
-from msg_adapters import NS_PER_S
+from msg_adapters import NS_PER_S, MessageAdapterError
 from msg_adapters.events import SUPPORTED_MESSAGE_TYPES
 
 __all__ = ['main']
@@ -28,8 +30,12 @@ def _summarize(bag: BagReader, topic: str) -> list[str]:
     first = last = None
     x_max = y_max = -1
     encodings: set[str] = set()
-    for message in bag.messages([topic]):
-        decoded = stream.decode(message.data, message.msgtype, message.serialization)
+    for index, message in enumerate(bag.messages([topic])):
+        try:
+            decoded = stream.decode(message.data, message.msgtype, message.serialization)
+        except MessageAdapterError as err:
+            msg = f'{bag.path}: topic {topic}, message {index} (log time {message.timestamp_ns} ns): {err}'
+            raise MessageAdapterError(msg) from err
         header, events = decoded.header, decoded.events
         encodings.add(header.encoding or '-')
         if events.size:
@@ -49,7 +55,8 @@ def _summarize(bag: BagReader, topic: str) -> list[str]:
         f'events           {count:,} ({on / count:.1%} ON)' if count else 'events           0',
         f'time (ROS)       {first} .. {last} ns ({span_s:.3f} s, {rate})' if count else 'time             -',
         f'skipped          out_of_bounds={stats.out_of_bounds} time_backwards={stats.time_backwards} '
-        f'invalid={stats.invalid_events} unknown_words={stats.unknown_words} restarts={stats.restarts}',
+        f'invalid={stats.invalid_events} unknown_words={stats.unknown_words} restarts={stats.restarts} '
+        f'refused={stats.refused_events}',
     ]
 
 

@@ -48,9 +48,14 @@ DEFAULT_RESTART_THRESHOLD_NS = NS_PER_S
 
 
 class PacketCodec(Protocol):
-    """A stateful decoder of one EventPacket encoding."""
+    """A stateful decoder of one EventPacket encoding.
 
-    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]: ...
+    ``sensor_pixels`` is width x height of the sensor when known (else 0): codecs whose
+    words expand to several events (EVT 3.0 vectors) bound a packet's events by it.
+    """
+
+    def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        ...
 
     def reset(self) -> None: ...
 
@@ -116,6 +121,7 @@ class DecoderStats:
     restarts: int = 0
     unknown_words: int = 0
     invalid_events: int = 0  # malformed events: libcaer valid bit clear, point cloud NaN / out of range
+    refused_events: int = 0  # events of packets refused for expanding past what the sensor can emit (evt3)
     lost_packets: int = 0  # EventPacket ``seq`` numbers skipped (dropped on the way: QoS, network)
 
 
@@ -152,7 +158,8 @@ class EventStreamDecoder:
             unknown_words=self._counts['unknown_words'] + sum(
                 getattr(codec, 'unknown_words', 0) for codec in self._codecs.values()),
             invalid_events=self._counts['invalid_events'] + sum(
-                getattr(codec, 'invalid_events', 0) for codec in self._codecs.values()))
+                getattr(codec, 'invalid_events', 0) for codec in self._codecs.values()),
+            refused_events=sum(getattr(codec, 'refused_events', 0) for codec in self._codecs.values()))
 
     def set_sensor_size(self, width: int, height: int) -> None:
         """Bound every later event by a ``width`` x ``height`` sensor."""
@@ -221,7 +228,9 @@ class EventStreamDecoder:
         codec = self._codecs.get(content.encoding)
         if codec is None:
             codec = self._codecs[content.encoding] = factory()
-        return codec.decode(content.payload, time_base=content.time_base)
+        # The smallest size known bounds the pixels: events outside either are dropped anyway.
+        sizes = [w * h for w, h in ((self.width, self.height), (content.width, content.height)) if w > 0 and h > 0]
+        return codec.decode(content.payload, time_base=content.time_base, sensor_pixels=min(sizes, default=0))
 
     def _checked(self, events: np.ndarray, message_width: int, message_height: int) -> np.ndarray:
         """Drop (and count) events outside the sensor or the message's size, or behind the newest time."""

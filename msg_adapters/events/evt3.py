@@ -14,6 +14,16 @@ more than :data:`ROLLOVER_MIN_DISTANCE` counts as a wrap (sensors sometimes step
 little without wrapping); decoded sensor time is therefore relative to the stream start
 modulo the first wrap, and the time policy, not the codec, maps it to ROS time. Events
 before the stream's first TIME_HIGH + TIME_LOW pair have no valid time and are dropped.
+
+A VECT_12 word of 2 bytes expands to up to 12 events (13 bytes each, more while they are
+built), so a hostile packet of vector words would take about 100x its size in memory.
+Before expanding, the decoder counts the events a packet claims (the valid bits of its
+vector words) and refuses, with :class:`MessageAdapterError`, a packet claiming more than
+a sensor can emit: one event per pixel per microsecond tick, that is ``sensor_pixels``
+(the sensor size when the caller knows it, else the 2048 x 2048 of 11-bit coordinates)
+times the distinct times its events carry. The refused events are counted in
+:attr:`Evt3Decoder.refused_events`; the packet's time and row words still advance the
+stream, so the next packet decodes as it would have.
 """
 
 from __future__ import annotations
@@ -26,7 +36,7 @@ from msg_adapters.errors import MessageAdapterError
 from msg_adapters.events._words import StateWords, as_words, expand_valid_bits, state_table
 from msg_adapters.events.dtype import EVENT_DTYPE, MAX_TIME_NS, TRIGGER_DTYPE, as_events
 
-__all__ = ['EVT3_MAX_COORDINATE', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encode_evt3']
+__all__ = ['EVT3_MAX_COORDINATE', 'EVT3_MAX_PIXELS', 'Evt3Decoder', 'ROLLOVER_MIN_DISTANCE', 'encode_evt3']
 
 # Word types (top 4 bits).
 _ADDR_Y, _ADDR_X, _VECT_BASE_X, _VECT_12, _VECT_8 = 0x0, 0x2, 0x3, 0x4, 0x5
@@ -42,6 +52,9 @@ _VECTOR_ADVANCE[[_VECT_12, _VECT_8]] = 12, 8
 ROLLOVER_MIN_DISTANCE = 10
 #: Coordinates are 11-bit fields.
 EVT3_MAX_COORDINATE = 2047
+#: Pixels a packet's events are bounded by when the sensor size is unknown: all 11-bit coordinates.
+EVT3_MAX_PIXELS = (EVT3_MAX_COORDINATE + 1) ** 2
+_VALID_BITS = np.array([bin(mask).count('1') for mask in range(1 << 12)], dtype=np.int64)  # popcount of 12 bits
 _NS_PER_US = 1000
 # Wraps of the 24-bit microsecond counter after which times overflow int64 ns (about 290
 # years of sensor time; reached only by a hostile stream of wrapping TIME_HIGH words).
@@ -64,19 +77,27 @@ class Evt3Decoder:
     """Stateful EVT 3.0 decoder for one stream: feed its packets in order.
 
     ``decode`` returns (events, triggers) with times in sensor nanoseconds. Words of an
-    unknown type are counted in :attr:`unknown_words` and skipped.
+    unknown type are counted in :attr:`unknown_words` and skipped; the events of packets
+    refused for claiming more than the sensor can emit (module docstring) in
+    :attr:`refused_events`.
     """
 
     def __init__(self) -> None:
         self._state = _Evt3State()
         self.unknown_words = 0
+        self.refused_events = 0
 
     def reset(self) -> None:
         """Forget the stream state (time, row, vector base), as after a camera restart."""
         self._state = _Evt3State()
 
-    def decode(self, payload: np.ndarray, *, time_base: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """Decode one packet's bytes; ``time_base`` is unused by EVT 3.0."""
+    def decode(self, payload: np.ndarray, *, time_base: int = 0,
+               sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Decode one packet's bytes; ``time_base`` is unused by EVT 3.0.
+
+        ``sensor_pixels`` (width x height; 0: unknown, :data:`EVT3_MAX_PIXELS`) bounds the
+        events per distinct time; a packet claiming more raises :class:`MessageAdapterError`.
+        """
         del time_base  # the stream carries its own time
         words = as_words(payload, encoding='evt3')
         codes = words >> 12
@@ -87,7 +108,7 @@ class Evt3Decoder:
             words, codes = words[start:], codes[start:]
         if words.size == 0:
             return np.zeros(0, dtype=EVENT_DTYPE), np.zeros(0, dtype=TRIGGER_DTYPE)
-        return self._decode_valid(words, codes)
+        return self._decode_valid(words, codes, sensor_pixels if sensor_pixels > 0 else EVT3_MAX_PIXELS)
 
     def _skip_to_valid_time(self, words: np.ndarray, codes: np.ndarray) -> int:
         """Index after the first TIME_LOW that follows a TIME_HIGH; takes time state up to it."""
@@ -108,7 +129,7 @@ class Evt3Decoder:
             state.low = int(words[start - 1] & 0x0FFF)
         return start
 
-    def _decode_valid(self, words: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _decode_valid(self, words: np.ndarray, codes: np.ndarray, pixels: int) -> tuple[np.ndarray, np.ndarray]:
         state = self._state
         emitting = codes == _ADDR_X
         vectors = (codes == _VECT_12) | (codes == _VECT_8)
@@ -124,6 +145,9 @@ class Evt3Decoder:
         rows = state_table(state.y, np.compress(is_row, stream.data) & 0x7FF)
         (high_after, high_seen), (low_after, low_seen), (_, row_seen) = stream.positions(is_high, is_low, is_row)
         time_us = highs[high_seen] | lows[low_seen]
+        emitted = words.take(stream.emit_index)
+        if has_vectors:
+            self._check_expansion(emitted, time_us, pixels, words.size, stream, (highs, lows, rows))
 
         is_trigger = stream.codes == _EXT_TRIGGER
         triggers = np.empty(int(np.count_nonzero(is_trigger)), dtype=TRIGGER_DTYPE)
@@ -132,7 +156,6 @@ class Evt3Decoder:
             triggers['edge'] = np.compress(is_trigger, stream.data) & 1
             triggers['id'] = (np.compress(is_trigger, stream.data) >> 8) & 0xF
 
-        emitted = words.take(stream.emit_index)
         if has_vectors:
             events = self._expand_vectors(stream, emitted, time_us, rows[row_seen])
         else:
@@ -141,12 +164,36 @@ class Evt3Decoder:
             events['x'] = emitted & 0x7FF
             events['y'] = rows[row_seen]
             events['p'] = (emitted >> 11) & 1
-            is_base = stream.codes == _VECT_BASE_X
-            if is_base.any():
-                last_base = int(np.compress(is_base, stream.data)[-1])
-                state.base_x, state.polarity = last_base & 0x7FF, (last_base >> 11) & 1
+            self._take_last_base(stream)
         state.high, state.low, state.y = int(highs[-1]), int(lows[-1]), int(rows[-1])
         return events, triggers
+
+    def _check_expansion(self, emitted: np.ndarray, time_us: np.ndarray, pixels: int, word_count: int,
+                         stream: StateWords, tables: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Refuse a packet whose events outnumber ``pixels`` per distinct time (module docstring)."""
+        codes = emitted >> 12
+        masks = np.where(codes == _VECT_8, emitted & 0xFF, emitted & 0x0FFF)
+        claimed = int(np.where(codes == _ADDR_X, 1, _VALID_BITS[masks]).sum())
+        ticks = 1 + int(np.count_nonzero(np.diff(time_us))) if time_us.size else 0
+        bound = pixels * ticks
+        if claimed <= bound:
+            return
+        # The time, row and vector base words stay in effect: the stream goes on from this packet's end.
+        state = self._state
+        state.high, state.low, state.y = (int(table[-1]) for table in tables)
+        self._take_last_base(stream)
+        self.refused_events += claimed
+        msg = (f'evt3 EventPacket.events: {word_count} words claim {claimed} events at {ticks} distinct time(s); '
+               f'expected at most one event per pixel per microsecond, {pixels} pixels x {ticks} = '
+               f'{bound}; the packet is refused')
+        raise MessageAdapterError(msg)
+
+    def _take_last_base(self, stream: StateWords) -> None:
+        """Carry the packet's last VECT_BASE_X (column and polarity) into the next packet."""
+        is_base = stream.codes == _VECT_BASE_X
+        if is_base.any():
+            last_base = int(np.compress(is_base, stream.data)[-1])
+            self._state.base_x, self._state.polarity = last_base & 0x7FF, (last_base >> 11) & 1
 
     def _expand_vectors(
         self, stream: StateWords, emitted: np.ndarray, time_us: np.ndarray, row: np.ndarray,

@@ -45,7 +45,7 @@ class LibcaerDecoder:
     def reset(self) -> None:
         """Nothing to forget: each packet carries its own time base."""
 
-    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+    def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Decode one packet's bytes to (events, no triggers) in sensor ns."""
         if payload.size % _LIBCAER_RECORD.itemsize:
             msg = f'libcaer EventPacket.events has {payload.size} bytes; expected a multiple of 8'
@@ -104,7 +104,7 @@ class LibcaerCmpDecoder:
         """Forget the carried column and vector base."""
         self._column = self._base_row = self._polarity = 0
 
-    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+    def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Decode one packet's bytes to (events, no triggers) in sensor ns."""
         words = as_words(payload, encoding='libcaer_cmp')
         codes = words >> 12

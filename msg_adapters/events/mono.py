@@ -39,7 +39,7 @@ class MonoDecoder:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+    def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Decode one packet's bytes to (events, no triggers) in sensor ns."""
         words = _words(payload, 'mono')
         events = np.empty(words.size, dtype=EVENT_DTYPE)
@@ -56,7 +56,7 @@ class TriggerDecoder:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def decode(self, payload: np.ndarray, *, time_base: int) -> tuple[np.ndarray, np.ndarray]:
+    def decode(self, payload: np.ndarray, *, time_base: int, sensor_pixels: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Decode one packet's bytes to (no events, triggers) in sensor ns."""
         words = _words(payload, 'trigger')
         triggers = np.zeros(words.size, dtype=TRIGGER_DTYPE)
