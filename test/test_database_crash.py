@@ -55,7 +55,7 @@ def dying(function):
     return step
 for module, name in ((os, 'fsync'), (os, 'replace'), (shutil, 'rmtree'), (tempfile, 'mkdtemp')):
     setattr(module, name, dying(getattr(module, name)))
-database(ROWS + 1).save(target)
+database(ROWS + 1).save(target, replace=True)  # a new database: it replaces the map on purpose
 print('completed after', steps, 'steps', flush=True)
 """
 
@@ -63,7 +63,7 @@ _CHILD_SAVE_LOOP = """
 target = sys.argv[1]
 db = database(ROWS)
 for count in range(ROWS + 1, ROWS + 1000):
-    db.save(target)
+    db.save(target, replace=True)  # the runs before this one left versions it never loaded
     print('saved', len(db), flush=True)
     db.add(table[count - 1:count], [Place(stamp_ns=count - 1, sequence=f'v{{count}}')])
 """

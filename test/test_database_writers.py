@@ -219,9 +219,28 @@ def test_two_database_objects_of_one_process_are_checked_alike(tmp_path: Path) -
     assert saved.name.startswith('v000002-') and _stamps(target)[-1] == 1000
     two.save(tmp_path / 'elsewhere')  # the refused places can still go to another map
     assert _stamps(tmp_path / 'elsewhere')[-1] == 2000
-    # A database that never saw the map replaces it (its caller decided so), as before.
-    PlaceDatabase.create(DIMENSION, FINGERPRINT).save(target)
+    # A database that never saw the map replaces it only when its caller says so.
+    PlaceDatabase.create(DIMENSION, FINGERPRINT).save(target, replace=True)
     assert _stamps(target) == []
+
+
+def test_a_writer_that_started_from_no_map_is_refused_over_another_writers_map(tmp_path: Path) -> None:
+    """Issue 21: two slam nodes, one save_map_path, neither loaded a map. B must not replace A's places."""
+    target = tmp_path / 'map'
+    writer_a, writer_b = (PlaceDatabase.create(DIMENSION, FINGERPRINT) for _ in range(2))
+    rows = np.random.default_rng(1).standard_normal((15, DIMENSION)).astype(np.float32)
+    writer_a.add(rows[:10], [Place(stamp_ns=100 + i) for i in range(10)])
+    writer_b.add(rows[10:], [Place(stamp_ns=900 + i) for i in range(5)])
+    first = writer_a.save(target)
+    with pytest.raises(ConcurrentWriteError, match=rf'{target}: it holds version {first.name}, which this database '
+                                                   r'never loaded; .*nothing was written.*replace=True'):
+        writer_b.save(target)
+    assert _stamps(target) == list(range(100, 110))  # A's ten places are still the map
+    writer_a.add(rows[:1], [Place(stamp_ns=110)])
+    writer_a.save(target)  # A is not refused: it wrote the version there
+    assert _stamps(target) == list(range(100, 111))
+    writer_b.save(tmp_path / 'b')  # B keeps its places elsewhere
+    assert _stamps(tmp_path / 'b') == list(range(900, 905))
 
 
 # ------------------------------------------------------------------ abandoned builds
@@ -299,7 +318,7 @@ from fe_fusion_vpr_ros.database import Place, PlaceDatabase
 database = PlaceDatabase.create({dimension}, '{fingerprint}')
 database.add(np.ones((3, {dimension}), np.float32), [Place(stamp_ns=i) for i in (7, 8, 9)])
 print('saving', flush=True)
-print('saved', database.save(sys.argv[1]).name, flush=True)
+print('saved', database.save(sys.argv[1], replace=True).name, flush=True)  # replaces the map on purpose
 """
 
 

@@ -26,8 +26,9 @@ version current when it takes the directory's writer lock and raises
 object) published in between: two processes that each load, add to and save one map never
 silently lose one writer's places; the second one is told, and still holds its places. A
 database that never saw the directory (from :meth:`PlaceDatabase.create`, or loaded from
-elsewhere) replaces what is there: replacing a map is its caller's decision (``build-map``
-refuses a non-empty ``--out`` without ``--append``).
+elsewhere) is refused the same way when the directory holds a version: a second node
+started without a map would otherwise replace the first one's. Replacing a map on purpose
+is ``save(path, replace=True)``.
 
 Directory layout (a versioned directory, :func:`fe_fusion_vpr_ros.atomic.versioned_directory`)::
 
@@ -435,15 +436,16 @@ class PlaceDatabase:
         return results
 
     # ---------------------------------------------------------------- persistence
-    def save(self, path: str | os.PathLike[str]) -> Path:
+    def save(self, path: str | os.PathLike[str], *, replace: bool = False) -> Path:
         """Write the database atomically to the directory ``path``; returns the version folder.
 
         Readers of ``path`` (this or another process) see the old or the new complete
-        version at every instant, also if this process is killed mid-save. If this
-        database was loaded from ``path`` or saved there before, and another writer has
-        published a version since, raises :class:`ConcurrentWriteError` and writes nothing
-        (see the module docstring); a directory that lost its versions meanwhile is
-        written again, as nothing there can be lost.
+        version at every instant, also if this process is killed mid-save. Raises
+        :class:`ConcurrentWriteError` and writes nothing when ``path`` holds a version this
+        database did not load or save there last: another writer published since, or
+        (unless ``replace``) this database never saw the map there (see the module
+        docstring). A directory that lost its versions meanwhile is written again, as
+        nothing there can be lost.
         """
         root = Path(path)
         try:
@@ -451,11 +453,14 @@ class PlaceDatabase:
             with self._save_mutex:
                 with self._lock.read(), versioned_directory(root) as build:
                     seen = self._seen_versions.get(key)
-                    if build.previous is not None and seen is not None and build.previous != seen:
-                        msg = (f'{root}: another writer saved version {build.previous} after this database '
-                               f'read version {seen} there; saving would discard the places it added, so '
-                               f'nothing was written. Load {root} again and add the new places to it, or '
-                               'save this database elsewhere and merge the two with PlaceDatabase.append')
+                    if build.previous is not None and build.previous != seen and not (seen is None and replace):
+                        what = (f'another writer saved version {build.previous} after this database read version '
+                                f'{seen} there' if seen is not None else
+                                f'it holds version {build.previous}, which this database never loaded')
+                        msg = (f'{root}: {what}; saving would discard the places in it, so nothing was written. '
+                               f'Load {root} again and add the new places to it, or save this database elsewhere '
+                               'and merge the two with PlaceDatabase.append'
+                               + ('' if seen is not None else ' (or save with replace=True to replace it)'))
                         raise ConcurrentWriteError(msg)
                     write_version(build.path, self.manifest(), self._index, self._trained, self._table,
                                   self._features, self._thumbnails)

@@ -190,7 +190,7 @@ def evaluate_held_out(name: str, extractor: DescriptorExtractor, bags: dict, arg
     reference = describe_drive(bags[('test', 'daytime')], extractor, args.spacing, features=True, thumbnails=baseline)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
-    database.save(maps)
+    database.save(maps, replace=True)  # a demo run again maps its drive again
     database = PlaceDatabase.load(maps, model_fingerprint=extractor.fingerprint, dimension=extractor.descriptor_dim)
     report: dict[str, dict] = {}
     curves: dict[str, dict[str, PrecisionRecall]] = {}

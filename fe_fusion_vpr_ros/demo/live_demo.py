@@ -196,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint)
     database.add(reference.descriptors, list(reference.places), features=reference.features or None)
     map_path = args.out / 'live' / 'map'
-    version = database.save(map_path)  # replaces an earlier live demo's map (a new database never saw it)
+    version = database.save(map_path, replace=True)  # replaces an earlier live demo's map
     print(f'  {len(database)} places -> {version}')
     query_bag = bags[('test', args.query)]
     camera = CameraIntrinsics.from_manifest(manifest_path(query_bag))
