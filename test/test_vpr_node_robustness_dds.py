@@ -13,7 +13,7 @@ import fcntl
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -133,6 +133,16 @@ def test_a_map_holding_a_negative_stamp_is_refused_at_start_naming_the_file(
     assert 'place id 2, stamp_ns -5000000000' in node.output
 
 
+def _spin_until(executor: rclpy.executors.Executor, done: Callable[[], bool], *,
+                each_round: Callable[[], object] | None = None, timeout_s: float = 30.0) -> None:
+    """Spin until ``done()`` or ``timeout_s``; ``each_round`` runs before each 0.3 s round (re-publishing)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not done():
+        if each_round is not None:
+            each_round()
+        _spin(executor, 0.3)
+
+
 def _watch(parameters: dict[str, object], checkpoint: Path,
            batches: tuple[list[Image], ...] = ()) -> tuple[list[dict[str, str]], str]:
     """Run a node, publish each batch of images and return its /diagnostics statuses and its output.
@@ -162,14 +172,11 @@ def _watch(parameters: dict[str, object], checkpoint: Path,
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(client)
         for batch in batches:
-            before, deadline = rejected(), time.monotonic() + 30
-            while time.monotonic() < deadline and rejected() <= before:
-                for msg in batch:
-                    images.publish(msg)
-                _spin(executor, 0.3)
-        deadline, seen = time.monotonic() + 30, len(statuses)
-        while time.monotonic() < deadline and len(statuses) < seen + 3:
-            _spin(executor, 0.1)
+            before = rejected()
+            _spin_until(executor, lambda before=before: rejected() > before,
+                        each_round=lambda batch=batch: [images.publish(msg) for msg in batch])
+        seen = len(statuses)
+        _spin_until(executor, lambda: len(statuses) >= seen + 3)
         client.destroy_node()
     finally:
         rclpy.shutdown(context=context)
