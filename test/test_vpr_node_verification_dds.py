@@ -34,6 +34,8 @@ from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulat
 from fe_fusion_vpr_ros.verification import MIN_INLIERS  # noqa: E402
 from msg_adapters import decode_candidate_pointcloud  # noqa: E402
 
+# The offline map is built by a pipeline in this process, whose torch_threads sets torch's threads.
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 QUERY_OFFSET_NS = 60_000_000_000
 _NS = 1_000_000_000
 
