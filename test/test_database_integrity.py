@@ -127,6 +127,37 @@ def test_a_stamp_no_place_can_have_is_refused_at_load(saved: Path, value: str, s
     assert f'first: place id 7, stamp_ns {shown}' in message
 
 
+@pytest.fixture
+def saved_with_positions(tmp_path: Path) -> Path:
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT)
+    database.add(np.random.default_rng(6).standard_normal((20, DIMENSION)).astype(np.float32),
+                 [Place(stamp_ns=i, position=(i, 0.0, 0.0), orientation=(0.0, 0.0, 0.0, 1.0), latitude=45.0,
+                        longitude=7.0) for i in range(20)])
+    database.save(tmp_path / 'map')
+    return tmp_path / 'map'
+
+
+@pytest.mark.parametrize(('assignment', 'reason'), [
+    ("x = 'east'", "ValueError: could not convert string to float: 'east'"),  # the probe: every query failed
+    ('y = NULL', 'TypeError'),  # a position without its y
+    ('z = 9e999', 'Place.position: expected 3 finite numbers'),  # SQLite reads 9e999 as infinity
+    ('qw = 0.5', 'Place.orientation: expected a unit quaternion'),
+    ('latitude = 91.0', 'Place.latitude: expected a finite value within +-90.0'),
+    ('longitude = NULL', 'latitude and longitude must be given together'),
+])
+def test_a_resealed_row_that_is_no_place_is_refused_at_load(saved_with_positions: Path, assignment: str,
+                                                             reason: str) -> None:
+    _edit_table_and_reseal(saved_with_positions, f'UPDATE places SET {assignment} WHERE id = 13')
+    with pytest.raises(CorruptDatabaseError) as caught:
+        _load(saved_with_positions)
+    message = str(caught.value)
+    assert f'{TABLE_NAME}: place id 13 is not a valid place' in message and reason in message
+
+
+def test_places_that_pass_the_row_checks_still_load(saved_with_positions: Path) -> None:
+    assert _load(saved_with_positions).places([19])[0].position == (19.0, 0.0, 0.0)
+
+
 @pytest.mark.parametrize('stamp_ns', [-1, 2**32 * 10**9])
 def test_a_place_cannot_be_made_with_a_stamp_before_the_epoch_or_past_uint32_seconds(stamp_ns: int) -> None:
     with pytest.raises(DatabaseError, match=rf'Place.stamp_ns: expected nanoseconds since the Unix epoch.* {stamp_ns}'):

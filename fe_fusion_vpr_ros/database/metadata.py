@@ -208,6 +208,7 @@ class PlaceTable:
             msg = f'{path}: place ids span {low}..{high} for {count} rows; expected 0..{count - 1}'
             raise CorruptDatabaseError(msg)
         _check_stamps(memory, path)
+        _check_places(memory, path)
         return cls(memory)
 
 
@@ -228,6 +229,37 @@ def _check_stamps(connection: sqlite3.Connection, path: Path) -> None:
                f'(first: place id {first}, stamp_ns {value!r} ({kind})); the map is refused, as no query could '
                'publish those places')
         raise CorruptDatabaseError(msg)
+
+
+_REAL_COLUMNS = _COLUMNS[5:8] + _COLUMNS[8:12] + _COLUMNS[12:15]
+# Rows that Place may refuse (a superset, found by SQLite without building a Place per row): a
+# value of another type, an infinite one, a partial position or orientation, a latitude or
+# longitude alone or out of range, an orientation whose squared norm is not about 1.
+_SUSPECT_ROWS = ' OR '.join([
+    *(f"typeof({name}) NOT IN ('real', 'integer', 'null') OR abs({name}) > 1.7976931348623157e308"
+      for name in _REAL_COLUMNS),
+    'NOT ((x IS NULL AND y IS NULL AND z IS NULL) OR (x IS NOT NULL AND y IS NOT NULL AND z IS NOT NULL))',
+    'NOT ((qx IS NULL AND qy IS NULL AND qz IS NULL AND qw IS NULL) OR '
+    '(qx IS NOT NULL AND qy IS NOT NULL AND qz IS NOT NULL AND qw IS NOT NULL))',
+    'abs(qx * qx + qy * qy + qz * qz + qw * qw - 1) > 1e-3',
+    '(latitude IS NULL) != (longitude IS NULL) OR abs(latitude) > 90 OR abs(longitude) > 180',
+])
+
+
+def _check_places(connection: sqlite3.Connection, path: Path) -> None:
+    """Refuse a table with a row that is no :class:`Place`, naming the first, as :func:`_check_stamps` does.
+
+    Without it such a map loads and every query whose candidates include the row fails
+    (``x`` as TEXT, for one). SQLite picks the suspect rows; each becomes a Place, which
+    says what is wrong.
+    """
+    for row in connection.execute(f'SELECT * FROM places WHERE {_SUSPECT_ROWS} ORDER BY id'):
+        try:
+            Place._from_row(row)
+        except (DatabaseError, TypeError, ValueError) as err:
+            msg = (f'{path}: place id {row[0]} is not a valid place ({type(err).__name__}: {err}); the map is '
+                   'refused, as every query that finds that place would fail')
+            raise CorruptDatabaseError(msg) from err
 
 
 def _memory_connection() -> sqlite3.Connection:
