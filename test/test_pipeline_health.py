@@ -213,3 +213,18 @@ def test_the_positions_frame_is_the_maps_then_the_first_odometry_frame(checkpoin
     loaded = _pipeline(checkpoint[0], map_path=str(map_path))  # a slam map continued
     loaded.note_positions_frame('odom')
     assert loaded.positions_frame('map') == 'enu'
+
+
+def test_a_save_map_path_holding_a_map_the_pipeline_did_not_load_is_a_start_up_warning(
+        checkpoint: tuple[Path, str], tmp_path: Path) -> None:
+    """Issue 21: a second slam node given the first one's save_map_path hears at start that its saves will fail."""
+    taken = tmp_path / 'taken'
+    _pipeline(checkpoint[0]).save_map(str(taken))
+    warning = (logging.WARNING, f'save_map_path {taken} holds a map this node did not load: saves there will be '
+                                'refused; set map_path to it to continue that map, or choose another save_map_path')
+    assert warning in startup_notes(_pipeline(checkpoint[0], save_map_path=str(taken)), odometry=False)
+    continuing = _pipeline(checkpoint[0], map_path=str(taken), save_map_path=str(taken))
+    assert warning not in startup_notes(continuing, odometry=False)
+    assert all('save_map_path' not in text
+               for _, text in startup_notes(_pipeline(checkpoint[0], save_map_path=str(tmp_path / 'new')),
+                                            odometry=False))

@@ -29,7 +29,6 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -170,7 +169,7 @@ class VprNode(Node):
         self._worker = self._start_worker()
         # Places known to be in save_map_path (loaded from it, or written by a save there): the
         # shutdown save tells from this what a failure would lose.
-        self._places_at_save_path = len(self.pipeline.database) if self._loaded_from_save_path() else 0
+        self._places_at_save_path = len(self.pipeline.database) if self.pipeline.config.continues_saved_map else 0
         self.internal_errors = 0  # exceptions that are not the package's (bugs): counted, logged, survived
         self.worker_restarts = 0
         # Without a frame camera (event_frame_period_s > 0) event frames follow event time: no image topic.
@@ -223,11 +222,6 @@ class VprNode(Node):
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
-
-    def _loaded_from_save_path(self) -> bool:
-        config = self.pipeline.config
-        return bool(config.map_path and config.save_map_path) and (
-            Path(config.map_path).resolve() == Path(config.save_map_path).resolve())
 
     def _clock_problems(self) -> tuple[list[str], str]:
         """The time source for /diagnostics, and the problem when sim time has no /clock yet."""

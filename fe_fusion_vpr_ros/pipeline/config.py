@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -136,6 +137,12 @@ class PipelineConfig:
                    f'matching (sequence_length {self.sequence_length}) reads after the upgrade: use hnsw, '
                    'index_upgrade_places 0 or sequence_length 1')
             raise ConfigError(msg)
+
+    @property
+    def continues_saved_map(self) -> bool:
+        """``map_path`` and ``save_map_path`` name one directory: the pipeline saves the map it loaded."""
+        return bool(self.map_path and self.save_map_path) and (
+            Path(self.map_path).resolve() == Path(self.save_map_path).resolve())
 
     @classmethod
     def dynamic_fields(cls) -> frozenset[str]:

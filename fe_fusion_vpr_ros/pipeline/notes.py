@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 
+from fe_fusion_vpr_ros.atomic import current_version
+from fe_fusion_vpr_ros.errors import AtomicWriteError
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
 
 __all__ = ['Note', 'startup_notes', 'verification_notes']
@@ -18,9 +20,23 @@ Note = tuple[int, str]
 
 
 def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note]:
-    """The network (untrained, without PCA), keyframe selection (``min_travel_m`` without ``odometry``), sequences."""
+    """The network (untrained, without PCA), keyframe selection (``min_travel_m`` without ``odometry``), sequences.
+
+    And a ``save_map_path`` that holds a map this pipeline did not load: every save there
+    would be refused (:meth:`~fe_fusion_vpr_ros.database.PlaceDatabase.save`), so the user
+    hears it at start, not at shutdown.
+    """
     config, extractor = pipeline.config, pipeline.extractor
     notes: list[Note] = []
+    if config.save_map_path and not config.continues_saved_map:
+        try:
+            taken = current_version(config.save_map_path) is not None
+        except AtomicWriteError:  # a damaged pointer: the save reports it
+            taken = False
+        if taken:
+            notes.append((logging.WARNING, f'save_map_path {config.save_map_path} holds a map this node did not '
+                                           'load: saves there will be refused; set map_path to it to continue '
+                                           'that map, or choose another save_map_path'))
     if pipeline.untrained:
         source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
                   f'{extractor.metadata.get("trained")!r})' if config.checkpoint
