@@ -16,7 +16,7 @@
     camera_info_topic: /dvs/camera_info  # sensor_msgs/CameraInfo: verification intrinsics, image size
     map_frame: map
     diagnostics_period_s: 1.0
-    shutdown_save_timeout_s: 8.0         # at shutdown, wait at most this long for the map save
+    shutdown_save_timeout_s: 8.0         # at shutdown, wait at most this long for the map save (and an index upgrade)
     stale_input_s: 2.0                   # /diagnostics warns when images or events stop this long
     image_queue_depth: 10
     event_queue_depth: 1000              # 1 s of 1 kHz event packets

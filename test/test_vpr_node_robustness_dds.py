@@ -143,6 +143,22 @@ def _spin_until(executor: rclpy.executors.Executor, done: Callable[[], bool], *,
         _spin(executor, 0.3)
 
 
+@contextmanager
+def _dds_client(node: NodeProcess, name: str) -> Iterator[tuple[object, rclpy.executors.Executor]]:
+    """The test's own rclpy context, node and executor once ``node`` is ready; all shut down after the block."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node.wait_for('vpr_node ready', timeout_s=120)
+        client = rclpy.create_node(name, context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(client)
+        yield client, executor
+        client.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def _watch(parameters: dict[str, object], checkpoint: Path,
            batches: tuple[list[Image], ...] = ()) -> tuple[list[dict[str, str]], str]:
     """Run a node, publish each batch of images and return its /diagnostics statuses and its output.
@@ -153,8 +169,6 @@ def _watch(parameters: dict[str, object], checkpoint: Path,
     values plus ``message``.
     """
     node = _node(checkpoint, **parameters)
-    context = rclpy.Context()
-    rclpy.init(context=context)
     statuses: list[dict[str, str]] = []
 
     def collect(msg: DiagnosticArray) -> None:
@@ -165,21 +179,16 @@ def _watch(parameters: dict[str, object], checkpoint: Path,
         return int(statuses[-1]['rejected_images']) if statuses else 0
 
     try:
-        node.wait_for('vpr_node ready', timeout_s=60)
-        client = rclpy.create_node('vpr_node_robustness_test', context=context)
-        images = client.create_publisher(Image, '/test/image', qos_profile_sensor_data)
-        client.create_subscription(DiagnosticArray, '/diagnostics', collect, 50)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(client)
-        for batch in batches:
-            before = rejected()
-            _spin_until(executor, lambda before=before: rejected() > before,
-                        each_round=lambda batch=batch: [images.publish(msg) for msg in batch])
-        seen = len(statuses)
-        _spin_until(executor, lambda: len(statuses) >= seen + 3)
-        client.destroy_node()
+        with _dds_client(node, 'vpr_node_robustness_test') as (client, executor):
+            images = client.create_publisher(Image, '/test/image', qos_profile_sensor_data)
+            client.create_subscription(DiagnosticArray, '/diagnostics', collect, 50)
+            for batch in batches:
+                before = rejected()
+                _spin_until(executor, lambda before=before: rejected() > before,
+                            each_round=lambda batch=batch: [images.publish(msg) for msg in batch])
+            seen = len(statuses)
+            _spin_until(executor, lambda: len(statuses) >= seen + 3)
     finally:
-        rclpy.shutdown(context=context)
         returncode = node.stop()
     assert returncode == 0, node.output
     return statuses, node.output
@@ -208,3 +217,59 @@ def test_sim_time_without_clock_keeps_diagnostics_publishing_and_says_the_clock_
     assert len(statuses) >= 3, output
     assert all('no /clock has arrived' in status['message'] for status in statuses)
     assert statuses[-1]['time_source'] == 'sim time, no /clock'
+
+
+def test_sigint_while_the_background_index_upgrade_runs_waits_for_it_and_saves_the_new_index(
+        tmp_path: Path, ros_domain: int) -> None:
+    """A 30,000-place exact map and index_upgrade_places 1: the first keyframe starts the hnsw rebuild.
+
+    The node is stopped as soon as it has answered that keyframe, while the rebuild (seconds
+    of FAISS work on a background thread; the probe saw SIGABRT when the process ended under
+    it) runs: the node must wait for it, then save the map with the new index, and exit 0.
+    """
+    from geometry_msgs.msg import PoseArray
+    from sensor_msgs.msg import PointCloud2
+    from test_pipeline_loop_closure import events_msg
+
+    from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation
+
+    model = build_model(TINY_MODEL, seed=0)
+    checkpoint = tmp_path / 'tiny.pt'
+    fingerprint = save_checkpoint(checkpoint, model)
+    places = 30_000
+    database = PlaceDatabase.create(model.descriptor_dim, fingerprint)
+    database.add(np.random.default_rng(0).standard_normal((places, model.descriptor_dim)).astype(np.float32),
+                 [Place(stamp_ns=(i + 1) * 10**6) for i in range(places)])
+    map_path = tmp_path / 'map'
+    database.save(map_path)
+    del database
+    frames = list(TraverseSimulation(3, 'daytime', 1, route_length=60.0,
+                                     config=SimulationConfig(frame_rate_hz=5.0, duration_s=3.0)))
+    offset = 10**12  # after every place of the map
+    node = _node(checkpoint, map_path=map_path, save_map_path=map_path, index_upgrade_places=1,
+                 keyframe_interval_s=0.2, exclude_recent_s=0.0, k=1, shutdown_save_timeout_s=600.0)
+    answers: list[PoseArray] = []
+    published = iter(range(10**6))
+    try:
+        with _dds_client(node, 'vpr_node_upgrade_test') as (client, executor):
+            images = client.create_publisher(Image, '/test/image', qos_profile_sensor_data)
+            events = client.create_publisher(PointCloud2, '/test/events', qos_profile_sensor_data)
+            client.create_subscription(PoseArray, '/vpr_node/candidate_poses', answers.append, 10)
+
+            def publish_next_frame() -> None:
+                frame = frames[next(published) % len(frames)]
+                shifted = frame.events.copy()
+                shifted['t'] += offset
+                events.publish(events_msg(shifted, frame.stamp_ns + offset))
+                images.publish(image_msg(frame.image, frame.stamp_ns + offset))
+
+            _spin_until(executor, lambda: bool(answers), each_round=publish_next_frame, timeout_s=60)
+            assert answers, node.output
+            node.process.send_signal(signal.SIGINT)  # the rebuild started before that answer went out
+        returncode = node.process.wait(timeout=300)
+    finally:
+        node.stop()
+    assert returncode == 0, node.output
+    saved = PlaceDatabase.load(map_path, model_fingerprint=None, dimension=None)
+    assert saved.index_spec.kind == 'hnsw' and len(saved) > places, node.output  # the save waited for it
+    assert 'waiting up to 300 s for the background index upgrade to finish' in node.output

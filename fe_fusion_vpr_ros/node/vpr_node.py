@@ -23,6 +23,7 @@ import functools
 import importlib
 import importlib.util
 import logging
+import os
 import signal
 import sys
 import threading
@@ -123,7 +124,8 @@ class NodeConfig:
                              'the odometry names one')
     diagnostics_period_s: float = setting(1.0, 'period of /diagnostics messages', bounds=(0.01, 3600.0))
     shutdown_save_timeout_s: float = setting(
-        8.0, 'at shutdown, wait at most this long for the map save (launch escalates to SIGKILL)',
+        8.0, 'at shutdown, wait at most this long for the map save, and a running index upgrade before it '
+        '(launch escalates to SIGKILL)',
         bounds=(0.0, 3600.0))
     stale_input_s: float = setting(2.0, '/diagnostics warns when images or events stop for this long',
                                    bounds=(0.01, 3600.0))
@@ -447,9 +449,17 @@ class VprNode(Node):
         A launch system escalates to SIGKILL a few seconds after SIGINT: a save still running
         after ``shutdown_save_timeout_s`` is left to finish in the background and reported;
         the save is atomic, so being killed then leaves the previously saved version intact.
-        Signals that arrive meanwhile do not interrupt it (:func:`main`).
+        Signals that arrive meanwhile do not interrupt it (:func:`main`). A background
+        index upgrade that runs is waited for first, for at most half of that time.
         """
         self._worker.stop()
+        budget_s = self.settings.shutdown_save_timeout_s
+        if self.pipeline.index_upgrade_running:  # at most half the budget: the save gets the rest
+            self.get_logger().info(f'waiting up to {budget_s / 2:g} s for the background index upgrade to finish')
+            if not self.pipeline.wait_for_index_upgrade(budget_s / 2):
+                self.get_logger().warning('the background index upgrade is still running: the map is saved with '
+                                          f'its {self.pipeline.database.index_spec.kind} index')
+            budget_s /= 2
         target = self.pipeline.config.save_map_path
         if not target:
             return True
@@ -465,7 +475,7 @@ class VprNode(Node):
 
         saver = threading.Thread(target=save, name='shutdown-save', daemon=True)
         saver.start()
-        saver.join(self.settings.shutdown_save_timeout_s)
+        saver.join(budget_s)
         if outcome and not isinstance(outcome[0], Exception):
             self.get_logger().info(f'saved {places} places to {outcome[0]}')
             return True
@@ -536,6 +546,13 @@ def main(args: Sequence[str] | None = None) -> int:
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
+    if node is not None and node.pipeline.index_upgrade_running:
+        # Interpreter shutdown would end the rebuild's daemon thread when it leaves FAISS, through
+        # C++ frames that cannot unwind (the probe saw SIGABRT): leave without it, output flushed.
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 

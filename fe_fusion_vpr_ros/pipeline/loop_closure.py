@@ -291,6 +291,21 @@ class LoopClosurePipeline:
         self._upgrade = threading.Thread(target=rebuild, name='index-upgrade', daemon=True)
         self._upgrade.start()
 
+    @property
+    def index_upgrade_running(self) -> bool:
+        """The background index rebuild has started and not ended."""
+        return self._upgrade is not None and self._upgrade.is_alive()
+
+    def wait_for_index_upgrade(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a running background rebuild; True when none runs any more.
+
+        A process that stops should wait for it: a save then holds the new index, and no
+        thread is left inside FAISS when the interpreter shuts down.
+        """
+        if self._upgrade is not None:
+            self._upgrade.join(timeout_s)
+        return not self.index_upgrade_running
+
     def save_map(self, path: str | None = None) -> Path:
         """Save the map atomically to ``path`` or ``save_map_path``; returns the version folder."""
         target = path or self._config.save_map_path
