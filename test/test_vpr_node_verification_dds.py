@@ -37,6 +37,8 @@ from msg_adapters import VERIFY_METHODS, VERIFY_MODALITIES, decode_candidate_poi
 # The map is built in this process by a pipeline that sets torch's threads, as the node's own process would.
 pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 
+# The offline map is built by a pipeline in this process, whose torch_threads sets torch's threads.
+pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 QUERY_OFFSET_NS = 60_000_000_000
 _NS = 1_000_000_000
 

@@ -13,7 +13,8 @@ pipeline's health (:class:`~fe_fusion_vpr_ros.pipeline.HealthMonitor`) on ``/dia
 A ``sensor_msgs/CameraInfo`` topic, when one is published, gives verification its
 intrinsics and fixes the image size. A bad message is logged (throttled), counted by the
 pipeline and skipped; the node keeps running. A map that does not fit the network, or an
-invalid parameter, is fatal at start-up (exit code 1).
+invalid parameter, is fatal at start-up (exit code 1); a shutdown save that fails or runs
+out of time while places are not saved ends it with :data:`EXIT_MAP_NOT_SAVED`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import functools
 import importlib
 import importlib.util
 import logging
+import os
 import signal
 import sys
 import threading
@@ -35,6 +37,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -76,7 +79,11 @@ from msg_adapters import (
 from msg_adapters.events import EVENT_MESSAGE_FORMATS
 from msg_adapters.registry import lookup
 
-__all__ = ['NodeConfig', 'VprNode', 'event_message_class', 'main']
+__all__ = ['EXIT_MAP_NOT_SAVED', 'NodeConfig', 'VprNode', 'event_message_class', 'main']
+
+#: Exit code of a node whose shutdown save failed or ran out of time while its map held
+#: places that ``save_map_path`` does not (1 is a failed start, 0 a clean stop).
+EXIT_MAP_NOT_SAVED = 2
 
 _POLL_PERIOD_S = 0.02  # frames whose event wait ran out are picked up at least this often
 # A callback also takes the messages queued behind its own, for at most this long (timers wait meanwhile).
@@ -117,7 +124,8 @@ class NodeConfig:
                              "(slam mode) the first odometry message names one; fixed for the run")
     diagnostics_period_s: float = setting(1.0, 'period of /diagnostics messages', bounds=(0.01, 3600.0))
     shutdown_save_timeout_s: float = setting(
-        8.0, 'at shutdown, wait at most this long for the map save (launch escalates to SIGKILL)',
+        8.0, 'at shutdown, wait at most this long for the map save, and a running index upgrade before it '
+        '(launch escalates to SIGKILL)',
         bounds=(0.0, 3600.0))
     stale_input_s: float = setting(2.0, '/diagnostics warns when images or events stop for this long',
                                    bounds=(0.01, 3600.0))
@@ -161,6 +169,9 @@ class VprNode(Node):
         self.create_service(Trigger, '~/save_map', self._on_save_map,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = self._start_worker()
+        # Places known to be in save_map_path (loaded from it, or written by a save there): the
+        # shutdown save tells from this what a failure would lose.
+        self._places_at_save_path = len(self.pipeline.database) if self.pipeline.config.continues_saved_map else 0
         self.internal_errors = 0  # exceptions that are not the package's (bugs): counted, logged, survived
         self.results_before_frame = 0  # slam results not published: no odometry had named the frame yet
         self.worker_restarts = 0
@@ -191,7 +202,10 @@ class VprNode(Node):
                                      qos_overriding_options=overrides)
         self._log_notes(verification_notes(self.pipeline, camera_info_topic=settings.camera_info_topic))
         self.create_timer(_POLL_PERIOD_S, self._poll)
-        self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics)
+        # On the steady clock: with use_sim_time and no /clock, a ROS-time timer never fires, and
+        # /diagnostics is what has to say so.
+        self.create_timer(settings.diagnostics_period_s, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         config = self.pipeline.config
         self.get_logger().info(
             'vpr_node ready: ' + (f'frames on {settings.image_topic}, ' if frames_from_images else
@@ -211,6 +225,14 @@ class VprNode(Node):
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
+
+    def _clock_problems(self) -> tuple[list[str], str]:
+        """The time source for /diagnostics, and the problem when sim time has no /clock yet."""
+        if not self.get_parameter('use_sim_time').value:
+            return [], 'system time'
+        if self.get_clock().now().nanoseconds == 0:  # the ROS clock holds 0 until the first /clock message
+            return ['use_sim_time is true but no /clock has arrived: node time stands at 0'], 'sim time, no /clock'
+        return [], 'sim time (/clock)'
 
     def _lost_counter(self, role: str) -> SubscriptionEventCallbacks:
         def count(info: Any) -> None:
@@ -289,8 +311,9 @@ class VprNode(Node):
 
     def _add_image(self, msg: Any) -> None:
         def add() -> list[Keyframe]:
+            stamp_ns = stamp_to_ns(msg.header.stamp, f'{self.settings.image_topic} header.stamp')  # before decoding
             gray = message_to_gray(msg, max_pixels=self.pipeline.config.max_image_pixels)
-            return self.pipeline.ingestion.add_image(gray, stamp_to_ns(msg.header.stamp), now_ns=self._now_ns())
+            return self.pipeline.ingestion.add_image(gray, stamp_ns, now_ns=self._now_ns())
         self._ingest('images', self.settings.image_topic, add)
 
     def _add_events(self, data: bytes) -> None:
@@ -322,7 +345,20 @@ class VprNode(Node):
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _publish(self, result: LoopClosureResult) -> None:
-        """Worker thread: one candidates cloud and one pose array (its rows with a position) per keyframe."""
+        """Worker thread: publish one answer; a failure is counted, as no counter of the pipeline's sees it.
+
+        The query itself succeeded (``queries`` counted it), so an answer that cannot be
+        published is the node's bug, whatever its type: an internal error.
+        """
+        try:
+            self._publish_answer(result)
+        except Exception as err:
+            self.internal_errors += 1
+            self.get_logger().error(f'the answer to the keyframe at {result.stamp_ns} ns was not published '
+                                    f'({type(err).__name__}: {err})', throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _publish_answer(self, result: LoopClosureResult) -> None:
+        """One candidates cloud and one pose array (its rows with a position); the pose and markers where they apply."""
         if not self.context.ok():
             return  # shutting down: publishers are gone
         frame = self.pipeline.positions_frame(self.settings.map_frame, odometry_expected=bool(self.settings.odom_topic))
@@ -351,9 +387,11 @@ class VprNode(Node):
             self._markers.publish(MarkerArray(markers=[marker]))
 
     def _on_query_error(self, err: Exception) -> None:
+        # The pipeline counted the failure (failed_queries); a bug is an internal error as well.
         if isinstance(err, FeFusionVprError):
             self.get_logger().warning(f'keyframe skipped: {err}', throttle_duration_sec=_LOG_THROTTLE_S)
         else:
+            self.internal_errors += 1
             self.get_logger().error(f'keyframe skipped after an internal error {type(err).__name__}: {err}',
                                     throttle_duration_sec=_LOG_THROTTLE_S)
 
@@ -377,9 +415,10 @@ class VprNode(Node):
         counters = CallerCounters(dropped_keyframes=self._worker.dropped, internal_errors=self.internal_errors,
                                   dds_lost=dict(self.dds_lost), worker_restarts=self.worker_restarts,
                                   worker_restarted=worker_restarted, results_before_frame=self.results_before_frame)
-        health = self._health.check(self.pipeline, counters, context={
+        clock_problems, time_source = self._clock_problems()
+        health = self._health.check(self.pipeline, counters, problems=clock_problems, context={
             'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
-            'odom_topic': settings.odom_topic})
+            'odom_topic': settings.odom_topic, 'time_source': time_source})
         status = DiagnosticStatus(level=_DIAGNOSTIC_LEVELS[health.level],
                                   name=f'{self.get_fully_qualified_name()}: loop closure',
                                   message=health.message, hardware_id=settings.image_topic,
@@ -391,8 +430,10 @@ class VprNode(Node):
         saved = Future()
 
         def save() -> None:
+            places = len(self.pipeline.database)  # at least these are in the version written
             try:
                 saved.set_result(str(self.pipeline.save_map()))
+                self._places_at_save_path = places
             except Exception as err:  # reported in the response below
                 saved.set_exception(err)
 
@@ -405,16 +446,30 @@ class VprNode(Node):
             response.message = str(err) if isinstance(err, FeFusionVprError) else f'{type(err).__name__}: {err}'
         return response
 
-    def close(self) -> None:
+    def close(self) -> bool:
         """Stop the worker; save the map when save_map_path is set (slam mode), within a bounded time.
 
+        Returns False when places are not saved: the save failed or did not finish while the
+        map held places that ``save_map_path`` does not (the log line says how many).
         A launch system escalates to SIGKILL a few seconds after SIGINT: a save still running
         after ``shutdown_save_timeout_s`` is left to finish in the background and reported;
         the save is atomic, so being killed then leaves the previously saved version intact.
+        Signals that arrive meanwhile do not interrupt it (:func:`main`). A background
+        index upgrade that runs is waited for first, for at most half of that time.
         """
         self._worker.stop()
-        if not self.pipeline.config.save_map_path:
-            return
+        budget_s = self.settings.shutdown_save_timeout_s
+        if self.pipeline.index_upgrade_running:  # at most half the budget: the save gets the rest
+            self.get_logger().info(f'waiting up to {budget_s / 2:g} s for the background index upgrade to finish')
+            if not self.pipeline.wait_for_index_upgrade(budget_s / 2):
+                self.get_logger().warning('the background index upgrade is still running: the map is saved with '
+                                          f'its {self.pipeline.database.index_spec.kind} index')
+            budget_s /= 2
+        target = self.pipeline.config.save_map_path
+        if not target:
+            return True
+        places = len(self.pipeline.database)  # the worker has stopped: no place is added from here on
+        self.get_logger().info(f'saving {places} places to {target} before exiting')
         outcome: list[object] = []
 
         def save() -> None:
@@ -425,22 +480,42 @@ class VprNode(Node):
 
         saver = threading.Thread(target=save, name='shutdown-save', daemon=True)
         saver.start()
-        saver.join(self.settings.shutdown_save_timeout_s)
+        saver.join(budget_s)
+        if outcome and not isinstance(outcome[0], Exception):
+            self.get_logger().info(f'saved {places} places to {outcome[0]}')
+            return True
+        unsaved = places - self._places_at_save_path
+        lost = (f'{unsaved} of its {places} places are not saved' if unsaved > 0
+                else f'nothing is lost: all {places} places are in the version there')
         if not outcome:
-            self.get_logger().error(f'the map save to {self.pipeline.config.save_map_path} did not finish within '
-                                    f'{self.settings.shutdown_save_timeout_s:g} s; the last complete version stays')
-        elif isinstance(outcome[0], Exception):
-            self.get_logger().error(f'could not save the map on shutdown: {outcome[0]}')
+            self.get_logger().error(f'the map save to {target} did not finish within '
+                                    f'{self.settings.shutdown_save_timeout_s:g} s (shutdown_save_timeout_s); '
+                                    f'the last complete version there stays; {lost}')
         else:
-            self.get_logger().info(f'saved {len(self.pipeline.database)} places to {outcome[0]}')
+            self.get_logger().error(f'could not save the map to {target} on shutdown ({outcome[0]}); {lost}')
+        return unsaved <= 0
 
 
 def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _keep_saving(signum: int, _frame: object) -> None:
+    """A signal during shutdown (``ros2 launch`` sends SIGINT, then SIGTERM): logged, not obeyed.
+
+    Raising here would abandon the map save half-way (a KeyboardInterrupt inside
+    :meth:`VprNode.close`); the save is already bounded by ``shutdown_save_timeout_s``.
+    """
+    rclpy.logging.get_logger('vpr_node').warning(
+        f'{signal.Signals(signum).name} during shutdown: the map save goes on (bounded by shutdown_save_timeout_s)')
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``; returns the exit code."""
+    """Entry point of ``ros2 run fe_fusion_vpr_ros vpr_node``; returns the exit code.
+
+    0: stopped cleanly; 1: could not start; :data:`EXIT_MAP_NOT_SAVED`: the shutdown save
+    failed or ran out of time and places were not saved.
+    """
     # Jazzy's rclpy.init() is not a context manager yet (it is from Kilted on). rclpy's own
     # signal handlers would close the context at Ctrl-C, before the shutdown save could log
     # (to /rosout too): SIGINT and SIGTERM end spin() instead, and the context closes last.
@@ -455,6 +530,7 @@ def main(args: Sequence[str] | None = None) -> int:
     # bench/results/bench_executor.md); the map save has a thread of its own (_on_save_map).
     executor = SingleThreadedExecutor()
     node = None
+    code = 0
     try:
         node = VprNode()
         executor.add_node(node)
@@ -463,15 +539,26 @@ def main(args: Sequence[str] | None = None) -> int:
         pass  # Ctrl-C / SIGTERM is the normal way to stop a node
     except FeFusionVprError as err:
         rclpy.logging.get_logger('vpr_node').fatal(f'cannot start: {err}')
-        return 1
+        code = 1
     finally:
+        # From here on a signal must not interrupt the shutdown save (see _keep_saving).
+        signal.signal(signal.SIGINT, _keep_saving)
+        signal.signal(signal.SIGTERM, _keep_saving)
         if node is not None:
-            node.close()
+            if not node.close():
+                code = EXIT_MAP_NOT_SAVED
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
-    return 0
+    if node is not None and node.pipeline.index_upgrade_running:
+        # Interpreter shutdown would end the rebuild's daemon thread when it leaves FAISS, through
+        # C++ frames that cannot unwind (the probe saw SIGABRT): leave without it, output flushed.
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == '__main__':
