@@ -35,27 +35,12 @@ from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.evaluation import compare_matchers, descriptor_differences, score_rankings
 from fe_fusion_vpr_ros.matching import sad_differences
 from fe_fusion_vpr_ros.network import DescriptorExtractor
-from fe_fusion_vpr_ros.sim.writer import bag_name
 from fe_fusion_vpr_ros.tools import run_bag
-from fe_fusion_vpr_ros.tools.simulate import main as simulate_main
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_baselines.md'
 UNSEEN = 'a world never seen in training: new places; conditions seen in training'
 SEEN = 'the training world, held-out drives: places and conditions seen in training (other drives)'
 CONDITIONS = ('daytime', 'sunset', 'night')
-
-
-def unseen_world(out: Path, world_seed: int, route_length: float,
-                 conditions: Sequence[str] = CONDITIONS) -> dict[tuple[str, str], Path]:
-    """One drive per condition (traverse seeds 5, 6, ... in order) of another world, simulated once."""
-    seeds = {condition: 5 + number for number, condition in enumerate(conditions)}
-    bags = {('test', condition): out / bag_name(world_seed, condition, seed, 'mcap')
-            for condition, seed in seeds.items()}
-    if not all(bag.exists() for bag in bags.values()):
-        simulate_main(['--out', str(out), '--conditions', ','.join(conditions),
-                       '--traverse-seeds', ','.join(str(seed) for seed in seeds.values()),
-                       '--route-length', str(route_length), '--seed', str(world_seed), '--overwrite'])
-    return bags
 
 
 def _live_recall(checkpoint: str, map_dir: Path, query: Path, positions: np.ndarray,
@@ -120,7 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     lengths = [int(part) for part in args.lengths.split(',')]
     summary, demo_args, bags = finished_demo(args.demo_output, args.seed)
-    unseen = unseen_world(args.demo_output / 'unseen_world', args.unseen_world_seed, summary['route_length_m'])
+    unseen = demo.simulate_unseen_world(args.demo_output / 'unseen_world', args.unseen_world_seed, demo_args,
+                                        conditions=CONDITIONS)
     header = ('| world | query | matcher | ' + ' | '.join(f'R@1 L={n}' for n in lengths) + ' | '
               + ' | '.join(f'R@100%P L={n}' for n in lengths) + ' |')
     with tempfile.TemporaryDirectory(prefix='bench_baselines-') as scratch:

@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 from _common import command_line, cpu_model, isa_flags, machine_header, write_results
-from bench_baselines import unseen_world
 
 from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.evaluation import compare_matchers, descriptor_differences
@@ -50,7 +49,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
                                             'local_sigma_px': 8.0, 'event_mode': 'rate'},
 }
 SEQUENCE = 10
-UNSEEN_QUERIES = ('sunset', 'night', 'sunrise')
+UNSEEN_QUERIES = demo.UNSEEN_QUERIES
 
 
 def variant_model(base: str, changes: dict[str, Any]) -> dict[str, Any]:
@@ -91,8 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     seen = demo.simulate_drives(args.data / 'demo', demo_args)
     worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES)}
     for seed in (int(part) for part in args.unseen_world_seeds.split(',')):
-        bags = unseen_world(args.data / f'world{seed}', seed, demo_args.route_length,
-                            conditions=('daytime', *UNSEEN_QUERIES))
+        bags = demo.simulate_unseen_world(args.data / f'world{seed}', seed, demo_args)
         worlds[f'world {seed} (unseen places)'] = (bags, UNSEEN_QUERIES)
     columns = [(world, condition) for world, (_, queries) in worlds.items() for condition in queries]
     rows: list[str] = []

@@ -42,3 +42,10 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
                                       dimension=checkpoint.descriptor_dim)
         assert len(database) == results['map_places'] > 0
     assert (out / 'pr_curves.png').stat().st_size > 1000
+    # The world never trained on: its own map, a condition no training set has, said so.
+    unseen = results['unseen_world']
+    assert unseen['world_seed'] == 11 and 'never seen in training' in unseen['exposure']
+    assert list(unseen['results']) == rows and unseen['map_places'] > 0
+    for by_condition in unseen['results'].values():
+        assert set(by_condition) == {'sunset', 'night', 'sunrise'}
+        assert all(metrics['queries'] > 0 for metrics in by_condition.values())

@@ -16,6 +16,9 @@
    baseline on the very same keyframes (alone and with sequences); all PR curves in one plot.
    The held-out drives are new drives of the training world: its places were seen in
    training (other drives of them), and so were the sunset and night conditions.
+5. The same on a world never seen in training (``--unseen-world-seed``, simulated once):
+   new places, sunset and night queries (conditions seen in training) and sunrise (a
+   condition in no training set), so what generalises shows beside what was fitted.
 
 Every bag goes through the offline tools' path (:mod:`fe_fusion_vpr_ros.recordings`, the
 live node's own ingestion). The radii are scaled to the 240 m loop: positives within
@@ -66,8 +69,9 @@ from fe_fusion_vpr_ros.tools.simulate import main as simulate_main
 from fe_fusion_vpr_ros.training import TrainingConfig, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
-__all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'describe_drive', 'evaluate_held_out', 'main',
-           'simulate_drives', 'untrained_network']
+__all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
+           'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives', 'simulate_unseen_world',
+           'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -78,6 +82,10 @@ QUERIES = ('sunset', 'night')
 SEQUENCE_LENGTH = 10  # keyframes per sequence in the sequence-matching rows
 #: What the held-out evaluation has in common with the training set, printed with every table.
 EXPOSURE = 'held-out drives of the training world: places and conditions seen in training (other drives)'
+#: Query conditions on the world never trained on: sunset and night were trained on, sunrise never.
+UNSEEN_QUERIES = ('sunset', 'night', 'sunrise')
+UNSEEN_EXPOSURE = ('a world never seen in training: new places; sunset and night conditions seen in training, '
+                   'sunrise not')
 _INIT_IMAGES = 24
 #: The simulator writes exact poses on /ground_truth/pose beside its noisy /gps/fix.
 GROUND_TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
@@ -92,6 +100,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--spacing', type=float, default=4.0, help='one place per this many metres')
     parser.add_argument('--radius', type=float, default=10.0,
                         help='a match is correct within this many metres (the paper uses 75 m on km-long routes)')
+    parser.add_argument('--unseen-world-seed', type=int, default=11,
+                        help='seed of the world the networks never see in training (evaluated last)')
     parser.add_argument('--train-seconds', type=float, default=180.0, help='time budget of the training epochs')
     parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant from models/ or a YAML path')
     parser.add_argument('--optimization', default='auto', choices=('auto', *sorted(OPTIMIZATIONS)),
@@ -99,22 +109,35 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def simulate_drives(out: Path, args: argparse.Namespace) -> dict[tuple[str, str], Path]:
+def simulate_drives(out: Path, args: argparse.Namespace, *, step: str = '[1/5]') -> dict[tuple[str, str], Path]:
     """The demo's seven simulated bags by (role, condition), reused when ``out`` has them for these settings."""
-    bags = {traverse: out / bag_name(args.seed, traverse[1], seed, 'mcap')
-            for seed, traverse in enumerate(TRAVERSES, start=1)}
-    settings = {'world_seed': args.seed, 'route_length_m': args.route_length,
+    return _simulate(out, args.seed, dict(enumerate(TRAVERSES, start=1)), args, step=step)
+
+
+def simulate_unseen_world(out: Path, world_seed: int, args: argparse.Namespace,
+                          conditions: Sequence[str] = ('daytime', *UNSEEN_QUERIES)) -> dict[tuple[str, str], Path]:
+    """One ``('test', condition)`` drive per condition (traverse seeds 5, 6, ...) of world ``world_seed``."""
+    traverses = {seed: ('test', condition) for seed, condition in enumerate(conditions, start=5)}
+    return _simulate(out, world_seed, traverses, args, step='[5/5]')
+
+
+def _simulate(out: Path, world_seed: int, traverses: dict[int, tuple[str, str]], args: argparse.Namespace, *,
+              step: str) -> dict[tuple[str, str], Path]:
+    """Bags by (role, condition) for traverse seed -> (role, condition), reused when ``out`` has them."""
+    bags = {traverse: out / bag_name(world_seed, traverse[1], seed, 'mcap') for seed, traverse in traverses.items()}
+    settings = {'world_seed': world_seed, 'route_length_m': args.route_length,
                 'duration_limit_s': args.duration}
     index = out / 'simulation.json'
     reusable = index.is_file() and all(bag.exists() for bag in bags.values()) and (
         {key: json.loads(index.read_text()).get(key) for key in settings} == settings)
     if reusable:
-        print(f'[1/4] reusing simulated bags in {out}')
+        print(f'{step} reusing simulated bags in {out}')
         return bags
-    print(f'[1/4] simulating {len(TRAVERSES)} traverses of a {args.route_length:g} m loop -> {out}')
-    argv = ['--out', str(out), '--conditions', ','.join(c for _, c in TRAVERSES),
-            '--traverse-seeds', ','.join(str(i) for i in range(1, len(TRAVERSES) + 1)),
-            '--route-length', str(args.route_length), '--seed', str(args.seed), '--overwrite']
+    print(f'{step} simulating {len(traverses)} traverses of a {args.route_length:g} m loop (world {world_seed}) '
+          f'-> {out}')
+    argv = ['--out', str(out), '--conditions', ','.join(c for _, c in traverses.values()),
+            '--traverse-seeds', ','.join(str(seed) for seed in traverses),
+            '--route-length', str(args.route_length), '--seed', str(world_seed), '--overwrite']
     if args.duration is not None:
         argv += ['--duration', str(args.duration)]
     simulate_main(argv)
@@ -180,9 +203,9 @@ def _metrics(scores: RetrievalEvaluation) -> dict[str, float | int]:
 
 
 def evaluate_held_out(name: str, extractor: DescriptorExtractor, bags: dict, args: argparse.Namespace, maps: Path,
-                      *, baseline: bool = False,
+                      *, baseline: bool = False, queries: Sequence[str] = QUERIES,
                       ) -> tuple[dict[str, dict], dict[str, dict[str, PrecisionRecall]], int]:
-    """Step 4 for one network: map the held-out daytime drive, query it with the sunset and night ones.
+    """Steps 4 and 5 for one network: map the ``('test', 'daytime')`` drive, query it with ``queries``' drives.
 
     Returns the rows by label (``name``, ``name + sequence 10``; with ``baseline`` the SAD
     rows too), each by condition, their PR curves alike, and the map's place count.
@@ -194,16 +217,16 @@ def evaluate_held_out(name: str, extractor: DescriptorExtractor, bags: dict, arg
     database = PlaceDatabase.load(maps, model_fingerprint=extractor.fingerprint, dimension=extractor.descriptor_dim)
     report: dict[str, dict] = {}
     curves: dict[str, dict[str, PrecisionRecall]] = {}
-    for condition in QUERIES:
-        queries = describe_drive(bags[('test', condition)], extractor, args.spacing, thumbnails=baseline)
-        scores = evaluate_retrieval(database, queries.descriptors, queries.positions, radius_m=args.radius,
+    for condition in queries:
+        described = describe_drive(bags[('test', condition)], extractor, args.spacing, thumbnails=baseline)
+        scores = evaluate_retrieval(database, described.descriptors, described.positions, radius_m=args.radius,
                                     ns=(1, 5, 10))
         report.setdefault(name, {})[condition] = _metrics(scores)
         curves.setdefault(name, {})[condition] = scores.curve
-        differences = {name: descriptor_differences(queries.descriptors, database.descriptors())}
+        differences = {name: descriptor_differences(described.descriptors, database.descriptors())}
         if baseline:
-            differences['sad'] = sad_differences(queries.thumbnails, reference.thumbnails)
-        rows = compare_matchers(differences, reference.positions, queries.positions, radius_m=args.radius,
+            differences['sad'] = sad_differences(described.thumbnails, reference.thumbnails)
+        rows = compare_matchers(differences, reference.positions, described.positions, radius_m=args.radius,
                                 ns=(1, 5, 10), sequence_lengths=[1, SEQUENCE_LENGTH] if baseline else [SEQUENCE_LENGTH])
         for row in rows:
             if row.label != name:  # the network alone is the search above
@@ -241,42 +264,66 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on success."""
     args = _parser().parse_args(list(argv or []))
+    if args.unseen_world_seed == args.seed:
+        msg = f'--unseen-world-seed {args.unseen_world_seed} is the training world (--seed): choose another'
+        raise SystemExit(msg)
     started = time.monotonic()
     out = args.out
     bags = simulate_drives(out / 'bags', args)
-    print('[2/4] untrained network: random weights, NetVLAD centroids by k-means')
+    print('[2/5] untrained network: random weights, NetVLAD centroids by k-means')
     untrained = untrained_network(bags[('train', 'daytime')], args, out / 'models' / 'fe_fusion_untrained.pt')
-    print(f'[3/4] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
+    print(f'[3/5] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
     train_started = time.monotonic()
     checkpoint, training = _trained(bags, args, out)
     training['seconds'] = round(time.monotonic() - train_started, 1)
     trained = DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
-    print('[4/4] held-out drives: daytime map, sunset and night queries')
-    report, curves, places = {}, {}, 0
-    for name, extractor in (('untrained', untrained), ('trained', trained)):
-        rows, row_curves, places = evaluate_held_out(name, extractor, bags, args, out / 'maps' / name,
-                                                     baseline=name == 'untrained')  # SAD needs no network: once
-        report.update(rows)
-        curves.update(row_curves)
+    networks = (('untrained', untrained), ('trained', trained))
     order = ['untrained', f'untrained + sequence {SEQUENCE_LENGTH}', 'trained', f'trained + sequence {SEQUENCE_LENGTH}',
              'sad', f'sad + sequence {SEQUENCE_LENGTH}']
+    print('[4/5] held-out drives: daytime map, sunset and night queries')
+    report, curves, places = _evaluate_networks(networks, bags, args, out / 'maps', QUERIES)
     report = {label: report[label] for label in order}
     _plot({label: curves[label] for label in order}, out / 'pr_curves.png', args.radius)
+    unseen_bags = simulate_unseen_world(out / 'unseen_world', args.unseen_world_seed, args)
+    unseen, _, unseen_places = _evaluate_networks(networks, unseen_bags, args, out / 'maps' / 'unseen_world',
+                                                  UNSEEN_QUERIES)
     summary = {'network': args.model, 'optimization': trained.optimization, 'radius_m': args.radius,
                'spacing_m': args.spacing, 'route_length_m': args.route_length, 'map_places': places,
                'training_exposure': EXPOSURE, 'sequence_length': SEQUENCE_LENGTH, 'results': report,
+               'unseen_world': {'world_seed': args.unseen_world_seed, 'exposure': UNSEEN_EXPOSURE,
+                                'map_places': unseen_places, 'results': {label: unseen[label] for label in order}},
                'training': training,
                'checkpoints': {'untrained': str(out / 'models' / 'fe_fusion_untrained.pt'), 'trained': str(checkpoint)},
                'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(out / 'results.json', json.dumps(summary, indent=2) + '\n')
-    print(f'\n  held-out daytime map: {places} places; {EXPOSURE}')
+    _print_table(f'held-out daytime map: {places} places; {EXPOSURE}', report, order, QUERIES)
+    _print_table(f'world {args.unseen_world_seed}, daytime map: {unseen_places} places; {UNSEEN_EXPOSURE}',
+                 summary['unseen_world']['results'], order, UNSEEN_QUERIES)
+    print(f'\ntrained {training["epochs"]} epochs ({training["steps"]} steps, {training["seconds"]:.0f} s); '
+          f'results in {out}/results.json, PR curves in {out}/pr_curves.png ({summary["seconds"]:.0f} s)')
+    return 0
+
+
+def _evaluate_networks(networks: Sequence[tuple[str, DescriptorExtractor]], bags: dict, args: argparse.Namespace,
+                       maps: Path, queries: Sequence[str],
+                       ) -> tuple[dict[str, dict], dict[str, dict[str, PrecisionRecall]], int]:
+    report: dict[str, dict] = {}
+    curves: dict[str, dict[str, PrecisionRecall]] = {}
+    places = 0
+    for name, extractor in networks:
+        rows, row_curves, places = evaluate_held_out(name, extractor, bags, args, maps / name, queries=queries,
+                                                     baseline=name == networks[0][0])  # SAD needs no network: once
+        report.update(rows)
+        curves.update(row_curves)
+    return report, curves, places
+
+
+def _print_table(title: str, report: dict[str, dict], order: Sequence[str], queries: Sequence[str]) -> None:
+    print(f'\n  {title}')
     print('  query    matcher                  places  R@1   R@5   R@10  F1-max  R@100%P')
-    for condition in QUERIES:
+    for condition in queries:
         for label in order:
             metrics = report[label][condition]
             print(f'  {condition:<8} {label:<24} {metrics["queries"]:>5}  {metrics["recall@1"]:.2f}  '
                   f'{metrics["recall@5"]:.2f}  {metrics["recall@10"]:.2f}  {metrics["f1_max"]:.2f}    '
                   f'{metrics["recall@100%precision"]:.2f}')
-    print(f'\ntrained {training["epochs"]} epochs ({training["steps"]} steps, {training["seconds"]:.0f} s); '
-          f'results in {out}/results.json, PR curves in {out}/pr_curves.png ({summary["seconds"]:.0f} s)')
-    return 0

@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the live demo; returns 0 when the node answered and stopped cleanly."""
     args = _parser().parse_args(list(argv or []))
     started = time.monotonic()
-    bags = demo.simulate_drives(args.out / 'bags', args)
+    bags = demo.simulate_drives(args.out / 'bags', args, step='[1/4]')
     print('[2/4] network')
     checkpoint, kind = _network(args, bags)
     extractor = DescriptorExtractor.from_checkpoint(checkpoint)
