@@ -17,6 +17,7 @@ the bag itself is never modified.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag2 import Reader as Ros2Reader
 from rosbags.typesys import Stores, get_types_from_msg
 
+from fe_fusion_vpr_ros.bag.ddd20 import DDD20_SUFFIXES, Ddd20Reader
 from fe_fusion_vpr_ros.bag.errors import BagError
 from fe_fusion_vpr_ros.bag.msg_types import make_typestore
 
@@ -78,7 +80,10 @@ def _storage_files(directory: Path) -> list[Path] | None:
 
 
 class BagReader:
-    """Read a ``.bag`` file, a rosbag2 directory, or a single ``.db3`` / ``.mcap`` file.
+    """Read a ``.bag`` file, a rosbag2 directory, a single ``.db3`` / ``.mcap`` file, or a DDD20 ``.hdf5``.
+
+    A DDD20 recording (:mod:`fe_fusion_vpr_ros.bag.ddd20`) reads as a ROS 2 bag of frames,
+    libcaer event packets and GPS fixes, so every tool takes it where it takes a bag.
 
     Use as ``with BagReader(path) as bag: for message in bag.messages(['/events']): ...``.
     """
@@ -89,8 +94,10 @@ class BagReader:
             msg = f'bag {self.path} does not exist'
             raise BagError(msg)
         self.is_ros1 = self.path.is_file() and self.path.suffix == '.bag'
-        if self.path.is_file() and not self.is_ros1 and self.path.suffix not in STORAGE_SUFFIXES:
-            msg = f'bag {self.path}: unknown file type {self.path.suffix!r}; expected .bag, .db3, .mcap or a directory'
+        self.is_ddd20 = self.path.is_file() and self.path.suffix.lower() in DDD20_SUFFIXES
+        if self.path.is_file() and not (self.is_ros1 or self.is_ddd20) and self.path.suffix not in STORAGE_SUFFIXES:
+            msg = (f'bag {self.path}: unknown file type {self.path.suffix!r}; expected .bag, .db3, .mcap, '
+                   f'a directory or a DDD20 recording ({", ".join(DDD20_SUFFIXES)})')
             raise BagError(msg)
         self.serialization = 'ros1' if self.is_ros1 else 'cdr'
         self.typestore = make_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
@@ -100,6 +107,8 @@ class BagReader:
     def __enter__(self) -> BagReader:
         if self.is_ros1:
             sources = [(Ros1Reader, self.path)]
+        elif self.is_ddd20:
+            sources = [(functools.partial(Ddd20Reader, typestore=self.typestore), self.path)]
         elif self.path.is_dir() and (files := _storage_files(self.path)) is not None:
             sources = [(Ros2Reader, path) for path in files]
         else:
@@ -107,6 +116,10 @@ class BagReader:
         try:
             for reader_type, path in sources:
                 self._readers.append(self._stack.enter_context(reader_type(path)))
+        except BagError:
+            self._stack.close()  # already names the file and what is wrong with it
+            self._readers.clear()
+            raise
         except Exception as err:  # rosbags raises ReaderError, OSError, KeyError, ... on bad bags
             self._stack.close()
             self._readers.clear()
