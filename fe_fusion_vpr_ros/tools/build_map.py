@@ -35,7 +35,7 @@ __all__ = ['main']
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr build-map', description=__doc__.split('\n\n')[0])
-    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3 or .mcap')
+    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3, .mcap or DDD20 .hdf5')
     parser.add_argument('--out', type=Path, required=True, help='place database directory (saved atomically)')
     parser.add_argument('--index', default='exact', choices=sorted(INDEX_TYPES), help='index type (default exact)')
     parser.add_argument('--append', action='store_true', help='add to the map at --out (same network)')

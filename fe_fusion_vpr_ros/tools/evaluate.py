@@ -52,7 +52,7 @@ __all__ = ['main']
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr evaluate', description=__doc__.split('\n\n')[0])
-    parser.add_argument('queries', nargs='+', type=Path, help='query traverse bags')
+    parser.add_argument('queries', nargs='+', type=Path, help='query traverse bags (or DDD20 .hdf5 recordings)')
     parser.add_argument('--map', type=Path, required=True, help='place database (from build-map)')
     parser.add_argument('--out', type=Path, required=True, help='results directory')
     parser.add_argument('--radius-m', type=float, default=75.0, help='a match is correct within this distance')

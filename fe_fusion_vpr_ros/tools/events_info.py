@@ -1,10 +1,11 @@
 """``fe-fusion-vpr events-info BAG``: decode every event topic of a bag and summarize it.
 
-The quickest check that a recording (or a simulated bag) carries events this package
-understands: message type and encoding, sensor size, counts, time span and rate, and
+The quickest check that a recording (a bag, a DDD20 ``.hdf5``, or a simulated bag) carries
+events this package understands: message type and encoding, sensor size, counts, time span and rate, and
 the decoder's counters of skipped events and unknown words, which should all be zero. A
 message that does not decode (an evt3 packet claiming more events than its sensor can
-emit, for one) ends the summary with an error naming the bag, the topic and the message.
+emit, for one) ends the summary with an error naming the bag, the topic and the message; a
+recording damaged part-way is summarized up to the damage, and a last line says where it stopped.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fe_fusion_vpr_ros.bag import BagReader
+from fe_fusion_vpr_ros.bag import BagError, BagReader
 from fe_fusion_vpr_ros.events import EventStream
 from msg_adapters import NS_PER_S, MessageAdapterError
 from msg_adapters.events import SUPPORTED_MESSAGE_TYPES
@@ -30,7 +31,17 @@ def _summarize(bag: BagReader, topic: str) -> list[str]:
     first = last = None
     x_max = y_max = -1
     encodings: set[str] = set()
-    for index, message in enumerate(bag.messages([topic])):
+    stopped = None
+    bag.message_count(topic)  # a missing topic is an error naming the topics, not a damaged recording
+    messages = enumerate(bag.messages([topic]))
+    while True:
+        try:
+            index, message = next(messages)
+        except StopIteration:
+            break
+        except BagError as err:  # a recording damaged part-way (DDD20): summarize what was read before it
+            stopped = str(err)
+            break
         try:
             decoded = stream.decode(message.data, message.msgtype, message.serialization)
         except MessageAdapterError as err:
@@ -57,13 +68,13 @@ def _summarize(bag: BagReader, topic: str) -> list[str]:
         f'skipped          out_of_bounds={stats.out_of_bounds} time_backwards={stats.time_backwards} '
         f'invalid={stats.invalid_events} unknown_words={stats.unknown_words} restarts={stats.restarts} '
         f'refused={stats.refused_events}',
-    ]
+    ] + ([f'stopped          {stopped}'] if stopped else [])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print a summary per event topic; returns 0, or raises BagError / MessageAdapterError."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr events-info', description=__doc__.splitlines()[0])
-    parser.add_argument('bag', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3 or .mcap')
+    parser.add_argument('bag', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3, .mcap or DDD20 .hdf5')
     parser.add_argument('--topic', action='append', help='event topic (default: every event topic)')
     args = parser.parse_args(list(argv or []))
     with BagReader(args.bag) as bag:

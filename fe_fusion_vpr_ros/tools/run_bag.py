@@ -58,7 +58,7 @@ def _parameters(pairs: Sequence[str]) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Replay bags through the pipeline; returns 0, or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr run-bag', description=__doc__.split('\n\n')[0])
-    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3 or .mcap')
+    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3, .mcap or DDD20 .hdf5')
     parser.add_argument('--out', type=Path, required=True, help='JSON lines file of every keyframe result')
     parser.add_argument('--map', default='', help='localize against this map (default: slam, a new map)')
     parser.add_argument('-p', dest='parameters', action='append', default=[], metavar='NAME:=VALUE',

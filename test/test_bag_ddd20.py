@@ -1,0 +1,142 @@
+"""DDD20 recordings (HDF5) read as bags, and the tools on them.
+
+Every recording is written here in the dataset's raw layout
+(:func:`fe_fusion_vpr_ros.testing.ddd20_recordings.write_ddd20_recording`); the expected
+event counts, frame stamps and fixes are what the writer put in, never what the reader says.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from fe_fusion_vpr_ros.bag import BagError, BagReader, make_typestore
+from fe_fusion_vpr_ros.bag.ddd20 import EVENT_TOPIC, FIX_TOPIC, IMAGE_TOPIC, Ddd20Reader
+from fe_fusion_vpr_ros.cli import main
+from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.events import EventStream
+from fe_fusion_vpr_ros.testing.ddd20_recordings import ORIGIN, write_ddd20_recording
+from msg_adapters import message_to_gray, navsatfix_to_fix, stamp_to_ns
+
+FAST = ['--optimization', 'eager', '--batch-size', '4']
+
+
+def _read_all(path: Path) -> tuple[dict, str | None]:
+    """Events, frame stamps and fixes of a recording, and the error that ended it (None: its end)."""
+    found: dict = {'events': 0, 'on': 0, 'packets': 0, 'frames': [], 'fixes': [], 'shape': None}
+    stream = EventStream()
+    with BagReader(path) as reader:
+        try:
+            for message in reader.messages():
+                if message.topic == EVENT_TOPIC:
+                    events = stream.decode(message.data, message.msgtype, message.serialization).events
+                    found['events'] += events.size
+                    found['on'] += int(np.count_nonzero(events['p']))
+                    found['packets'] += 1
+                elif message.topic == IMAGE_TOPIC:
+                    image = reader.deserialize(message)
+                    found['frames'].append(stamp_to_ns(image.header.stamp))
+                    found['shape'] = message_to_gray(image).shape
+                else:
+                    fix = navsatfix_to_fix(reader.deserialize(message))
+                    found['fixes'].append((fix.stamp_ns, fix.latitude, fix.longitude))
+        except BagError as err:
+            return found, str(err)
+    return found, None
+
+
+def _assert_same_fixes(found: list, written: tuple) -> None:
+    assert [stamp for stamp, _, _ in found] == [stamp for stamp, _, _ in written]
+    assert np.allclose([fix[1:] for fix in found], [fix[1:] for fix in written], rtol=0, atol=1e-9)
+
+
+def test_a_ddd20_recording_reads_as_a_bag_of_frames_events_and_fixes(tmp_path: Path) -> None:
+    written = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5')
+    with BagReader(written.path) as reader:
+        assert reader.topics == {IMAGE_TOPIC: 'sensor_msgs/msg/Image', EVENT_TOPIC: 'event_camera_msgs/msg/EventPacket',
+                                 FIX_TOPIC: 'sensor_msgs/msg/NavSatFix'}
+        assert reader.message_count(IMAGE_TOPIC) == len(written.frame_stamps_ns)
+        assert reader.message_count(EVENT_TOPIC) == written.event_packets
+    with Ddd20Reader(written.path, typestore=make_typestore()) as recording:
+        assert recording.signals == ('latitude', 'longitude', 'vehicle_speed')
+        speed_ns, speed = recording.signal('vehicle_speed')
+    assert speed_ns.tolist() == [stamp for stamp, _, _ in written.fixes] and np.allclose(speed, 36.0)  # km/h
+    found, stopped = _read_all(written.path)
+    assert stopped is None
+    assert (found['events'], found['on'], found['packets']) == (written.events, written.on_events,
+                                                                written.event_packets)
+    assert tuple(found['frames']) == written.frame_stamps_ns  # device time put on the host clock
+    assert found['shape'] == (written.height, written.width)
+    _assert_same_fixes(found['fixes'], written.fixes)
+    assert found['fixes'][0][1:] == pytest.approx(ORIGIN)
+
+
+def test_a_recording_damaged_part_way_is_read_up_to_the_damage(tmp_path: Path) -> None:
+    written = write_ddd20_recording(tmp_path / 'rec1502648048.hdf5', cut_packet=10)
+    found, stopped = _read_all(written.path)
+    assert stopped is not None and f'row {written.damaged_row}' in stopped and 'read up to there' in stopped
+    assert (found['events'], found['packets']) == (written.events, written.event_packets)
+    assert tuple(found['frames']) == written.frame_stamps_ns
+    _assert_same_fixes(found['fixes'], written.fixes)
+
+
+def test_an_hdf5_file_that_is_not_ddd20_is_one_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / 'rec0000000000.hdf5'
+    with h5py.File(path, 'w') as file:
+        file.create_dataset('images', data=np.zeros((2, 4, 4), dtype=np.uint8))
+    with pytest.raises(BagError) as caught, BagReader(path):
+        pass
+    text = str(caught.value)
+    assert str(path) in text and 'not a DDD20 recording' in text and '"dvs" group' in text and 'images' in text
+
+
+def test_an_hdf5_file_cut_short_is_one_clear_error(tmp_path: Path) -> None:
+    written = write_ddd20_recording(tmp_path / 'whole.hdf5')
+    path = tmp_path / 'rec1502325857.hdf5'
+    content = written.path.read_bytes()
+    path.write_bytes(content[:len(content) // 2])
+    with pytest.raises(BagError, match='cut short') as caught, BagReader(path):
+        pass
+    assert str(path) in str(caught.value)
+
+
+@pytest.mark.slow
+def test_the_tools_take_ddd20_recordings_as_they_take_bags(tmp_path: Path, tiny_model: str,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    drive = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5', frames=60)
+    common = ['--model', tiny_model, '--interval-s', '0.2', *FAST]
+    assert main(['build-map', str(drive.path), '--out', str(tmp_path / 'map'), *common]) == 0
+    database = PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None)
+    places = database.places(np.arange(len(database)))
+    assert len(places) >= 10 and all(place.position is not None for place in places)
+    assert {place.stamp_ns for place in places} <= set(drive.frame_stamps_ns)
+    assert main(['evaluate', '--map', str(tmp_path / 'map'), str(drive.path), '--out', str(tmp_path / 'eval'),
+                 '--radius-m', '1', '--k', '1', *common]) == 0
+    results = json.loads((tmp_path / 'eval' / 'results.json').read_text())['results'][drive.path.name]
+    assert results['recall@1'] == 1.0 and results['queries'] == len(places)  # a drive finds itself in its map
+    assert main(['run-bag', str(drive.path), '--out', str(tmp_path / 'run.jsonl'), '-p', f'model:={tiny_model}',
+                 '-p', 'optimization:=eager', '-p', 'keyframe_interval_s:=0.2']) == 0
+    assert len((tmp_path / 'run.jsonl').read_text().splitlines()) >= 10
+    capsys.readouterr()
+    assert main(['events-info', str(drive.path)]) == 0
+    out = capsys.readouterr().out
+    assert f'{drive.events:,}' in out and f'{drive.width}x{drive.height}' in out
+
+
+@pytest.mark.slow
+def test_build_map_says_where_a_damaged_recording_stopped(tmp_path: Path, tiny_model: str,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    drive = write_ddd20_recording(tmp_path / 'rec1502648048.hdf5', frames=60, cut_packet=80)
+    assert main(['build-map', str(drive.path), '--out', str(tmp_path / 'map'), '--model', tiny_model,
+                 '--interval-s', '0.2', *FAST]) == 0
+    out = capsys.readouterr().out
+    assert f'row {drive.damaged_row}' in out and 'read up to there' in out
+    assert main(['events-info', str(drive.path)]) == 0
+    out = capsys.readouterr().out
+    assert f'{drive.events:,}' in out and f'stopped          DDD20 recording {drive.path}: dvs/data row' in out
+    stamps = PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None).stamps_ns
+    assert set(stamps.tolist()) <= set(drive.frame_stamps_ns)
