@@ -140,3 +140,61 @@ def test_build_map_says_where_a_damaged_recording_stopped(tmp_path: Path, tiny_m
     assert f'{drive.events:,}' in out and f'stopped          DDD20 recording {drive.path}: dvs/data row' in out
     stamps = PlaceDatabase.load(tmp_path / 'map', model_fingerprint=None, dimension=None).stamps_ns
     assert set(stamps.tolist()) <= set(drive.frame_stamps_ns)
+
+
+def _place_positions(map_path: Path) -> dict[int, np.ndarray]:
+    database = PlaceDatabase.load(map_path, model_fingerprint=None, dimension=None)
+    return {place.stamp_ns: np.asarray(place.position) for place in database.places(np.arange(len(database)))
+            if place.position is not None}
+
+
+@pytest.mark.slow
+def test_a_gps_offset_moves_the_fixes_on_the_recordings_clock(tmp_path: Path, tiny_model: str) -> None:
+    drive = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5', frames=60, speed_mps=10.0)
+    common = [str(drive.path), '--model', tiny_model, '--interval-s', '0.2', '--no-features', *FAST]
+    assert main(['build-map', *common, '--out', str(tmp_path / 'plain')]) == 0
+    assert main(['build-map', *common, '--out', str(tmp_path / 'late'), '--gps-offset-s', f'{drive.path}=0.5']) == 0
+    plain, late = _place_positions(tmp_path / 'plain'), _place_positions(tmp_path / 'late')
+    shared = sorted(set(plain) & set(late))
+    assert len(shared) >= 5
+    # Fixes put 0.5 s later: a frame gets the fix taken 0.5 s before it, 10 m/s x 0.5 s = 5 m further south.
+    north = np.array([plain[stamp][1] - late[stamp][1] for stamp in shared])
+    assert np.allclose(north, 5.0, atol=0.05)
+
+
+@pytest.mark.slow
+def test_a_gps_offset_that_leaves_no_overlap_is_one_clear_error(tmp_path: Path, tiny_model: str,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    drive = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5', frames=20)
+    out = tmp_path / 'map'
+    assert main(['build-map', str(drive.path), '--out', str(out), '--model', tiny_model, *FAST,
+                 '--gps-offset-s', f'{drive.path}=3600']) == 2
+    err = capsys.readouterr().err
+    assert f'--gps-offset-s {drive.path}=3600' in err and 'does not overlap' in err
+    assert not out.exists()
+    assert main(['build-map', str(drive.path), '--out', str(out), '--model', tiny_model, *FAST,
+                 '--gps-offset-s', 'rec0.hdf5=2']) == 2
+    assert 'rec0.hdf5 is not one of the recordings given' in capsys.readouterr().err
+    assert not out.exists()
+
+
+TRAIN_QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_dim=0', '--set', 'kmeans_images=8',
+               '--set', 'kmeans_per_image=20', '--set', 'positive_radius_m=3', '--set', 'negative_radius_m=6',
+               '--set', 'recall_radius_m=3', '--set', 'candidate_negatives=6', '--set', 'negatives_per_query=2',
+               '--spacing-m', '2']
+
+
+@pytest.mark.slow
+def test_train_takes_ddd20_recordings_and_refuses_a_validation_query_it_trains_on(
+        tmp_path: Path, tiny_model: str, capsys: pytest.CaptureFixture[str]) -> None:
+    drives = [write_ddd20_recording(tmp_path / f'rec150198308{seed}.hdf5', frames=60, seed=seed).path
+              for seed in range(4)]
+    base = ['--out', str(tmp_path / 'run'), '--model', tiny_model, *TRAIN_QUICK]
+    assert main(['train', '--train', str(drives[0]), str(drives[1]), '--validate', str(drives[2]), str(drives[1]),
+                 *base]) == 2
+    assert f'--validate query {drives[1]} is also in --train' in capsys.readouterr().err
+    assert not (tmp_path / 'run').exists()
+    with pytest.warns(UserWarning, match=f'validation database {drives[0]} is a training bag'):
+        assert main(['train', '--train', str(drives[0]), str(drives[1]), '--validate', str(drives[0]),
+                     str(drives[3]), *base]) == 0
+    assert (tmp_path / 'run' / 'model.pt').exists()

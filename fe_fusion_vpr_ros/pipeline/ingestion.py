@@ -68,6 +68,7 @@ class KeyframeIngestion:
         self._other_size: tuple[int, ...] | None = None  # a size differing from the stream's, and how often in a row
         self._other_size_count = 0
         self._camera_size: tuple[int, int] | None = None  # (height, width) from CameraInfo, when given
+        self._gps_offset_ns = 0
 
     @property
     def config(self) -> PipelineConfig:
@@ -81,6 +82,19 @@ class KeyframeIngestion:
         """Take positions from a whole recording's track (GPS files) instead of live poses."""
         self._track = track
         self._live_poses = self._live_poses and track is None
+
+    @property
+    def gps_offset_ns(self) -> int:
+        """Added to the position source's stamps to put them on the image clock (a GPS logger's offset)."""
+        return self._gps_offset_ns
+
+    def set_gps_offset(self, offset_ns: int) -> None:
+        """A GPS logger's clock offset (ns) for the frames from now on: fix stamp + offset = image time.
+
+        Applied where positions are matched to frames, so one track (the GPS files of
+        several bags) serves bags with different offsets.
+        """
+        self._gps_offset_ns = int(offset_ns)
 
     @property
     def track(self) -> PositionTrack | None:
@@ -237,7 +251,7 @@ class KeyframeIngestion:
             frame = self._waiting[0][0]
             newest_pose = self._history.newest_ns
             pose_known = (final or not self._live_poses
-                          or (newest_pose is not None and newest_pose >= frame.stamp_ns)
+                          or (newest_pose is not None and newest_pose >= frame.stamp_ns - self._gps_offset_ns)
                           or (self._newest_image_ns or 0) > frame.stamp_ns + gap_ns)
             if not pose_known:
                 break
@@ -248,7 +262,7 @@ class KeyframeIngestion:
 
     def _select(self, frame: EventFrame, gray: np.ndarray, gap_ns: float) -> Keyframe | None:
         source = self._track if self._track is not None else self._history
-        pose = source.at(frame.stamp_ns, gap_ns)
+        pose = source.at(frame.stamp_ns - self._gps_offset_ns, gap_ns)  # the fix clock's time of this frame
         position = np.asarray(pose[0]) if pose else None
         if self._last_keyframe is not None:
             last_stamp, last_position = self._last_keyframe

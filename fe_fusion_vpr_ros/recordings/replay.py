@@ -27,7 +27,14 @@ from fe_fusion_vpr_ros.pipeline import Keyframe, KeyframeIngestion
 from fe_fusion_vpr_ros.positions import LocalEnuFrame, PositionTrack, geo_track, read_nmea, read_position_csv
 from fe_fusion_vpr_ros.recordings.errors import RecordingError
 from fe_fusion_vpr_ros.recordings.topics import RecordingTopics
-from msg_adapters import POSITION_MESSAGE_TYPES, message_to_gray, navsatfix_to_fix, pose_message_to_pose, stamp_to_ns
+from msg_adapters import (
+    NS_PER_S,
+    POSITION_MESSAGE_TYPES,
+    message_to_gray,
+    navsatfix_to_fix,
+    pose_message_to_pose,
+    stamp_to_ns,
+)
 
 __all__ = ['GeoReference', 'ReplayReport', 'check_overlap', 'load_position_files', 'replay_bag']
 
@@ -89,6 +96,8 @@ class ReplayReport:
     first_image_ns: int | None = None
     last_image_ns: int | None = None
     last_log_ns: int | None = None  # log time of the last message read
+    first_fix_ns: int | None = None  # stamps of the first and last fix of a NavSatFix topic
+    last_fix_ns: int | None = None
     stopped: str | None = None  # None: read to the end
 
 
@@ -147,18 +156,36 @@ def _ingest(reader: BagReader, ingestion: KeyframeIngestion, message: BagMessage
         if fix is None:
             report.no_fix += 1
             return []
+        report.first_fix_ns = fix.stamp_ns if report.first_fix_ns is None else report.first_fix_ns
+        report.last_fix_ns = fix.stamp_ns
         position = reference.to_enu(fix.latitude, fix.longitude, fix.altitude)[0]
         return ingestion.add_pose(fix.stamp_ns, tuple(position.tolist()), None)
     pose = pose_message_to_pose(decoded)
     return ingestion.add_pose(pose.stamp_ns, pose.position, pose.orientation)
 
 
-def check_overlap(track: PositionTrack | None, report: ReplayReport, files: Sequence[str | os.PathLike[str]]) -> None:
-    """Raise :class:`RecordingError` when GPS files do not cover any of a replayed bag's images."""
-    if track is None or report.first_image_ns is None:
+def check_overlap(track: PositionTrack | None, report: ReplayReport, files: Sequence[str | os.PathLike[str]], *,
+                  offset_ns: int = 0) -> None:
+    """Raise :class:`RecordingError` when a replayed bag's GPS does not cover any of its images.
+
+    GPS files are checked always; a NavSatFix topic when a GPS clock offset (``offset_ns``,
+    added to the fix stamps) was given, since an offset that moves every fix off the
+    images leaves the keyframes without positions.
+    """
+    if report.first_image_ns is None:
         return
-    start, end = track.span
+    if track is not None:
+        start, end = track.span
+        source = f'GPS files {", ".join(map(str, files))} cover {start} .. {end} ns (UTC)'
+    elif offset_ns and report.first_fix_ns is not None:
+        start, end = report.first_fix_ns, report.last_fix_ns
+        source = f'the GPS fixes of bag {report.bag} cover {start} .. {end} ns'
+    else:
+        return
+    start, end = start + offset_ns, end + offset_ns
     if end < report.first_image_ns or start > report.last_image_ns:
-        msg = (f'GPS files {", ".join(map(str, files))} cover {start} .. {end} ns (UTC), which does not '
-               f'overlap bag {report.bag} ({report.first_image_ns} .. {report.last_image_ns} ns)')
+        shifted = (f', {start} .. {end} ns with --gps-offset-s {report.bag}={offset_ns / NS_PER_S:g},'
+                   if offset_ns else '')
+        msg = (f'{source}{shifted} which does not overlap bag {report.bag} ({report.first_image_ns} .. '
+               f'{report.last_image_ns} ns)')
         raise RecordingError(msg)

@@ -65,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, args.index)
     reference = GeoReference.of_map(database.reference_frame)
-    options = recording_options(args)
+    options = recording_options(args, bags=args.bags)
     lines, stopped = [], []
     for bag in args.bags:
         recording = describe_recording(bag, extractor, config, options, reference, batch_size=args.batch_size,

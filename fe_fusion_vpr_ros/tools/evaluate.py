@@ -90,7 +90,8 @@ def _map_thumbnails(database: PlaceDatabase, args: argparse.Namespace, config: P
         raise ConfigError(msg)
     by_stamp: dict[int, np.ndarray] = {}
     for bag in args.map_bags:
-        by_stamp.update(recording_thumbnails(bag, config, recording_options(args, gps_files=()), reference))
+        by_stamp.update(recording_thumbnails(bag, config, recording_options(args, bags=args.map_bags, gps_files=()),
+                                             reference))
     stamps = database.stamps_ns
     missing = [int(stamp) for stamp in stamps if int(stamp) not in by_stamp]
     if missing:
@@ -192,8 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     scores: dict[str, RetrievalEvaluation] = {}
     comparison: dict[str, list[MatcherScores]] = {}
     exposure: dict[str, str] = {}
+    options = recording_options(args, bags=[*args.queries, *args.map_bags])
     for bag in args.queries:
-        recording = describe_recording(bag, extractor, config, recording_options(args), reference,
+        recording = describe_recording(bag, extractor, config, options, reference,
                                        batch_size=args.batch_size, progress=True, thumbnails=bool(args.baseline))
         geodetic_query = reference.frame is not None and not database.reference_frame.get('enu_origin')
         if geodetic_query and database.reference_frame.get('frame_id') not in (None, 'enu'):

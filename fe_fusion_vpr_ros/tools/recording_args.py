@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
+from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import RecordingOptions
 
-__all__ = ['add_network_options', 'add_recording_options', 'add_topic_options', 'pipeline_config',
-           'recording_options']
+__all__ = ['add_gps_offset_option', 'add_network_options', 'add_recording_options', 'add_topic_options',
+           'pipeline_config', 'recording_options']
 
 
 def add_topic_options(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
@@ -20,11 +23,19 @@ def add_topic_options(group: argparse.ArgumentParser | argparse._ArgumentGroup) 
     group.add_argument('--event-topic', help='event topic (default: found by type)')
 
 
+def add_gps_offset_option(group: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--gps-offset-s BAG=SECONDS`` (repeatable): a GPS logger's clock offset for one recording."""
+    group.add_argument('--gps-offset-s', action='append', default=[], metavar='BAG=SECONDS',
+                       help='seconds added to the GPS fix stamps of BAG (files or NavSatFix topic) to put them on '
+                       'the bag\'s clock, e.g. a logger 8 s behind the bag: BAG=8 (repeatable, one per bag)')
+
+
 def add_recording_options(parser: argparse.ArgumentParser, *, keyframes: bool = True) -> None:
-    """GPS files and topics; with ``keyframes``, keyframe selection too (run-bag takes it from ``-p``)."""
+    """GPS files, GPS clock offsets and topics; with ``keyframes``, keyframe selection too (run-bag: ``-p``)."""
     group = parser.add_argument_group('recordings')
     group.add_argument('--gps', nargs='+', default=[], metavar='FILE',
                        help='NMEA 0183 (.nmea, .txt, ...) or CSV position files beside the bags (UTC stamps)')
+    add_gps_offset_option(group)
     add_topic_options(group)
     if not keyframes:
         return
@@ -57,8 +68,34 @@ def pipeline_config(args: argparse.Namespace, **overrides: Any) -> PipelineConfi
     return PipelineConfig(**{**values, **overrides})
 
 
-def recording_options(args: argparse.Namespace, *, gps_files: Sequence[str] | None = None) -> RecordingOptions:
-    """The topics of :func:`add_topic_options` and the GPS files (``--gps``, unless ``gps_files`` gives them)."""
+def _gps_offsets(pairs: Sequence[str], bags: Sequence[Path]) -> tuple[tuple[str, float], ...]:
+    """``BAG=SECONDS`` pairs, each naming one of ``bags`` (by resolved path) at most once."""
+    known = {Path(bag).resolve(): bag for bag in bags}
+    offsets: dict[Path, tuple[str, float]] = {}
+    for pair in pairs:
+        bag, separator, text = pair.rpartition('=')
+        try:
+            seconds = float(text)
+        except ValueError:
+            seconds = float('nan')
+        if not separator or not bag or not math.isfinite(seconds):
+            raise ConfigError(f'--gps-offset-s {pair!r}: expected BAG=SECONDS (a finite number of seconds)')
+        resolved = Path(bag).resolve()
+        if resolved not in known:
+            listing = ', '.join(map(str, bags)) or 'none'
+            raise ConfigError(f'--gps-offset-s {pair!r}: {bag} is not one of the recordings given ({listing})')
+        if resolved in offsets:
+            raise ConfigError(f'--gps-offset-s: {bag} is given twice')
+        offsets[resolved] = (str(resolved), seconds)
+    return tuple(offsets.values())
+
+
+def recording_options(args: argparse.Namespace, *, bags: Sequence[Path] = (),
+                      gps_files: Sequence[str] | None = None) -> RecordingOptions:
+    """The topics of :func:`add_topic_options`, the GPS files (``--gps``, unless ``gps_files`` gives them)
+    and the ``--gps-offset-s`` of ``bags`` (the recordings the command reads; an offset for another is an error).
+    """
     return RecordingOptions(image_topic=args.image_topic, event_topic=args.event_topic,
                             position_topic=args.position_topic,
-                            gps_files=tuple(args.gps if gps_files is None else gps_files))
+                            gps_files=tuple(args.gps if gps_files is None else gps_files),
+                            gps_offsets_s=_gps_offsets(getattr(args, 'gps_offset_s', []), bags))

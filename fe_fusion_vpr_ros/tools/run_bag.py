@@ -68,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     values = _parameters(args.parameters)
     if args.map:
         values.update(map_mode='localize', map_path=args.map)
-    options = recording_options(args)
+    options = recording_options(args, bags=args.bags)
     pipeline = LoopClosurePipeline(PipelineConfig(**values))
     reference = GeoReference.of_map(pipeline.database.reference_frame)
     # One ingestion for all the bags, as one live run would see them; the pipeline only processes.
@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = ReplayReport(bag)
         for keyframe in replay_bag(bag, ingestion, topics, reference=reference, report=report):
             lines.append(json.dumps(result_record(pipeline.process(keyframe))))
-        check_overlap(ingestion.track, report, options.gps_files)
+        check_overlap(ingestion.track, report, options.gps_files, offset_ns=ingestion.gps_offset_ns)
         notes += [f'  {bag}: {report.stopped}'] if report.stopped else []
     atomic_write_text(args.out, ''.join(f'{line}\n' for line in lines))
     notes.append(f'{ingestion.stats.keyframes} keyframes, {len(pipeline.database)} places in the map, '

@@ -2,19 +2,23 @@
 
 The paper's weakly supervised triplet training (:mod:`fe_fusion_vpr_ros.training`): the
 first bag of ``--train`` is the database traverse and the others are queries (likewise
-``--validate``, a held-out drive); positions from ``--gps BAG=FILE`` (NMEA 0183 or CSV) or
-a position topic. Keyframes (one per ``--spacing-m``) are decoded once into a sample cache
-under ``DIR/cache``. Settings come from ``config/training.yaml`` (or ``--config``) and
-``--set name=value``; all of them, and the model config, go into the checkpoint
-``DIR/model.pt`` (best validation Recall@5, PCA-whitened). Ctrl-C or SIGTERM saves the state
-and exits 130 (Ctrl-C not when started with SIGINT ignored, as under nohup); ``--resume``
-continues exactly. Under ``torchrun`` it trains data-parallel.
+``--validate``, a held-out drive: a validation query that is also a training bag is refused,
+a validation database that is one is warned about); positions from ``--gps BAG=FILE``
+(NMEA 0183 or CSV) or a position topic, a GPS logger's clock offset with ``--gps-offset-s
+BAG=SECONDS``. Bags may be DDD20 ``.hdf5`` recordings. Keyframes (one per ``--spacing-m``)
+are decoded once into a sample cache under ``DIR/cache``. Settings come from
+``config/training.yaml`` (or ``--config``) and ``--set name=value``; all of them, and the
+model config, go into the checkpoint ``DIR/model.pt`` (best validation Recall@5,
+PCA-whitened). Ctrl-C or SIGTERM saves the state and exits 130 (Ctrl-C not when started
+with SIGINT ignored, as under nohup); ``--resume`` continues exactly. Under ``torchrun`` it
+trains data-parallel.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,7 @@ from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.resources import config_dir
-from fe_fusion_vpr_ros.tools.recording_args import add_topic_options, recording_options
+from fe_fusion_vpr_ros.tools.recording_args import add_gps_offset_option, add_topic_options, recording_options
 from fe_fusion_vpr_ros.training import TrainingConfig, init_distributed, init_from_resnet34, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, shared_reference, traverse_samples
 
@@ -78,6 +82,24 @@ def _traverses(bags: Sequence[Path], gps: dict[Path, tuple[str, ...]], what: str
     return [Traverse(bag, gps.get(bag.resolve(), ()), f'{index:02d}-{bag.name}') for index, bag in enumerate(bags)]
 
 
+def _check_held_out(train_bags: Sequence[Path], validation_bags: Sequence[Path]) -> None:
+    """Refuse a validation query that is a training bag; warn when the validation database is one.
+
+    A query traverse seen in training makes the validation recall (which picks the best
+    epoch) measure memory, not recognition. The database traverse may be shared, as in the
+    paper's DDD20 split (rec1501983083 is the database of both), so that only warns.
+    """
+    trained = {bag.resolve(): bag for bag in train_bags}
+    seen = [bag for bag in validation_bags[1:] if bag.resolve() in trained]
+    if seen:
+        msg = (f'--validate query {", ".join(map(str, seen))} is also in --train: a validation query must be held '
+               'out of training (its recall picks the best epoch); give a drive not in --train')
+        raise ConfigError(msg)
+    if validation_bags[0].resolve() in trained:
+        warnings.warn(f'train: the validation database {validation_bags[0]} is a training bag: validation recall '
+                      'then queries held-out drives against places seen in training', stacklevel=2)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Train; returns 0, 130 when interrupted (state saved), or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr train', description=__doc__.split('\n\n')[0])
@@ -86,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='held-out database bag, then query bags')
     parser.add_argument('--out', type=Path, required=True, help='output directory (checkpoints, logs, cache)')
     parser.add_argument('--gps', action='append', default=[], metavar='BAG=FILE', help='GPS file of a bag')
+    add_gps_offset_option(parser)
     add_topic_options(parser)
     parser.add_argument('--spacing-m', type=float, default=5.0, help='one sample per this many metres')
     parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant in models/ or a YAML path')
@@ -97,7 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = training_config(args.config, args.overrides)
     gps = _gps(args.gps)
     sets = {'train': _traverses(args.train, gps, '--train'), 'validation': _traverses(args.validate, gps, '--validate')}
-    options = recording_options(args, gps_files=())  # --gps names each bag's files: given per traverse
+    _check_held_out(args.train, args.validate)
+    # --gps names each bag's files: given per traverse.
+    options = recording_options(args, bags=[*args.train, *args.validate], gps_files=())
     ingestion = PipelineConfig.distance_keyframes(args.spacing_m)
     model = build_model(args.model, seed=settings.seed)
     if args.init_resnet34:

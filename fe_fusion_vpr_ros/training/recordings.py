@@ -4,7 +4,7 @@ Each traverse is replayed through the live node's ingestion
 (:func:`fe_fusion_vpr_ros.recordings.replay_bag`, the path of ``build-map``), one keyframe
 per ``min_travel_m`` metres, and preprocessed once into network inputs. The sample cache
 is keyed by what the samples depend on: every bag and GPS file (absolute path, size,
-modification time), the topics, the keyframe and position settings and the model's input
+modification time) and GPS clock offset, the topics, the keyframe and position settings and the model's input
 size and normalization, so a changed input rebuilds it and epochs never decode events
 again. Training needs positions: keyframes without one are left out and counted, and a
 traverse with none is an error naming it. All traverses of a run share one local ENU
@@ -28,6 +28,8 @@ from fe_fusion_vpr_ros.pipeline import PipelineConfig, network_inputs
 from fe_fusion_vpr_ros.recordings import (
     GeoReference,
     RecordingOptions,
+    ReplayReport,
+    check_overlap,
     find_topics,
     load_position_files,
     open_recording,
@@ -62,13 +64,16 @@ def _samples(traverses: Sequence[Traverse], model: ModelConfig, config: Pipeline
     for traverse in traverses:
         recording_options = dataclasses.replace(options, gps_files=traverse.gps)
         topics, ingestion = open_recording(traverse.bag, recording_options, config, reference)
-        keyframes = replay_bag(traverse.bag, ingestion, topics, reference=reference)
+        report = ReplayReport(traverse.bag)
+        keyframes = replay_bag(traverse.bag, ingestion, topics, reference=reference, report=report)
         kept = 0
         for keyframe, frame, events in network_inputs(keyframes, model):
             if keyframe.position is None:
                 continue  # counted in the ingestion stats; training needs positions
             kept += 1
             yield frame, events, keyframe.stamp_ns, keyframe.position, traverse.name or traverse.bag.name
+        # GPS that misses every image (a wrong --gps-offset-s, say) is named before "no positions".
+        check_overlap(ingestion.track, report, traverse.gps, offset_ns=ingestion.gps_offset_ns)
         if kept == 0:
             msg = (f'traverse {traverse.bag}: no keyframe has a position; training needs positions (--gps '
                    f'{traverse.bag}=FILE or a position topic)')
@@ -105,7 +110,8 @@ def traverse_samples(cache: str | os.PathLike[str], traverses: Sequence[Traverse
         raise TrainingError('no traverses given')
     description = {
         'traverses': [{'name': t.name or t.bag.name, 'bag': _file_identity(t.bag),
-                       'gps': [_file_identity(g) for g in t.gps]} for t in traverses],
+                       'gps': [_file_identity(g) for g in t.gps], 'gps_offset_ns': options.gps_offset_ns(t.bag)}
+                      for t in traverses],
         'topics': {'image': options.image_topic, 'events': options.event_topic, 'position': options.position_topic},
         'ingestion': {name: getattr(config, name) for name in (
             'keyframe_interval_s', 'min_travel_m', 'max_pose_gap_s', 'window_mode', 'fixed_window_s',
