@@ -148,10 +148,19 @@ def _place_positions(map_path: Path) -> dict[int, np.ndarray]:
             if place.position is not None}
 
 
+def _gps_csv(fixes: tuple, path: Path) -> Path:
+    """The written fixes as a geodetic position CSV (decimal seconds, degrees)."""
+    rows = [f'{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d},{lat:.10f},{lon:.10f}' for stamp, lat, lon in fixes]
+    path.write_text('stamp,lat,lon\n' + '\n'.join(rows) + '\n')
+    return path
+
+
 @pytest.mark.slow
-def test_a_gps_offset_moves_the_fixes_on_the_recordings_clock(tmp_path: Path, tiny_model: str) -> None:
+@pytest.mark.parametrize('source', ['topic', 'file'])
+def test_a_gps_offset_moves_the_fixes_on_the_recordings_clock(tmp_path: Path, tiny_model: str, source: str) -> None:
     drive = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5', frames=60, speed_mps=10.0)
-    common = [str(drive.path), '--model', tiny_model, '--interval-s', '0.2', '--no-features', *FAST]
+    gps = ['--gps', str(_gps_csv(drive.fixes, tmp_path / 'fixes.csv'))] if source == 'file' else []
+    common = [str(drive.path), '--model', tiny_model, '--interval-s', '0.2', '--no-features', *gps, *FAST]
     assert main(['build-map', *common, '--out', str(tmp_path / 'plain')]) == 0
     assert main(['build-map', *common, '--out', str(tmp_path / 'late'), '--gps-offset-s', f'{drive.path}=0.5']) == 0
     plain, late = _place_positions(tmp_path / 'plain'), _place_positions(tmp_path / 'late')
@@ -163,11 +172,13 @@ def test_a_gps_offset_moves_the_fixes_on_the_recordings_clock(tmp_path: Path, ti
 
 
 @pytest.mark.slow
-def test_a_gps_offset_that_leaves_no_overlap_is_one_clear_error(tmp_path: Path, tiny_model: str,
+@pytest.mark.parametrize('source', ['topic', 'file'])
+def test_a_gps_offset_that_leaves_no_overlap_is_one_clear_error(tmp_path: Path, tiny_model: str, source: str,
                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     drive = write_ddd20_recording(tmp_path / 'rec1501983083.hdf5', frames=20)
+    gps = ['--gps', str(_gps_csv(drive.fixes, tmp_path / 'fixes.csv'))] if source == 'file' else []
     out = tmp_path / 'map'
-    assert main(['build-map', str(drive.path), '--out', str(out), '--model', tiny_model, *FAST,
+    assert main(['build-map', str(drive.path), '--out', str(out), '--model', tiny_model, *gps, *FAST,
                  '--gps-offset-s', f'{drive.path}=3600']) == 2
     err = capsys.readouterr().err
     assert f'--gps-offset-s {drive.path}=3600' in err and 'does not overlap' in err
