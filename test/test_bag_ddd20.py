@@ -75,6 +75,15 @@ def test_a_ddd20_recording_reads_as_a_bag_of_frames_events_and_fixes(tmp_path: P
     assert found['fixes'][0][1:] == pytest.approx(ORIGIN)
 
 
+def test_a_recording_longer_than_one_read_block_is_read_whole(tmp_path: Path) -> None:
+    written = write_ddd20_recording(tmp_path / 'rec1501191354.hdf5', frames=60, packets_per_frame=20,
+                                    events_per_packet=5)  # 1261 packets: more than the reader's 1024-row blocks
+    found, stopped = _read_all(written.path)
+    assert stopped is None
+    assert (found['events'], found['packets']) == (written.events, written.event_packets) == (6000, 1200)
+    assert tuple(found['frames']) == written.frame_stamps_ns
+
+
 def test_a_recording_damaged_part_way_is_read_up_to_the_damage(tmp_path: Path) -> None:
     written = write_ddd20_recording(tmp_path / 'rec1502648048.hdf5', cut_packet=10)
     found, stopped = _read_all(written.path)

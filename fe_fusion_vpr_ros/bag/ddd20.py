@@ -188,7 +188,8 @@ class Ddd20Reader:
     def _scan(self) -> Ddd20Scan:
         """Every packet header, up to the first unused row or the first damaged one."""
         data = self._file['dvs']['data']
-        fields: list[tuple[int, ...]] = []  # row, kind, size, overflow, number, host time
+        # One int64 array per block (not a tuple per row): an hour of DAVIS is millions of packets.
+        blocks: list[np.ndarray] = []
         other, damage = 0, None
         for start in range(0, data.shape[0], _BLOCK):
             try:
@@ -196,10 +197,12 @@ class Ddd20Reader:
             except (OSError, ValueError, RuntimeError) as err:  # h5py raises these on unreadable chunks
                 damage = f'dvs/data rows {start}..{start + _BLOCK - 1} are unreadable ({err})'
                 break
+            fields: list[tuple[int, ...]] = []  # row, kind, size, overflow, number, host time
             ended, damage, other = _scan_block(block, start, fields, other)
+            blocks.append(np.asarray(fields, dtype=np.int64).reshape(-1, 6))
             if ended or damage:
                 break
-        columns = np.asarray(fields, dtype=np.int64).reshape(-1, 6).T
+        columns = np.concatenate(blocks or [np.zeros((0, 6), dtype=np.int64)]).T
         return Ddd20Scan(*columns[:5], host_us=columns[5], other_packets=other, damage=damage)
 
     # -- vehicle signals -----------------------------------------------------------------------
