@@ -381,3 +381,16 @@ def test_build_map_maps_frames_too_small_for_features_without_them_as_the_node_d
     node_vectors = pipeline.database._index.reconstruct_n(0, len(expected))
     offline_vectors = offline._index.reconstruct_n(0, len(expected))
     assert np.sum(node_vectors * offline_vectors, axis=1).min() > 0.999  # the same descriptors, as for large frames
+
+
+def test_a_gps_offset_for_a_bag_whose_positions_are_odometry_is_refused(traverses: dict, tiny_model: str,
+                                                                        tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    bag = traverses['mcap'].bag
+    for command in (['build-map', str(bag), '--out', str(tmp_path / 'map'), '--model', tiny_model, *FAST],
+                    ['run-bag', str(bag), '--out', str(tmp_path / 'run.jsonl')]):
+        assert main([*command, '--position-topic', '/ground_truth/pose', '--gps-offset-s', f'{bag}=2']) == 2
+        err = capsys.readouterr().err
+        assert f'--gps-offset-s {bag}=2: its positions come from /ground_truth/pose' in err, err
+        assert 'a GPS offset needs GPS fixes' in err
+    assert not (tmp_path / 'map').exists() and not (tmp_path / 'run.jsonl').exists()
