@@ -93,7 +93,8 @@ def test_a_recording_damaged_part_way_is_read_up_to_the_damage(tmp_path: Path) -
     _assert_same_fixes(found['fixes'], written.fixes)
 
 
-def test_an_hdf5_file_that_is_not_ddd20_is_one_clear_error(tmp_path: Path) -> None:
+def test_an_hdf5_file_that_is_not_ddd20_is_one_clear_error(tmp_path: Path, tiny_model: str,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / 'rec0000000000.hdf5'
     with h5py.File(path, 'w') as file:
         file.create_dataset('images', data=np.zeros((2, 4, 4), dtype=np.uint8))
@@ -101,6 +102,10 @@ def test_an_hdf5_file_that_is_not_ddd20_is_one_clear_error(tmp_path: Path) -> No
         pass
     text = str(caught.value)
     assert str(path) in text and 'not a DDD20 recording' in text and '"dvs" group' in text and 'images' in text
+    out = tmp_path / 'map'
+    assert main(['build-map', str(path), '--out', str(out), '--model', tiny_model, *FAST]) == 2
+    assert f'{path} is not a DDD20 recording' in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_an_hdf5_file_cut_short_is_one_clear_error(tmp_path: Path) -> None:
@@ -134,6 +139,7 @@ def test_the_tools_take_ddd20_recordings_as_they_take_bags(tmp_path: Path, tiny_
     assert main(['events-info', str(drive.path)]) == 0
     out = capsys.readouterr().out
     assert f'{drive.events:,}' in out and f'{drive.width}x{drive.height}' in out
+    assert f'signal           vehicle_speed: {len(drive.fixes)} samples' in out
 
 
 @pytest.mark.slow

@@ -137,6 +137,12 @@ class BagReader:
             raise BagError(msg)
 
     @property
+    def ddd20(self) -> Ddd20Reader | None:
+        """The open DDD20 recording (for its vehicle signals), None for a bag."""
+        self._require_open()
+        return self._readers[0] if self.is_ddd20 else None
+
+    @property
     def connections(self) -> list[Connection]:
         """rosbags connections of every storage file."""
         self._require_open()

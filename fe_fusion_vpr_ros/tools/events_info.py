@@ -6,6 +6,7 @@ the decoder's counters of skipped events and unknown words, which should all be 
 message that does not decode (an evt3 packet claiming more events than its sensor can
 emit, for one) ends the summary with an error naming the bag, the topic and the message; a
 recording damaged part-way is summarized up to the damage, and a last line says where it stopped.
+A DDD20 recording also gets one line per vehicle signal (samples and time span).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from fe_fusion_vpr_ros.bag import BagError, BagReader
+from fe_fusion_vpr_ros.bag.ddd20 import Ddd20Reader
 from fe_fusion_vpr_ros.events import EventStream
 from msg_adapters import NS_PER_S, MessageAdapterError
 from msg_adapters.events import SUPPORTED_MESSAGE_TYPES
@@ -84,4 +86,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             print('event topics     none (types: ' + ', '.join(SUPPORTED_MESSAGE_TYPES) + ')')
         for topic in topics:
             print('\n'.join(_summarize(bag, topic)))
+        if bag.ddd20 is not None:
+            print('\n'.join(_signals(bag.ddd20)))
     return 0
+
+
+def _signals(recording: Ddd20Reader) -> list[str]:
+    """One line per vehicle signal of a DDD20 recording: samples and host-time span."""
+    lines = []
+    for name in recording.signals:
+        stamps, _ = recording.signal(name)
+        span = f', {(stamps[-1] - stamps[0]) / NS_PER_S:.1f} s' if stamps.size else ''
+        lines.append(f'signal           {name}: {stamps.size} samples{span}')
+    return lines or ['signals          none']
