@@ -52,7 +52,7 @@ __all__ = ['main']
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr evaluate', description=__doc__.split('\n\n')[0])
-    parser.add_argument('queries', nargs='+', type=Path, help='query traverse bags')
+    parser.add_argument('queries', nargs='+', type=Path, help='query traverse bags (or DDD20 .hdf5 recordings)')
     parser.add_argument('--map', type=Path, required=True, help='place database (from build-map)')
     parser.add_argument('--out', type=Path, required=True, help='results directory')
     parser.add_argument('--radius-m', type=float, default=75.0, help='a match is correct within this distance')
@@ -90,7 +90,8 @@ def _map_thumbnails(database: PlaceDatabase, args: argparse.Namespace, config: P
         raise ConfigError(msg)
     by_stamp: dict[int, np.ndarray] = {}
     for bag in args.map_bags:
-        by_stamp.update(recording_thumbnails(bag, config, recording_options(args, gps_files=()), reference))
+        by_stamp.update(recording_thumbnails(bag, config, recording_options(args, bags=args.map_bags, gps_files=()),
+                                             reference))
     stamps = database.stamps_ns
     missing = [int(stamp) for stamp in stamps if int(stamp) not in by_stamp]
     if missing:
@@ -192,8 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     scores: dict[str, RetrievalEvaluation] = {}
     comparison: dict[str, list[MatcherScores]] = {}
     exposure: dict[str, str] = {}
+    options = recording_options(args, bags=[*args.queries, *args.map_bags])
     for bag in args.queries:
-        recording = describe_recording(bag, extractor, config, recording_options(args), reference,
+        recording = describe_recording(bag, extractor, config, options, reference,
                                        batch_size=args.batch_size, progress=True, thumbnails=bool(args.baseline))
         geodetic_query = reference.frame is not None and not database.reference_frame.get('enu_origin')
         if geodetic_query and database.reference_frame.get('frame_id') not in (None, 'enu'):

@@ -58,7 +58,7 @@ def _parameters(pairs: Sequence[str]) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Replay bags through the pipeline; returns 0, or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr run-bag', description=__doc__.split('\n\n')[0])
-    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3 or .mcap')
+    parser.add_argument('bags', nargs='+', type=Path, help='ROS 1 .bag, rosbag2 directory, .db3, .mcap or DDD20 .hdf5')
     parser.add_argument('--out', type=Path, required=True, help='JSON lines file of every keyframe result')
     parser.add_argument('--map', default='', help='localize against this map (default: slam, a new map)')
     parser.add_argument('-p', dest='parameters', action='append', default=[], metavar='NAME:=VALUE',
@@ -68,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     values = _parameters(args.parameters)
     if args.map:
         values.update(map_mode='localize', map_path=args.map)
-    options = recording_options(args)
+    options = recording_options(args, bags=args.bags)
     pipeline = LoopClosurePipeline(PipelineConfig(**values))
     reference = GeoReference.of_map(pipeline.database.reference_frame)
     # One ingestion for all the bags, as one live run would see them; the pipeline only processes.
@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = ReplayReport(bag)
         for keyframe in replay_bag(bag, ingestion, topics, reference=reference, report=report):
             lines.append(json.dumps(result_record(pipeline.process(keyframe))))
-        check_overlap(ingestion.track, report, options.gps_files)
+        check_overlap(ingestion.track, report, options.gps_files, offset_ns=ingestion.gps_offset_ns)
         notes += [f'  {bag}: {report.stopped}'] if report.stopped else []
     atomic_write_text(args.out, ''.join(f'{line}\n' for line in lines))
     notes.append(f'{ingestion.stats.keyframes} keyframes, {len(pipeline.database)} places in the map, '
