@@ -50,6 +50,15 @@
     camera_fy: 0.0                       # 0 = camera_fx
     camera_cx: -1.0                      # -1 = image centre
     camera_cy: -1.0
+    # the camera optical frame (x right, y down, z forward) in the robot base frame (x forward, y left,
+    # z up); the default is a forward-looking camera at the base origin. tf2 is not read: set these.
+    camera_to_base_x: 0.0                # m
+    camera_to_base_y: 0.0
+    camera_to_base_z: 0.0
+    camera_to_base_qx: -0.5              # unit quaternion (x, y, z, w); norm off 1 by > 0.001 is refused
+    camera_to_base_qy: 0.5
+    camera_to_base_qz: -0.5
+    camera_to_base_qw: 0.5
     pose_sigma_m: 5.0                    # localize ~/pose position std. dev. at min_inliers inliers
     pose_sigma_rad: 0.1                  # ... and orientation std. dev.
     # event frames

@@ -4,7 +4,7 @@
 one point per candidate, best first, with ``header.stamp`` set to the query image stamp
 and ``header.frame_id`` to the frame of the positions (the odometry's). A point cloud needs
 no custom message package, RViz draws it at the matched places' positions, and any tool
-reads it by field name. Every field is 4 bytes, little-endian, 108 bytes per point:
+reads it by field name. Every field is 4 bytes, little-endian, 136 bytes per point:
 
 =========================  =========  ====================================================
 ``x``, ``y``, ``z``        FLOAT32    position of the matched place (NaN if unknown)
@@ -40,12 +40,25 @@ reads it by field name. Every field is 4 bytes, little-endian, 108 bytes per poi
                                       0 none (not run, or nothing to match), 1 intensity (the
                                       frame), 2 events (the event image)
 ``verify_matches``         UINT32     ratio-test matches RANSAC ran on (0 if not run)
+``bqx``, ``bqy``, ``bqz``, FLOAT32    the same rotation in the robot's base frame (REP 103: x
+``bqw``                               forward, y left, z up): the orientation of the place's
+                                      base in the query's base frame, R_bc R_qp R_bc^T with the
+                                      node's ``camera_to_base`` (NaN when ``qx``.. are)
+``btx``, ``bty``, ``btz``  FLOAT32    the translation direction in the query base's axes, R_bc t:
+                                      unit, scale unknown; the base origin's direction when the
+                                      camera sits at the base origin (the default), else add the
+                                      lever arm once the scale is known (NaN when ``tx``.. are)
 =========================  =========  ====================================================
+
+Frames: ``qx``..``tz`` are in the query camera's optical frame (x right, y down, z forward;
+what two views give), ``bqx``..``btz`` in the query robot's base frame, through the
+``camera_to_base`` extrinsics (``fe_fusion_vpr_ros.verification.CameraMounting``), for a pose
+graph whose nodes are base poses.
 
 In memory candidates are a numpy structured array of :data:`CANDIDATE_DTYPE`. The decoder
 reads fields by name, so extra fields or another order are accepted; clouds written before
 the fields after ``place_stamp_nanosec`` existed decode with those at their defaults (the
-``verify_*`` fields at 0, so an old verified row reads as method "not run").
+``verify_*`` fields at 0, so an old verified row reads as method "not run"; ``bq*``, ``bt*`` NaN).
 :func:`candidate_record` is the one JSON form of a row (``run-bag`` and ``listen`` write it).
 """
 
@@ -90,6 +103,7 @@ CANDIDATE_DTYPE = np.dtype([
     *((f'o{a}', '<f4') for a in _QUATERNION), *((f'q{a}', '<f4') for a in _QUATERNION),
     ('tx', '<f4'), ('ty', '<f4'), ('tz', '<f4'), ('frame_similarity', '<f4'), ('sequence_length', '<u4'),
     ('verify_method', '<u4'), ('verify_modality', '<u4'), ('verify_matches', '<u4'),
+    *((f'bq{a}', '<f4') for a in _QUATERNION), ('btx', '<f4'), ('bty', '<f4'), ('btz', '<f4'),
 ])
 
 _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point order
@@ -98,7 +112,8 @@ _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point or
     ('verified', _UINT32), ('inliers', _UINT32), *((f'o{a}', _FLOAT32) for a in _QUATERNION),
     *((f'q{a}', _FLOAT32) for a in _QUATERNION), ('tx', _FLOAT32), ('ty', _FLOAT32), ('tz', _FLOAT32),
     ('frame_similarity', _FLOAT32), ('sequence_length', _UINT32), ('verify_method', _UINT32),
-    ('verify_modality', _UINT32), ('verify_matches', _UINT32),
+    ('verify_modality', _UINT32), ('verify_matches', _UINT32), *((f'bq{a}', _FLOAT32) for a in _QUATERNION),
+    ('btx', _FLOAT32), ('bty', _FLOAT32), ('btz', _FLOAT32),
 )
 #: (name, offset, datatype, count) of the points the encoder writes.
 CANDIDATE_POINT_FIELDS: tuple[tuple[str, int, int, int], ...] = tuple(
@@ -135,7 +150,8 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
                     query_place_id: int = -1, orientations: Any = None, verified: Any = None, inliers: Any = None,
                     rotations: Any = None, translations: Any = None, frame_similarities: Any = None,
                     sequence_lengths: Any = None, verify_methods: Any = None, verify_modalities: Any = None,
-                    verify_matches: Any = None) -> np.ndarray:
+                    verify_matches: Any = None, base_rotations: Any = None,
+                    base_translations: Any = None) -> np.ndarray:
     """A :data:`CANDIDATE_DTYPE` array from columns, in rank order.
 
     ``positions`` (n, 3), ``orientations`` and ``rotations`` (n, 4) quaternions x, y, z, w,
@@ -143,7 +159,8 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     ``frame_similarities`` default to ``similarities`` and ``sequence_lengths`` to 1 (single
     frames). ``verify_methods`` and ``verify_modalities`` are names of :data:`VERIFY_METHODS`
     and :data:`VERIFY_MODALITIES` or their codes (default: not run, none);
-    ``verify_matches`` default to 0.
+    ``verify_matches`` default to 0. ``base_rotations`` (n, 4) and ``base_translations``
+    (n, 3) are ``rotations`` and ``translations`` in the query's base frame, like them.
     """
     ids = np.asarray(place_ids, dtype=np.int64).reshape(-1)
     count = ids.size
@@ -175,7 +192,9 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     for names, values, what in ((('x', 'y', 'z'), positions, 'positions'),
                                 (tuple(f'o{a}' for a in _QUATERNION), orientations, 'orientations'),
                                 (tuple(f'q{a}' for a in _QUATERNION), rotations, 'rotations'),
-                                (('tx', 'ty', 'tz'), translations, 'translations')):
+                                (('tx', 'ty', 'tz'), translations, 'translations'),
+                                (tuple(f'bq{a}' for a in _QUATERNION), base_rotations, 'base rotations'),
+                                (('btx', 'bty', 'btz'), base_translations, 'base translations')):
         for name, column in zip(names, _rows(values, len(names), count, what).T, strict=True):
             candidates[name] = column
     return candidates
@@ -216,7 +235,8 @@ def candidate_record(row: np.void) -> dict[str, Any]:
     ``sequence_length``, ``verified`` (bool), ``inliers``, ``verify_method`` and
     ``verify_modality`` (names of :data:`VERIFY_METHODS` and :data:`VERIFY_MODALITIES`),
     ``verify_matches``, and ``position`` [x, y, z], ``orientation`` and ``rotation``
-    [x, y, z, w], ``translation`` [x, y, z], each None when unknown (NaN in the row). The
+    [x, y, z, w], ``translation`` [x, y, z], ``base_rotation`` [x, y, z, w] and
+    ``base_translation`` [x, y, z] (the base frame's), each None when unknown (NaN in the row). The
     query's own stamp and place id are the caller's envelope.
     """
     stamp = int(row['stamp_ns'])
@@ -229,7 +249,9 @@ def candidate_record(row: np.void) -> dict[str, Any]:
             'verify_matches': int(row['verify_matches']), 'position': _known(row, ('x', 'y', 'z')),
             'orientation': _known(row, tuple(f'o{a}' for a in _QUATERNION)),
             'rotation': _known(row, tuple(f'q{a}' for a in _QUATERNION)),
-            'translation': _known(row, ('tx', 'ty', 'tz'))}
+            'translation': _known(row, ('tx', 'ty', 'tz')),
+            'base_rotation': _known(row, tuple(f'bq{a}' for a in _QUATERNION)),
+            'base_translation': _known(row, ('btx', 'bty', 'btz'))}
 
 
 def candidate_pointcloud_fields(candidates: np.ndarray) -> dict[str, Any]:
@@ -297,7 +319,8 @@ def decode_candidate_pointcloud(msg: Any) -> np.ndarray:
         orientations=stacked([f'o{a}' for a in _QUATERNION]), verified=columns.get('verified'),
         inliers=columns.get('inliers'), rotations=stacked([f'q{a}' for a in _QUATERNION]),
         translations=stacked(['tx', 'ty', 'tz']), frame_similarities=columns.get('frame_similarity'),
-        sequence_lengths=columns.get('sequence_length'))
+        sequence_lengths=columns.get('sequence_length'), base_rotations=stacked([f'bq{a}' for a in _QUATERNION]),
+        base_translations=stacked(['btx', 'bty', 'btz']))
     # Codes as written (a newer writer's unknown code included): the decoder reads, it does not judge.
     for name in ('verify_method', 'verify_modality', 'verify_matches'):
         if name in columns:

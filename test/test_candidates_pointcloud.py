@@ -32,7 +32,9 @@ def _candidates() -> np.ndarray:
                            inliers=[57, 3, 0], rotations=[(0.0, 0.0, 0.0871557, 0.9961947), None, None],
                            translations=[(0.0, 0.0, 1.0), None, None],
                            verify_methods=['essential', 'failed', 'not_run'],
-                           verify_modalities=['intensity', 'events', ''], verify_matches=[80, 12, 0])
+                           verify_modalities=['intensity', 'events', ''], verify_matches=[80, 12, 0],
+                           base_rotations=[(0.0, 0.0, 0.0871557, 0.9961947), None, None],
+                           base_translations=[(1.0, 0.0, 0.0), None, None])
 
 
 def _assert_same(decoded: np.ndarray, expected: np.ndarray) -> None:
@@ -47,6 +49,9 @@ def test_every_row_names_both_ends_of_the_constraint_and_unknowns_are_nan() -> N
     assert rows['verified'].tolist() == [1, 0, 0] and rows['inliers'].tolist() == [57, 3, 0]
     assert np.isnan([rows['x'][1], rows['ox'][1], rows['qw'][1], rows['tz'][2]]).all()
     assert rows['qw'][0] == np.float32(0.9961947) and rows['tz'][0] == 1.0
+    # The base frame's pose rides along, in the record too (None where unknown).
+    assert candidate_record(rows[0])['base_translation'] == [1.0, 0.0, 0.0]
+    assert candidate_record(rows[1])['base_rotation'] is None and np.isnan(rows['btx'][1])
 
 
 def test_the_verification_outcome_is_a_code_per_row_and_a_name_in_the_record() -> None:
@@ -83,6 +88,7 @@ def test_a_cloud_from_before_the_full_schema_decodes_with_defaults() -> None:
     assert decoded['place_id'].tolist() == [7, 0, 4_000_000_000] and set(decoded['query_place_id']) == {-1}
     assert not decoded['verified'].any() and np.isnan(decoded['qw']).all()
     assert not decoded['verify_method'].any() and not decoded['verify_matches'].any()
+    assert np.isnan(decoded['bqw']).all() and np.isnan(decoded['btx']).all()
 
 
 def test_rclpy_round_trip_through_serialization() -> None:
@@ -92,7 +98,7 @@ def test_rclpy_round_trip_through_serialization() -> None:
 
     expected = _candidates()
     msg = fill_candidate_pointcloud(PointCloud2(), expected, PointField)
-    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 108, 324)
+    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 136, 408)
     assert [f.name for f in msg.fields][:7] == ['x', 'y', 'z', 'similarity', 'place_id', 'place_stamp_sec',
                                                 'place_stamp_nanosec']
     _assert_same(decode_candidate_pointcloud(msg), expected)
@@ -106,9 +112,10 @@ def test_rosbags_round_trip_through_cdr() -> None:
     expected = _candidates()
     types = TYPESTORE.types
     fields = candidate_pointcloud_fields(expected)
-    # 27 fields of 4 bytes: the schema of the module docstring and the README's table.
-    assert (fields['point_step'], fields['row_step'], len(fields['fields'])) == (108, 324, 27)
-    assert [f[0] for f in fields['fields']][-3:] == ['verify_method', 'verify_modality', 'verify_matches']
+    # 34 fields of 4 bytes: the schema of the module docstring and the README's table.
+    assert (fields['point_step'], fields['row_step'], len(fields['fields'])) == (136, 408, 34)
+    assert [f[0] for f in fields['fields']][-10:] == ['verify_method', 'verify_modality', 'verify_matches', 'bqx',
+                                                      'bqy', 'bqz', 'bqw', 'btx', 'bty', 'btz']
     fields['fields'] = [types['sensor_msgs/msg/PointField'](*field) for field in fields['fields']]
     header = types['std_msgs/msg/Header'](stamp=types['builtin_interfaces/msg/Time'](sec=10, nanosec=5),
                                           frame_id='map')

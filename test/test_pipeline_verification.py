@@ -38,7 +38,7 @@ from fe_fusion_vpr_ros.pipeline import (
 )
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
 from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulation
-from fe_fusion_vpr_ros.verification import MIN_INLIERS, CameraIntrinsics
+from fe_fusion_vpr_ros.verification import MIN_INLIERS, CameraIntrinsics, base_yaw
 from msg_adapters import VERIFY_METHODS
 
 SIM_CAMERA = CameraModel().intrinsics()
@@ -128,6 +128,9 @@ def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(
         truth = _wrap(place_yaw[candidate.stamp_ns] - query_yaw[keyframe.stamp_ns])
         measured = -_wrap(2.0 * math.atan2(candidate.rotation[1], candidate.rotation[3]))
         assert abs(_wrap(measured - truth)) < math.radians(3.0), (math.degrees(measured), math.degrees(truth))
+        # The default camera_to_base (a forward-looking camera) turns that heading change into a
+        # yaw about the base's z axis.
+        assert abs(_wrap(base_yaw(candidate.base_rotation) - truth)) < math.radians(3.0)
     stats = pipeline.stats
     everything = first + second
     assert stats.verified_candidates + stats.unverified_candidates == sum(len(r.candidates) for _, r in everything)
@@ -193,11 +196,11 @@ def _candidate(**fields: object) -> Candidate:
 
 
 def test_the_pose_comes_from_the_verified_match_with_most_inliers_with_a_documented_covariance() -> None:
-    place_heading, turn = math.radians(30.0), math.radians(10.0)  # the place camera turned 10 deg left
-    rotation = (0.0, -math.sin(turn / 2), 0.0, math.cos(turn / 2))  # about the optical y (down) axis: left turn
+    place_heading, turn = math.radians(30.0), math.radians(10.0)  # the place base turned 10 deg left
+    base_rotation = (0.0, 0.0, math.sin(turn / 2), math.cos(turn / 2))  # about the base z (up) axis: left turn
     candidates = [_candidate(verified=False, inliers=10, place_id=1), _candidate(position=None, place_id=2),
                   _candidate(orientation=(0.0, 0.0, math.sin(place_heading / 2), math.cos(place_heading / 2)),
-                             rotation=rotation)]
+                             base_rotation=base_rotation)]
     estimate = estimate_pose(candidates, min_inliers=30, sigma_m=5.0, sigma_rad=0.1)
     assert estimate.place_id == 7 and estimate.position == (10.0, 20.0, 0.0) and estimate.orientation_known
     assert _yaw(estimate.orientation) == pytest.approx(place_heading - turn)

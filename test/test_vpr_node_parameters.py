@@ -104,6 +104,14 @@ def test_a_map_of_another_network_or_a_bad_parameter_is_fatal_at_start(checkpoin
     result = _run_node(f'checkpoint:={first}', 'optimization:=eager', 'k:=1000000000000')
     assert result.returncode == 1 and 'parameter k: expected a value in [1, 1000]' in result.stderr + result.stdout
     assert 'Traceback' not in result.stderr + result.stdout
+    # camera_to_base that is no rotation: a quaternion of norm 1.25, or a NaN, names its parameters.
+    result = _run_node(f'checkpoint:={first}', 'optimization:=eager', 'camera_to_base_qw:=0.9')
+    output = result.stderr + result.stdout
+    assert result.returncode == 1 and 'camera_to_base_qx, camera_to_base_qy, camera_to_base_qz, camera_to_base_qw' \
+        in output and 'not a rotation quaternion' in output and 'Traceback' not in output
+    result = _run_node(f'checkpoint:={first}', 'optimization:=eager', 'camera_to_base_qx:=.nan')
+    output = result.stderr + result.stdout
+    assert result.returncode == 1 and 'parameter camera_to_base_qx: expected a value in' in output, output
 
 
 def test_compressed_images_are_chosen_by_topic_name_or_parameter() -> None:

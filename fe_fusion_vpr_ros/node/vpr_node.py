@@ -63,6 +63,7 @@ from fe_fusion_vpr_ros.pipeline import (
     NewestKeyframeWorker,
     Note,
     PipelineConfig,
+    mounting_note,
     startup_notes,
     verification_notes,
 )
@@ -153,7 +154,8 @@ class VprNode(Node):
         event_class = event_message_class(self.settings.event_msg_type)
         self.pipeline = LoopClosurePipeline(declare_config(self, PipelineConfig),
                                             live_poses=bool(self.settings.odom_topic))
-        self._log_notes(startup_notes(self.pipeline, odometry=bool(self.settings.odom_topic)))
+        self._log_notes([*startup_notes(self.pipeline, odometry=bool(self.settings.odom_topic)),
+                         mounting_note(self.pipeline.config)])
         self.pipeline.extractor.warm_up()
         self.add_on_set_parameters_callback(functools.partial(apply_parameter_changes, self.pipeline))
         self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)

@@ -10,7 +10,8 @@
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the verified match with the most inliers.
 - :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
   every counter (the node's ``/diagnostics``).
-- :mod:`.notes`: :func:`startup_notes` and :func:`verification_notes`, what to know before it runs.
+- :mod:`.notes`: :func:`startup_notes`, :func:`verification_notes` and :func:`mounting_note`, what to
+  know before it runs.
 - :mod:`.components`: the network and the map a config names.
 - :mod:`.worker`: :class:`NewestKeyframeWorker`, the processing thread.
 """
@@ -26,7 +27,7 @@ from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
-from fe_fusion_vpr_ros.pipeline.notes import Note, startup_notes, verification_notes
+from fe_fusion_vpr_ros.pipeline.notes import Note, mounting_note, startup_notes, verification_notes
 from fe_fusion_vpr_ros.pipeline.worker import NewestKeyframeWorker
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     'assess_health',
     'build_extractor',
     'estimate_pose',
+    'mounting_note',
     'network_inputs',
     'open_map',
     'startup_notes',

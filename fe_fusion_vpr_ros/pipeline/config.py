@@ -14,7 +14,13 @@ from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.matching import SequenceSettings
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, OPTIMIZATIONS
 from fe_fusion_vpr_ros.settings import check_ranges, setting
-from fe_fusion_vpr_ros.verification import MIN_INLIERS
+from fe_fusion_vpr_ros.verification import (
+    MIN_INLIERS,
+    OPTICAL_TO_BASE,
+    UNIT_TOLERANCE,
+    CameraMounting,
+    VerificationError,
+)
 from msg_adapters import MAX_IMAGE_PIXELS
 from msg_adapters.registry import lookup
 
@@ -25,6 +31,7 @@ MAP_MODES: tuple[str, ...] = ('localize', 'slam')
 #: What becomes of a candidate that fails geometric verification: kept with ``verified`` 0, or removed.
 VERIFY_FAILED: tuple[str, ...] = ('flag', 'drop')
 _WINDOW_MODES = ('fixed', 'interval')
+_UNIT = (-1.0 - UNIT_TOLERANCE, 1.0 + UNIT_TOLERANCE)  # a quaternion component, rounded
 
 
 @dataclass(frozen=True)
@@ -83,6 +90,18 @@ class PipelineConfig:
     camera_fy: float = setting(0.0, 'focal length y (pixels); 0 = camera_fx', bounds=(0.0, 1e6))
     camera_cx: float = setting(-1.0, 'principal point x (pixels); -1 = image centre', bounds=(-1.0, 1e6))
     camera_cy: float = setting(-1.0, 'principal point y (pixels); -1 = image centre', bounds=(-1.0, 1e6))
+    camera_to_base_x: float = setting(
+        0.0, 'camera_to_base: the camera optical frame\'s origin in the robot base frame, x (m); rows\' base-frame '
+        'poses (bqx.., btx..) and ~/pose use it', bounds=(-1e3, 1e3))
+    camera_to_base_y: float = setting(0.0, 'camera_to_base translation y (m)', bounds=(-1e3, 1e3))
+    camera_to_base_z: float = setting(0.0, 'camera_to_base translation z (m)', bounds=(-1e3, 1e3))
+    camera_to_base_qx: float = setting(
+        OPTICAL_TO_BASE[0], 'camera_to_base rotation: the optical frame (x right, y down, z forward) in the base '
+        'frame (x forward, y left, z up), unit quaternion x; default (-0.5, 0.5, -0.5, 0.5): a forward-looking '
+        'camera (REP 103)', bounds=_UNIT)
+    camera_to_base_qy: float = setting(OPTICAL_TO_BASE[1], 'camera_to_base rotation quaternion y', bounds=_UNIT)
+    camera_to_base_qz: float = setting(OPTICAL_TO_BASE[2], 'camera_to_base rotation quaternion z', bounds=_UNIT)
+    camera_to_base_qw: float = setting(OPTICAL_TO_BASE[3], 'camera_to_base rotation quaternion w', bounds=_UNIT)
     pose_sigma_m: float = setting(
         5.0, 'localize ~/pose: position standard deviation at min_inliers inliers (shrinks as 1/sqrt(inliers))',
         dynamic=True, bounds=(1e-3, 1e4))
@@ -131,6 +150,11 @@ class PipelineConfig:
         if spec.min_training and self.map_mode == 'slam' and not self.map_path:
             msg = f'index_type {self.index_type!r} needs training descriptors: a map built live needs exact or hnsw'
             raise ConfigError(msg)
+        try:
+            self.camera_to_base  # noqa: B018 - built to be checked: a mounting that is no rigid transform
+        except VerificationError as err:
+            msg = f'camera_to_base_qx, camera_to_base_qy, camera_to_base_qz, camera_to_base_qw: {err}'
+            raise ConfigError(msg) from err
         upgrade = IndexSpec(kind=self.index_upgrade_type)  # a typo fails at start, not at the 10,000th place
         if self.sequence_length > 1 and self.index_upgrade_places and not upgrade.keeps_vectors:
             msg = (f'index_upgrade_type {self.index_upgrade_type!r} keeps no full descriptors, which sequence '
@@ -143,6 +167,13 @@ class PipelineConfig:
         """``map_path`` and ``save_map_path`` name one directory: the pipeline saves the map it loaded."""
         return bool(self.map_path and self.save_map_path) and (
             Path(self.map_path).resolve() == Path(self.save_map_path).resolve())
+
+    @property
+    def camera_to_base(self) -> CameraMounting:
+        """The ``camera_to_base_*`` settings as one mounting (the optical frame in the robot's base frame)."""
+        return CameraMounting((self.camera_to_base_x, self.camera_to_base_y, self.camera_to_base_z),
+                              (self.camera_to_base_qx, self.camera_to_base_qy, self.camera_to_base_qz,
+                               self.camera_to_base_qw))
 
     @classmethod
     def dynamic_fields(cls) -> frozenset[str]:

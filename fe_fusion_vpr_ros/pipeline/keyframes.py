@@ -32,7 +32,10 @@ class Candidate:
     ``rotation`` (x, y, z, w) and ``translation`` (unit vector) follow
     :mod:`fe_fusion_vpr_ros.verification.geometry`: the place camera's orientation and
     centre direction in the query camera's optical frame; None when not recovered (not
-    verified, no intrinsics, or no parallax for the translation).
+    verified, no intrinsics, or no parallax for the translation). ``base_rotation`` and
+    ``base_translation`` are the same in the query's robot base frame (the pipeline's
+    ``camera_to_base``, :class:`~fe_fusion_vpr_ros.verification.CameraMounting`): the place
+    base's orientation, and the camera centre's displacement direction in base axes.
     ``verify_method`` is a name of ``msg_adapters.VERIFY_METHODS``: ``not_run`` (verification
     did not run for this keyframe), ``failed`` (it ran and did not verify, for any reason), or
     the model of a verified candidate (``essential``, ``rotation``: no translation,
@@ -56,6 +59,8 @@ class Candidate:
     verify_method: str = 'not_run'
     modality: str = ''
     matches: int = 0
+    base_rotation: tuple[float, float, float, float] | None = None
+    base_translation: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -87,7 +92,9 @@ class LoopClosureResult:
                                 for c in candidates],
             sequence_lengths=[c.sequence_length for c in candidates],
             verify_methods=[c.verify_method for c in candidates], verify_modalities=[c.modality for c in candidates],
-            verify_matches=[c.matches for c in candidates])
+            verify_matches=[c.matches for c in candidates],
+            base_rotations=[c.base_rotation for c in candidates],
+            base_translations=[c.base_translation for c in candidates])
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,12 @@ Covariance (row-major 6x6, x, y, z, rotation about x, y, z, as in
 ``scale = 0.25`` at 16 times the threshold):
 
 - position: ``(sigma_m * scale)**2`` on x, y and z;
-- orientation, when the place's orientation and the relative rotation are both known:
-  ``(sigma_rad * scale)**2`` on all three axes. The orientation is the place's, turned by
-  the verified heading change about the body's z axis (a forward-looking camera on a
-  level base: the camera's up axis is the body's z axis);
+- orientation, when the place's orientation and the relative rotation in the base frame
+  (:attr:`Candidate.base_rotation`, through the ``camera_to_base`` mounting) are both
+  known: ``(sigma_rad * scale)**2`` on all three axes. The orientation is the place's
+  turned back by the verified rotation of the place's base in the query's base frame
+  (q_query = q_place * conj(R_b)), so a camera mounted at any angle gives the base's
+  orientation, not the camera's;
 - orientation otherwise: the place's orientation (identity when unknown) with variance
   :data:`UNKNOWN_VARIANCE` on the three rotation axes, i.e. "do not fuse the orientation".
 """
@@ -31,7 +33,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate
-from fe_fusion_vpr_ros.verification import relative_yaw
 
 __all__ = ['UNKNOWN_VARIANCE', 'PoseEstimate', 'estimate_pose']
 
@@ -69,12 +70,12 @@ def estimate_pose(candidates: Sequence[Candidate], *, min_inliers: int, sigma_m:
         return None
     best = max(verified, key=lambda c: c.inliers)  # the first of the most: ties keep the ranking's order
     scale = max(_MIN_SCALE, math.sqrt(min(1.0, min_inliers / best.inliers)))
-    orientation_known = best.orientation is not None and best.rotation is not None
+    orientation_known = best.orientation is not None and best.base_rotation is not None
     orientation = best.orientation if best.orientation is not None else (0.0, 0.0, 0.0, 1.0)
     if orientation_known:
-        # The verified yaw is place heading minus query heading: turn the place back by it.
-        half = -relative_yaw(best.rotation) / 2.0
-        orientation = _multiply(orientation, (0.0, 0.0, math.sin(half), math.cos(half)))
+        # R_b is the place base in the query base frame (R_wq^T R_wp): R_wq = R_wp R_b^T.
+        x, y, z, w = best.base_rotation
+        orientation = _multiply(orientation, (-x, -y, -z, w))
     position_variance = (sigma_m * scale) ** 2
     rotation_variance = (sigma_rad * scale) ** 2 if orientation_known else UNKNOWN_VARIANCE
     diagonal = (position_variance,) * 3 + (rotation_variance,) * 3

@@ -288,11 +288,16 @@ class LoopClosurePipeline:
         config = self._config
         checks = verify_candidates(features, self.database.features([c.place_id for c in candidates]),
                                    intrinsics=self.intrinsics_for(width, height), min_inliers=config.min_inliers)
-        verified = tuple(dataclasses.replace(c, verified=v.verified, inliers=v.inliers, rotation=v.rotation,
-                                             translation=v.translation,
-                                             verify_method=v.method if v.verified else 'failed',
-                                             modality=v.modality, matches=v.matches)
-                         for c, v in zip(candidates, checks, strict=True))
+        mounting = config.camera_to_base
+        rows = []
+        for c, v in zip(candidates, checks, strict=True):
+            base_rotation, base_translation = mounting.to_base(v.rotation, v.translation)
+            rows.append(dataclasses.replace(c, verified=v.verified, inliers=v.inliers, rotation=v.rotation,
+                                            translation=v.translation,
+                                            verify_method=v.method if v.verified else 'failed',
+                                            modality=v.modality, matches=v.matches, base_rotation=base_rotation,
+                                            base_translation=base_translation))
+        verified = tuple(rows)
         passed = sum(c.verified for c in verified)
         self._counts.add('verified_candidates', passed)
         self._counts.add('unverified_candidates', len(verified) - passed)

@@ -11,9 +11,10 @@ import logging
 
 from fe_fusion_vpr_ros.atomic import current_version
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.pipeline.config import PipelineConfig
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
 
-__all__ = ['Note', 'startup_notes', 'verification_notes']
+__all__ = ['Note', 'mounting_note', 'startup_notes', 'verification_notes']
 
 #: A note: its :mod:`logging` level and its text.
 Note = tuple[int, str]
@@ -80,3 +81,21 @@ def verification_notes(pipeline: LoopClosurePipeline, *, camera_info_topic: str)
         notes.append((logging.INFO, f'verification waits for CameraInfo on {topic} for intrinsics; until then it '
                                     'counts inliers of a fundamental matrix or homography, with no relative pose'))
     return notes
+
+
+def mounting_note(config: PipelineConfig) -> Note:
+    """The ``camera_to_base`` mounting the base-frame poses (rows' ``bq*``/``bt*``, ``~/pose``) assume.
+
+    Stated at start-up because the default is an assumption about the robot: a mounting
+    that is wrong bends every edge without any error. tf2 is not read (the package runs
+    from PyPI wheels, where ``tf2_ros`` does not exist): the parameters are the one source.
+    """
+    mounting = config.camera_to_base
+    if mounting.is_default:
+        return (logging.INFO, 'camera_to_base: the default, a forward-looking camera at the base origin (optical z '
+                              'forward = base x, REP 103); set camera_to_base_x.._qw for another mounting '
+                              '(tf2 is not read)')
+    translation = ', '.join(f'{v:g}' for v in mounting.translation)
+    rotation = ', '.join(f'{v:.4g}' for v in mounting.rotation)
+    return (logging.INFO, f'camera_to_base: camera optical frame at ({translation}) m in the base frame, '
+                          f'rotation (x, y, z, w) ({rotation})')

@@ -8,6 +8,8 @@
   :class:`CameraIntrinsics`; relative rotation and translation direction) or a
   fundamental/homography fallback (inliers only), giving a :class:`Verification`;
   :func:`verify_matches` is the same fit on matched points (synthetic scenes).
+- :mod:`.frames`: :class:`CameraMounting` (the ``camera_to_base`` extrinsics), relative poses
+  from the query camera's optical frame to the robot's base frame.
 - :mod:`.intrinsics`: :class:`CameraIntrinsics` from a ``sensor_msgs/CameraInfo``-like
   object or a simulated bag's manifest.
 - :mod:`.packing`: :func:`pack_features`/:func:`unpack_features`, all places' features as
@@ -33,6 +35,7 @@ from fe_fusion_vpr_ros.verification.features import (
     extract_features,
     frame_quality,
 )
+from fe_fusion_vpr_ros.verification.frames import OPTICAL_TO_BASE, UNIT_TOLERANCE, CameraMounting, base_yaw
 from fe_fusion_vpr_ros.verification.geometry import (
     METHODS,
     MIN_INLIERS,
@@ -54,7 +57,10 @@ __all__ = [
     'KEYPOINT_COLUMNS',
     'METHODS',
     'MIN_INLIERS',
+    'OPTICAL_TO_BASE',
+    'UNIT_TOLERANCE',
     'CameraIntrinsics',
+    'CameraMounting',
     'FeatureConfig',
     'FeatureFormatError',
     'FeatureSet',
@@ -63,6 +69,7 @@ __all__ = [
     'PlaceFeatures',
     'Verification',
     'VerificationError',
+    'base_yaw',
     'event_image',
     'extract_features',
     'frame_quality',
