@@ -33,11 +33,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate
+from fe_fusion_vpr_ros.verification import UNKNOWN_VARIANCE
 
 __all__ = ['UNKNOWN_VARIANCE', 'PoseEstimate', 'estimate_pose']
 
-#: Variance (rad^2) of an orientation the estimate does not know (large, as robot_localization reads it).
-UNKNOWN_VARIANCE = 1e6
 _MIN_SCALE = 0.25
 
 

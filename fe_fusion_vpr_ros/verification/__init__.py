@@ -10,6 +10,8 @@
   :func:`verify_matches` is the same fit on matched points (synthetic scenes).
 - :mod:`.frames`: :class:`CameraMounting` (the ``camera_to_base`` extrinsics), relative poses
   from the query camera's optical frame to the robot's base frame.
+- :mod:`.uncertainty`: :func:`edge_variances`, the measured variances of a verified pose in
+  the base frame (method, modality, inliers).
 - :mod:`.intrinsics`: :class:`CameraIntrinsics` from a ``sensor_msgs/CameraInfo``-like
   object or a simulated bag's manifest.
 - :mod:`.packing`: :func:`pack_features`/:func:`unpack_features`, all places' features as
@@ -49,16 +51,20 @@ from fe_fusion_vpr_ros.verification.geometry import (
 )
 from fe_fusion_vpr_ros.verification.intrinsics import DISTORTION_MODELS, CameraIntrinsics
 from fe_fusion_vpr_ros.verification.packing import FEATURES_FORMAT_VERSION, pack_features, unpack_features
+from fe_fusion_vpr_ros.verification.uncertainty import EDGE_SIGMAS_DEG, MAX_SHRINK, UNKNOWN_VARIANCE, edge_variances
 
 __all__ = [
     'DISTORTION_MODELS',
+    'EDGE_SIGMAS_DEG',
     'EVENT_POLICIES',
     'FEATURES_FORMAT_VERSION',
     'KEYPOINT_COLUMNS',
+    'MAX_SHRINK',
     'METHODS',
     'MIN_INLIERS',
     'OPTICAL_TO_BASE',
     'UNIT_TOLERANCE',
+    'UNKNOWN_VARIANCE',
     'CameraIntrinsics',
     'CameraMounting',
     'FeatureConfig',
@@ -70,6 +76,7 @@ __all__ = [
     'Verification',
     'VerificationError',
     'base_yaw',
+    'edge_variances',
     'event_image',
     'extract_features',
     'frame_quality',
