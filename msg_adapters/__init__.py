@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from msg_adapters.candidates import (
     CANDIDATE_DTYPE,
+    VARIANCE_FIELDS,
     VERIFY_METHODS,
     VERIFY_MODALITIES,
     candidate_pointcloud_fields,
@@ -78,6 +79,7 @@ __all__ = [
     'SensorToRosTime',
     'StampedPose',
     'TRIGGER_DTYPE',
+    'VARIANCE_FIELDS',
     'VERIFY_METHODS',
     'VERIFY_MODALITIES',
     'candidate_pointcloud_fields',

@@ -4,7 +4,7 @@
 one point per candidate, best first, with ``header.stamp`` set to the query image stamp
 and ``header.frame_id`` to the frame of the positions (the odometry's). A point cloud needs
 no custom message package, RViz draws it at the matched places' positions, and any tool
-reads it by field name. Every field is 4 bytes, little-endian, 136 bytes per point:
+reads it by field name. Every field is 4 bytes, little-endian, 164 bytes per point:
 
 =========================  =========  ====================================================
 ``x``, ``y``, ``z``        FLOAT32    position of the matched place (NaN if unknown)
@@ -48,6 +48,17 @@ reads it by field name. Every field is 4 bytes, little-endian, 136 bytes per poi
                                       unit, scale unknown; the base origin's direction when the
                                       camera sits at the base origin (the default), else add the
                                       lever arm once the scale is known (NaN when ``tx``.. are)
+``var_tx``, ``var_ty``,    FLOAT32    variances of ``btx``, ``bty``, ``btz``: of the *unit*
+``var_tz``                            direction (dimensionless; times the squared length for a
+                                      metric translation), 1e6 on a rotation-only edge (no
+                                      translation information); NaN without a pose
+``var_roll``,              FLOAT32    variances (rad^2) of the base-frame rotation about base x,
+``var_pitch``, ``var_yaw``            y, z; from the method, modality and inliers and measured
+                                      errors (``fe_fusion_vpr_ros.verification.edge_variances``);
+                                      NaN without a pose
+``consistent``             UINT32     1 = verified, and the node's ``consistency_frames`` - 1
+                                      query keyframes before this one matched places beside this
+                                      place (one traverse, coherent motion); 0 otherwise
 =========================  =========  ====================================================
 
 Frames: ``qx``..``tz`` are in the query camera's optical frame (x right, y down, z forward;
@@ -58,7 +69,8 @@ graph whose nodes are base poses.
 In memory candidates are a numpy structured array of :data:`CANDIDATE_DTYPE`. The decoder
 reads fields by name, so extra fields or another order are accepted; clouds written before
 the fields after ``place_stamp_nanosec`` existed decode with those at their defaults (the
-``verify_*`` fields at 0, so an old verified row reads as method "not run"; ``bq*``, ``bt*`` NaN).
+``verify_*`` fields at 0, so an old verified row reads as method "not run"; ``bq*``, ``bt*``,
+``var_*`` NaN, ``consistent`` 0).
 :func:`candidate_record` is the one JSON form of a row (``run-bag`` and ``listen`` write it).
 """
 
@@ -76,6 +88,7 @@ from msg_adapters.stamp import MAX_STAMP_NS, NS_PER_S
 __all__ = [
     'CANDIDATE_DTYPE',
     'CANDIDATE_POINT_FIELDS',
+    'VARIANCE_FIELDS',
     'VERIFY_METHODS',
     'VERIFY_MODALITIES',
     'candidate_pointcloud_fields',
@@ -90,6 +103,8 @@ __all__ = [
 
 _FLOAT32, _INT32, _UINT32 = 7, 5, 6  # sensor_msgs/PointField datatype constants
 _QUATERNION = ('x', 'y', 'z', 'w')
+#: The diagonal of an edge's covariance on [x, y, z, roll, pitch, yaw] of the base frame, as cloud fields.
+VARIANCE_FIELDS: tuple[str, ...] = ('var_tx', 'var_ty', 'var_tz', 'var_roll', 'var_pitch', 'var_yaw')
 #: ``verify_method`` codes: the index of the name. "failed" is any verification that ran and did not
 #: verify; the others are the model of a verified row (its ``Verification.method``).
 VERIFY_METHODS: tuple[str, ...] = ('not_run', 'failed', 'essential', 'rotation', 'fundamental', 'homography')
@@ -104,6 +119,7 @@ CANDIDATE_DTYPE = np.dtype([
     ('tx', '<f4'), ('ty', '<f4'), ('tz', '<f4'), ('frame_similarity', '<f4'), ('sequence_length', '<u4'),
     ('verify_method', '<u4'), ('verify_modality', '<u4'), ('verify_matches', '<u4'),
     *((f'bq{a}', '<f4') for a in _QUATERNION), ('btx', '<f4'), ('bty', '<f4'), ('btz', '<f4'),
+    *((name, '<f4') for name in VARIANCE_FIELDS), ('consistent', '<u4'),
 ])
 
 _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point order
@@ -113,7 +129,8 @@ _CLOUD_COLUMNS: tuple[tuple[str, int], ...] = (  # (name, datatype), in point or
     *((f'q{a}', _FLOAT32) for a in _QUATERNION), ('tx', _FLOAT32), ('ty', _FLOAT32), ('tz', _FLOAT32),
     ('frame_similarity', _FLOAT32), ('sequence_length', _UINT32), ('verify_method', _UINT32),
     ('verify_modality', _UINT32), ('verify_matches', _UINT32), *((f'bq{a}', _FLOAT32) for a in _QUATERNION),
-    ('btx', _FLOAT32), ('bty', _FLOAT32), ('btz', _FLOAT32),
+    ('btx', _FLOAT32), ('bty', _FLOAT32), ('btz', _FLOAT32), *((name, _FLOAT32) for name in VARIANCE_FIELDS),
+    ('consistent', _UINT32),
 )
 #: (name, offset, datatype, count) of the points the encoder writes.
 CANDIDATE_POINT_FIELDS: tuple[tuple[str, int, int, int], ...] = tuple(
@@ -151,7 +168,7 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
                     rotations: Any = None, translations: Any = None, frame_similarities: Any = None,
                     sequence_lengths: Any = None, verify_methods: Any = None, verify_modalities: Any = None,
                     verify_matches: Any = None, base_rotations: Any = None,
-                    base_translations: Any = None) -> np.ndarray:
+                    base_translations: Any = None, variances: Any = None, consistent: Any = None) -> np.ndarray:
     """A :data:`CANDIDATE_DTYPE` array from columns, in rank order.
 
     ``positions`` (n, 3), ``orientations`` and ``rotations`` (n, 4) quaternions x, y, z, w,
@@ -160,7 +177,9 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     frames). ``verify_methods`` and ``verify_modalities`` are names of :data:`VERIFY_METHODS`
     and :data:`VERIFY_MODALITIES` or their codes (default: not run, none);
     ``verify_matches`` default to 0. ``base_rotations`` (n, 4) and ``base_translations``
-    (n, 3) are ``rotations`` and ``translations`` in the query's base frame, like them.
+    (n, 3) are ``rotations`` and ``translations`` in the query's base frame, like them;
+    ``variances`` (n, 6) the diagonal of :data:`VARIANCE_FIELDS` (rows None: no pose, NaN);
+    ``consistent`` booleans (default all 0).
     """
     ids = np.asarray(place_ids, dtype=np.int64).reshape(-1)
     count = ids.size
@@ -177,6 +196,7 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
     candidates['query_place_id'] = int(query_place_id)
     candidates['rank'] = np.arange(count)
     candidates['verified'] = 0 if verified is None else np.asarray(verified, dtype=bool).reshape(-1)
+    candidates['consistent'] = 0 if consistent is None else np.asarray(consistent, dtype=bool).reshape(-1)
     candidates['inliers'] = 0 if inliers is None else np.asarray(inliers, dtype=np.uint32).reshape(-1)
     candidates['frame_similarity'] = (candidates['similarity'] if frame_similarities is None
                                       else np.asarray(frame_similarities, dtype=np.float32).reshape(-1))
@@ -194,7 +214,8 @@ def make_candidates(place_ids: Any, similarities: Any, stamps_ns: Any, positions
                                 (tuple(f'q{a}' for a in _QUATERNION), rotations, 'rotations'),
                                 (('tx', 'ty', 'tz'), translations, 'translations'),
                                 (tuple(f'bq{a}' for a in _QUATERNION), base_rotations, 'base rotations'),
-                                (('btx', 'bty', 'btz'), base_translations, 'base translations')):
+                                (('btx', 'bty', 'btz'), base_translations, 'base translations'),
+                                (VARIANCE_FIELDS, variances, 'variances')):
         for name, column in zip(names, _rows(values, len(names), count, what).T, strict=True):
             candidates[name] = column
     return candidates
@@ -236,7 +257,9 @@ def candidate_record(row: np.void) -> dict[str, Any]:
     ``verify_modality`` (names of :data:`VERIFY_METHODS` and :data:`VERIFY_MODALITIES`),
     ``verify_matches``, and ``position`` [x, y, z], ``orientation`` and ``rotation``
     [x, y, z, w], ``translation`` [x, y, z], ``base_rotation`` [x, y, z, w] and
-    ``base_translation`` [x, y, z] (the base frame's), each None when unknown (NaN in the row). The
+    ``base_translation`` [x, y, z] (the base frame's), ``variances`` [x, y, z, roll, pitch,
+    yaw] (:data:`VARIANCE_FIELDS`), each None when unknown (NaN in the row), and ``consistent``
+    (bool). The
     query's own stamp and place id are the caller's envelope.
     """
     stamp = int(row['stamp_ns'])
@@ -251,7 +274,8 @@ def candidate_record(row: np.void) -> dict[str, Any]:
             'rotation': _known(row, tuple(f'q{a}' for a in _QUATERNION)),
             'translation': _known(row, ('tx', 'ty', 'tz')),
             'base_rotation': _known(row, tuple(f'bq{a}' for a in _QUATERNION)),
-            'base_translation': _known(row, ('btx', 'bty', 'btz'))}
+            'base_translation': _known(row, ('btx', 'bty', 'btz')),
+            'variances': _known(row, VARIANCE_FIELDS), 'consistent': bool(row['consistent'])}
 
 
 def candidate_pointcloud_fields(candidates: np.ndarray) -> dict[str, Any]:
@@ -320,7 +344,8 @@ def decode_candidate_pointcloud(msg: Any) -> np.ndarray:
         inliers=columns.get('inliers'), rotations=stacked([f'q{a}' for a in _QUATERNION]),
         translations=stacked(['tx', 'ty', 'tz']), frame_similarities=columns.get('frame_similarity'),
         sequence_lengths=columns.get('sequence_length'), base_rotations=stacked([f'bq{a}' for a in _QUATERNION]),
-        base_translations=stacked(['btx', 'bty', 'btz']))
+        base_translations=stacked(['btx', 'bty', 'btz']), variances=stacked(list(VARIANCE_FIELDS)),
+        consistent=columns.get('consistent'))
     # Codes as written (a newer writer's unknown code included): the decoder reads, it does not judge.
     for name in ('verify_method', 'verify_modality', 'verify_matches'):
         if name in columns:

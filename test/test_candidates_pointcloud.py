@@ -8,6 +8,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from msg_adapters import (
     CANDIDATE_DTYPE,
+    VARIANCE_FIELDS,
     VERIFY_METHODS,
     VERIFY_MODALITIES,
     MessageAdapterError,
@@ -34,7 +35,9 @@ def _candidates() -> np.ndarray:
                            verify_methods=['essential', 'failed', 'not_run'],
                            verify_modalities=['intensity', 'events', ''], verify_matches=[80, 12, 0],
                            base_rotations=[(0.0, 0.0, 0.0871557, 0.9961947), None, None],
-                           base_translations=[(1.0, 0.0, 0.0), None, None])
+                           base_translations=[(1.0, 0.0, 0.0), None, None],
+                           variances=[(0.02, 0.02, 0.02, 1e-4, 1e-4, 4e-4), None, None],
+                           consistent=[True, False, False])
 
 
 def _assert_same(decoded: np.ndarray, expected: np.ndarray) -> None:
@@ -52,6 +55,9 @@ def test_every_row_names_both_ends_of_the_constraint_and_unknowns_are_nan() -> N
     # The base frame's pose rides along, in the record too (None where unknown).
     assert candidate_record(rows[0])['base_translation'] == [1.0, 0.0, 0.0]
     assert candidate_record(rows[1])['base_rotation'] is None and np.isnan(rows['btx'][1])
+    assert candidate_record(rows[0])['variances'] == pytest.approx([0.02, 0.02, 0.02, 1e-4, 1e-4, 4e-4])
+    assert candidate_record(rows[2])['variances'] is None and np.isnan(rows['var_yaw'][2])
+    assert rows['consistent'].tolist() == [1, 0, 0] and candidate_record(rows[0])['consistent'] is True
 
 
 def test_the_verification_outcome_is_a_code_per_row_and_a_name_in_the_record() -> None:
@@ -88,7 +94,8 @@ def test_a_cloud_from_before_the_full_schema_decodes_with_defaults() -> None:
     assert decoded['place_id'].tolist() == [7, 0, 4_000_000_000] and set(decoded['query_place_id']) == {-1}
     assert not decoded['verified'].any() and np.isnan(decoded['qw']).all()
     assert not decoded['verify_method'].any() and not decoded['verify_matches'].any()
-    assert np.isnan(decoded['bqw']).all() and np.isnan(decoded['btx']).all()
+    assert np.isnan(decoded['bqw']).all() and np.isnan(decoded['btx']).all() and np.isnan(decoded['var_yaw']).all()
+    assert not decoded['consistent'].any()
 
 
 def test_rclpy_round_trip_through_serialization() -> None:
@@ -98,7 +105,7 @@ def test_rclpy_round_trip_through_serialization() -> None:
 
     expected = _candidates()
     msg = fill_candidate_pointcloud(PointCloud2(), expected, PointField)
-    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 136, 408)
+    assert (msg.width, msg.height, msg.point_step, msg.row_step) == (3, 1, 164, 492)
     assert [f.name for f in msg.fields][:7] == ['x', 'y', 'z', 'similarity', 'place_id', 'place_stamp_sec',
                                                 'place_stamp_nanosec']
     _assert_same(decode_candidate_pointcloud(msg), expected)
@@ -112,10 +119,12 @@ def test_rosbags_round_trip_through_cdr() -> None:
     expected = _candidates()
     types = TYPESTORE.types
     fields = candidate_pointcloud_fields(expected)
-    # 34 fields of 4 bytes: the schema of the module docstring and the README's table.
-    assert (fields['point_step'], fields['row_step'], len(fields['fields'])) == (136, 408, 34)
-    assert [f[0] for f in fields['fields']][-10:] == ['verify_method', 'verify_modality', 'verify_matches', 'bqx',
-                                                      'bqy', 'bqz', 'bqw', 'btx', 'bty', 'btz']
+    # 41 fields of 4 bytes: the schema of the module docstring and the README's table.
+    assert (fields['point_step'], fields['row_step'], len(fields['fields'])) == (164, 492, 41)
+    assert [f[0] for f in fields['fields']][-17:] == ['verify_method', 'verify_modality', 'verify_matches', 'bqx',
+                                                      'bqy', 'bqz', 'bqw', 'btx', 'bty', 'btz', *VARIANCE_FIELDS,
+                                                      'consistent']
+    assert VARIANCE_FIELDS == ('var_tx', 'var_ty', 'var_tz', 'var_roll', 'var_pitch', 'var_yaw')
     fields['fields'] = [types['sensor_msgs/msg/PointField'](*field) for field in fields['fields']]
     header = types['std_msgs/msg/Header'](stamp=types['builtin_interfaces/msg/Time'](sec=10, nanosec=5),
                                           frame_id='map')

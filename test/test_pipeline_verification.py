@@ -105,6 +105,9 @@ def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(
     other_world = _drive(localize, laps[2], offset_ns=OTHER_WORLD_OFFSET_NS)
     wrong = [c for _, result in other_world for c in result.candidates]
     assert len(true) >= 10 and len(wrong) >= 10, (len(true), len(wrong))
+    # A wrong place may reach min_inliers by chance; the keyframes around it never match its neighbours.
+    assert not any(c.consistent for c in wrong), [(c.inliers, c.verify_method) for c in wrong if c.consistent]
+    assert sum(c.consistent for _, c in true) >= 0.5 * len(true), [c.inliers for _, c in true]
     assert not any(c.verified for c in wrong), [c.inliers for c in wrong]
     assert all(c.verify_method == 'failed' for c in wrong)
     verified = [(k, c) for k, c in true if c.verified]
@@ -114,6 +117,10 @@ def test_revisits_verify_with_the_true_heading_change_and_wrong_places_never_do(
         assert candidate.verify_method in (('essential', 'rotation') if candidate.verified else ('failed',))
         assert candidate.modality == 'intensity' and candidate.matches >= candidate.inliers
         assert (candidate.translation is not None) == (candidate.verify_method == 'essential')
+        # A covariance per verified pose; a rotation-only one knows nothing of the translation.
+        assert (candidate.variances is not None) == candidate.verified
+        if candidate.verify_method == 'rotation':
+            assert candidate.variances[:3] == (UNKNOWN_VARIANCE,) * 3
     rows = np.concatenate([result.candidate_rows() for _, result in second])
     assert rows['verify_method'].tolist() == [VERIFY_METHODS.index(c.verify_method)
                                               for _, result in second for c in result.candidates]

@@ -85,6 +85,10 @@ class PipelineConfig:
                                bounds=(5, 100000))
     verify_failed: str = setting('flag', 'candidates failing verification: flag (kept, verified = 0) or drop',
                                  dynamic=True)
+    consistency_frames: int = setting(
+        2, 'a verified candidate is consistent (the consistent field) when this many consecutive query keyframes, '
+        'it included, matched adjacent places of one traverse with coherent motion; 1 = every verified one',
+        bounds=(1, 20))
     camera_fx: float = setting(0.0, 'focal length x (pixels) for verification; 0 = from CameraInfo, and without '
                                'one verification counts inliers only (no relative pose)', bounds=(0.0, 1e6))
     camera_fy: float = setting(0.0, 'focal length y (pixels); 0 = camera_fx', bounds=(0.0, 1e6))

@@ -61,6 +61,11 @@ class Candidate:
     matches: int = 0
     base_rotation: tuple[float, float, float, float] | None = None
     base_translation: tuple[float, float, float] | None = None
+    #: Variances on [x, y, z, roll, pitch, yaw] of the base-frame pose (x, y, z: of the unit direction),
+    #: :func:`~fe_fusion_vpr_ros.verification.edge_variances`; None without a pose.
+    variances: tuple[float, float, float, float, float, float] | None = None
+    #: Verified, and the keyframes before matched places beside it (:mod:`~fe_fusion_vpr_ros.pipeline.consistency`).
+    consistent: bool = False
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,8 @@ class LoopClosureResult:
             verify_methods=[c.verify_method for c in candidates], verify_modalities=[c.modality for c in candidates],
             verify_matches=[c.matches for c in candidates],
             base_rotations=[c.base_rotation for c in candidates],
-            base_translations=[c.base_translation for c in candidates])
+            base_translations=[c.base_translation for c in candidates],
+            variances=[c.variances for c in candidates], consistent=[c.consistent for c in candidates])
 
 
 @dataclass(frozen=True)

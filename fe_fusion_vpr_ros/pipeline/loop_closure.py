@@ -12,7 +12,8 @@ temporal exclusion window (so the frames just before a query never fill the top 
 verifies the top k geometrically (``verify``: ORB features of the keyframe against those
 the map stored for each place, RANSAC with the camera intrinsics, see
 :mod:`fe_fusion_vpr_ros.verification`; ``verify_failed`` flags or drops the candidates
-that fail) and, in ``slam`` mode, adds the keyframe with its features. With
+that fail), flags the verified candidates that the keyframes before confirm (``consistent``,
+:mod:`.consistency`) and, in ``slam`` mode, adds the keyframe with its features. With
 ``sequence_length`` > 1 the candidates are ranked by sequence matching over the last
 keyframes instead (:mod:`.sequences`): each candidate's ``similarity`` is then the mean
 cosine along its best line, ``frame_similarity`` the keyframe's own, ``sequence_length``
@@ -45,6 +46,7 @@ from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.network import DescriptorExtractor
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map, with_fingerprint
 from fe_fusion_vpr_ros.pipeline.config import PipelineConfig
+from fe_fusion_vpr_ros.pipeline.consistency import ClosureEnd, ConsistencyTracker
 from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
@@ -52,7 +54,13 @@ from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosur
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.pipeline.sequences import MapSequences
 from fe_fusion_vpr_ros.positions import PositionTrack
-from fe_fusion_vpr_ros.verification import CameraIntrinsics, IntrinsicsError, PlaceFeatures, verify_candidates
+from fe_fusion_vpr_ros.verification import (
+    CameraIntrinsics,
+    IntrinsicsError,
+    PlaceFeatures,
+    edge_variances,
+    verify_candidates,
+)
 from msg_adapters import NS_PER_S
 from msg_adapters.counters import Counters
 
@@ -95,6 +103,7 @@ class LoopClosurePipeline:
         # worker only. _odometry_seen: the ingestion has noted an odometry frame (named or not).
         self._run_frame: str | None = None
         self._odometry_seen = False
+        self._consistency = ConsistencyTracker(config.consistency_frames)  # the worker's alone
 
     @property
     def config(self) -> PipelineConfig:
@@ -235,6 +244,7 @@ class LoopClosurePipeline:
             features = self._features(keyframe) if config.verify and self._verifiable else None
             if features is not None and candidates:
                 candidates = self._verified(candidates, features, width, height)
+            candidates = self._consistent(keyframe, candidates)
             added = None
             if config.map_mode == 'slam':
                 place = Place(stamp_ns=keyframe.stamp_ns, sequence=self._session, position=keyframe.position,
@@ -296,12 +306,25 @@ class LoopClosurePipeline:
                                             translation=v.translation,
                                             verify_method=v.method if v.verified else 'failed',
                                             modality=v.modality, matches=v.matches, base_rotation=base_rotation,
-                                            base_translation=base_translation))
+                                            base_translation=base_translation,
+                                            variances=edge_variances(v.method, v.modality, v.inliers)
+                                            if v.verified else None))
         verified = tuple(rows)
         passed = sum(c.verified for c in verified)
         self._counts.add('verified_candidates', passed)
         self._counts.add('unverified_candidates', len(verified) - passed)
         return tuple(c for c in verified if c.verified) if config.verify_failed == 'drop' else verified
+
+    def _consistent(self, keyframe: Keyframe, candidates: tuple[Candidate, ...]) -> tuple[Candidate, ...]:
+        """The candidates with their ``consistent`` flag (a keyframe without verified ones breaks every chain)."""
+        verified = [c.place_id for c in candidates if c.verified]
+        traverses = {place_id: place.sequence for place_id, place in
+                     zip(verified, self.database.places(verified) if verified else [], strict=True)}
+        ends = [ClosureEnd(traverses[c.place_id], c.stamp_ns, c.position) if c.verified else None
+                for c in candidates]
+        flags = self._consistency.update(keyframe.stamp_ns, keyframe.position, ends)
+        return tuple(dataclasses.replace(c, consistent=flag) if flag else c
+                     for c, flag in zip(candidates, flags, strict=True))
 
     def _maybe_upgrade_index(self) -> None:
         """A growing exact map becomes approximate in the background, before exact search gets slow."""
