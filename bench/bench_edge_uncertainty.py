@@ -35,13 +35,12 @@ import platform
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
 from _common import command_line, cpu_kind, machine_header, write_results
-from bench_verification import WORLD_SEED, _keyframes, simulate
+from bench_verification import WORLD_SEED, _keyframes, add_world_arguments, simulate_all
 
 from fe_fusion_vpr_ros.sim import CameraModel
 from fe_fusion_vpr_ros.verification import (
@@ -89,20 +88,13 @@ def _fmt(value: float) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--route-length', type=float, default=400.0)
-    parser.add_argument('--map-spacing', type=float, default=2.0, help='metres between map places')
-    parser.add_argument('--query-stride', type=int, default=10, help='every n-th camera frame is a query')
-    parser.add_argument('--radius', type=float, default=10.0, help='metres: map places this near are revisits')
+    add_world_arguments(parser)  # --radius: map places this near are revisits
     parser.add_argument('--pairs', type=int, default=3, help='nearest map places verified per query')
     parser.add_argument('--threads', type=int, default=2, help='OpenCV threads')
-    parser.add_argument('--jobs', type=int, default=2, help='simulation processes')
     args = parser.parse_args(argv)
     started = time.perf_counter()
     cv2.setNumThreads(args.threads)
-    jobs = [(condition, seed, args.route_length, args.map_spacing if name == 'map' else 0.0, args.query_stride)
-            for name, condition, seed in TRAVERSES]
-    with ProcessPoolExecutor(args.jobs) as pool:
-        traverses = dict(zip((name for name, _, _ in TRAVERSES), pool.map(simulate, jobs), strict=True))
+    traverses = simulate_all(TRAVERSES, args)
     simulated = time.perf_counter() - started
     intrinsics = CameraIntrinsics.from_manifest({'camera': CameraModel().intrinsics()})
     mounting = CameraMounting()

@@ -75,13 +75,18 @@ SOURCES = {
 }
 
 
-def simulate(job: tuple[str, int, float, float, int]) -> dict[str, np.ndarray]:
-    """Selected frames of one traverse: gray (uint8), ON/OFF counts (uint16) and ground truth."""
-    condition, seed, route_length, spacing, stride = job
+def simulate(job: tuple) -> dict[str, np.ndarray]:
+    """Selected frames of one traverse: gray (uint8), ON/OFF counts (uint16) and ground truth.
+
+    ``job``: (condition, traverse seed, route length, spacing, stride[, world seed]); the
+    world is :data:`WORLD_SEED` unless given.
+    """
+    condition, seed, route_length, spacing, stride, *world = job
+    world_seed = world[0] if world else WORLD_SEED
     rows: dict[str, list] = {key: [] for key in ('gray', 'counts', 'xy', 'heading', 's', 'lateral', 'yaw', 'stamp',
                                                  'start')}
     next_s, previous = 0.0, None
-    for frame in TraverseSimulation(WORLD_SEED, condition, seed, route_length=route_length):
+    for frame in TraverseSimulation(world_seed, condition, seed, route_length=route_length):
         chosen = frame.s >= next_s if spacing > 0 else frame.index % stride == 0
         if chosen and previous is not None:
             next_s = frame.s + spacing
@@ -97,6 +102,36 @@ def simulate(job: tuple[str, int, float, float, int]) -> dict[str, np.ndarray]:
             rows['start'].append(previous)
         previous = frame.stamp_ns
     return {key: np.asarray(value) for key, value in rows.items()}
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the simulated world, map and queries that the benchmarks built on this one share."""
+    parser.add_argument('--route-length', type=float, default=400.0)
+    parser.add_argument('--map-spacing', type=float, default=2.0, help='metres between map places')
+    parser.add_argument('--query-stride', type=int, default=10, help='every n-th camera frame is a query')
+    parser.add_argument('--radius', type=float, default=10.0, help='metres for a correct match')
+    parser.add_argument('--jobs', type=int, default=2, help='simulation processes')
+
+
+def simulate_all(traverses: Sequence[tuple], args: argparse.Namespace) -> dict[str, dict[str, np.ndarray]]:
+    """:func:`simulate` of each (name, condition, traverse seed[, world seed]), by name, in ``args.jobs`` processes.
+
+    The one named ``map`` is sampled every ``args.map_spacing`` metres, the others every
+    ``args.query_stride``-th frame.
+    """
+    jobs = [(condition, seed, args.route_length, args.map_spacing if name == 'map' else 0.0, args.query_stride,
+             *world) for name, condition, seed, *world in traverses]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        return dict(zip((name for name, *_ in traverses), pool.map(simulate, jobs), strict=True))
+
+
+def build_map(reference: dict[str, np.ndarray], extractor) -> tuple[PlaceDatabase, np.ndarray, list[PlaceFeatures]]:
+    """The map of the ``map`` traverse: its exact database of network descriptors, event-image descriptors, features."""
+    map_keyframes = _keyframes(reference)
+    database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, 'exact')
+    database.add(_describe(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
+    map_features = [extract_features(k.gray, k.event_frame.counts) for k in map_keyframes]
+    return database, _event_descriptors(map_keyframes), map_features
 
 
 def _keyframes(traverse: dict[str, np.ndarray]) -> list[Keyframe]:
@@ -220,34 +255,23 @@ def _curves(ids: np.ndarray, sims: np.ndarray, inliers: np.ndarray, positives: l
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--route-length', type=float, default=400.0)
-    parser.add_argument('--map-spacing', type=float, default=2.0, help='metres between map places')
-    parser.add_argument('--query-stride', type=int, default=10, help='every n-th camera frame is a query')
-    parser.add_argument('--radius', type=float, default=10.0, help='metres for a correct match')
+    add_world_arguments(parser)
     parser.add_argument('--min-inliers', type=int, default=MIN_INLIERS)
     parser.add_argument('--threads', type=int, default=2, help='OpenCV threads (the measured verification)')
     parser.add_argument('--network-threads', type=int, default=1,
                         help='torch threads for the retrieval descriptors (not timed; more spin on busy cores)')
-    parser.add_argument('--jobs', type=int, default=2, help='simulation processes')
     args = parser.parse_args(argv)
     started = time.perf_counter()
     load_before = os.getloadavg()[0]
     cv2.setNumThreads(args.threads)
     torch.set_num_threads(args.network_threads)
-    jobs = [(condition, seed, args.route_length, args.map_spacing if name == 'map' else 0.0, args.query_stride)
-            for name, condition, seed in TRAVERSES]
-    with ProcessPoolExecutor(args.jobs) as pool:
-        traverses = dict(zip((name for name, _, _ in TRAVERSES), pool.map(simulate, jobs), strict=True))
+    traverses = simulate_all(TRAVERSES, args)
     simulated = time.perf_counter() - started
     intrinsics = CameraIntrinsics.from_manifest({'camera': CameraModel().intrinsics()})
 
     extractor = build_extractor(PipelineConfig(torch_threads=args.network_threads))
     reference = traverses['map']
-    map_keyframes = _keyframes(reference)
-    database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, 'exact')
-    database.add(_describe(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
-    map_events = _event_descriptors(map_keyframes)
-    map_features = [extract_features(k.gray, k.event_frame.counts) for k in map_keyframes]
+    database, map_events, map_features = build_map(reference, extractor)
     map_bytes = np.mean([f.nbytes for f in map_features])
 
     sections: list[str] = []
@@ -333,7 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        f'latencies are upper bounds); {elapsed:.0f} s wall ({simulated:.0f} s simulation, '
                        f'{NETWORK_SECONDS[0]:.0f} s network).'), '',
         f'World seed {WORLD_SEED}, {args.route_length:g} m loop. Map: daytime traverse 1, one place per '
-        f'{args.map_spacing:g} m ({len(map_keyframes)} places, {map_bytes / 1024:.1f} KiB of features per place on '
+        f'{args.map_spacing:g} m ({len(map_features)} places, {map_bytes / 1024:.1f} KiB of features per place on '
         f'average). Queries: every {args.query_stride}th frame of the sunset and night traverses. '
         f'Candidates: top-{K} of an exact search, from two sources: {SOURCES["network"]}, and '
         f'{SOURCES["event image"]}. Correct within {args.radius:g} m. '

@@ -24,9 +24,10 @@ def test_one_frame_is_every_verified_candidate_and_two_need_the_keyframe_before(
     pair = ConsistencyTracker(2)
     assert _query(pair, 100, 0.0, _end(10, 0.0)) == [False]  # nothing before it
     # 1 s and 10 m later: the next place of the map, 1 s and 10 m on, is confirmed; a place 40 s away,
-    # one of another traverse, or one 60 m away (stamps allow it, positions do not) is not.
-    assert _query(pair, 101, 10.0, _end(11, 10.0), _end(50, 10.0), _end(11, 10.0, 'other'), _end(11.5, 70.0)) == [
-        True, False, False, False]
+    # one of another traverse, one 60 m away (stamps allow it, positions do not), or the same place
+    # again (the query drove 10 m, the place did not move: a repeated facade) is not.
+    assert _query(pair, 101, 10.0, _end(11, 10.0), _end(50, 10.0), _end(11, 10.0, 'other'), _end(11.5, 70.0),
+                  _end(10.2, 0.5)) == [True, False, False, False, False]
     # A keyframe with nothing verified breaks every chain.
     assert _query(pair, 102, 20.0, None) == [False]
     assert _query(pair, 103, 30.0, _end(13, 30.0)) == [False]

@@ -126,17 +126,19 @@ def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_d
             where = positions[stamp - PASS_OFFSET_NS]
             matched += bool(len(rows)) and np.hypot(rows['x'][0] - where[0], rows['y'][0] - where[1]) <= 5.0
     assert second_pass >= 5 and matched >= 0.7 * second_pass, f'{matched} of {second_pass} revisits found'
-    # The README's numpy-only consumer reads the same constraints the adapter decodes.
+    # The README's numpy-only consumer reads the same rows the adapter decodes.
     spec = importlib.util.spec_from_file_location('consumer', REPO / 'examples' / 'loop_closure_consumer.py')
     consumer = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(consumer)
     query_ids = []
     for msg in candidates:
-        rows, edges = decode_candidate_pointcloud(msg), consumer.constraints(msg)
-        assert [e['to_id'] for e in edges] == rows['place_id'].tolist()
-        assert [e['to_stamp_ns'] for e in edges] == rows['stamp_ns'].tolist()
-        assert all(e['from_stamp_ns'] == msg.header.stamp.sec * _NS + msg.header.stamp.nanosec for e in edges)
-        query_ids += [e['from_id'] for e in edges]
+        rows, points = decode_candidate_pointcloud(msg), consumer.rows(msg)
+        assert points['place_id'].tolist() == rows['place_id'].tolist()
+        assert (points['place_stamp_sec'].astype(np.int64) * _NS + points['place_stamp_nanosec']).tolist() == \
+            rows['stamp_ns'].tolist()
+        # No intrinsics here: verified rows have inliers but no pose, so no BetweenFactor.
+        assert consumer.between_factors(msg, verified_only=False, consistent_only=False) == []
+        query_ids += points['query_place_id'].tolist()
     assert query_ids and min(query_ids) >= 0 and query_ids == sorted(query_ids)  # slam: the query's own id
     assert any(len(msg.poses) for msg in poses)
     status = [s for msg in diagnostics for s in msg.status if s.name == '/vpr_node: loop closure']  # fully qualified

@@ -11,6 +11,7 @@ verified places.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import time
 from pathlib import Path
@@ -31,16 +32,25 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
 from fe_fusion_vpr_ros.sim import CameraModel, SimulationConfig, TraverseSimulation  # noqa: E402
-from fe_fusion_vpr_ros.verification import MIN_INLIERS  # noqa: E402
-from msg_adapters import VERIFY_METHODS, VERIFY_MODALITIES, decode_candidate_pointcloud  # noqa: E402
-
-# The map is built in this process by a pipeline that sets torch's threads, as the node's own process would.
-pytestmark = pytest.mark.usefixtures('torch_threads_restored')
+from fe_fusion_vpr_ros.verification import (  # noqa: E402
+    MIN_INLIERS,
+    UNKNOWN_VARIANCE,
+    base_yaw,
+    edge_variances,
+    relative_yaw,
+)
+from msg_adapters import (  # noqa: E402
+    VARIANCE_FIELDS,
+    VERIFY_METHODS,
+    VERIFY_MODALITIES,
+    decode_candidate_pointcloud,
+)
 
 # The offline map is built by a pipeline in this process, whose torch_threads sets torch's threads.
 pytestmark = pytest.mark.usefixtures('torch_threads_restored')
 QUERY_OFFSET_NS = 60_000_000_000
 _NS = 1_000_000_000
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _camera_info(stamp_ns: int) -> CameraInfo:
@@ -122,6 +132,42 @@ def test_localize_mode_publishes_verified_candidates_a_pose_and_markers(tmp_path
     assert (unverified['verify_method'] == VERIFY_METHODS.index('failed')).all()
     assert (verified['verify_matches'] >= verified['inliers']).all()
     assert (verified['verify_modality'] == VERIFY_MODALITIES.index('intensity')).all()
+    # The base frame (default camera_to_base: a forward-looking camera): the optical heading change is
+    # the yaw about base z; each verified row has the documented variances; rotation-only rows none on x, y, z.
+    for row in verified:
+        optical = tuple(float(row[f'q{a}']) for a in 'xyzw')
+        assert base_yaw(tuple(float(row[f'bq{a}']) for a in 'xyzw')) == pytest.approx(relative_yaw(optical), abs=1e-5)
+        method = VERIFY_METHODS[row['verify_method']]
+        expected = edge_variances(method, 'intensity', int(row['inliers']))
+        assert [float(row[name]) for name in VARIANCE_FIELDS] == pytest.approx(expected, rel=1e-6)
+    assert (verified['var_tx'][~essential] == np.float32(UNKNOWN_VARIANCE)).all()
+    assert np.isfinite(verified['btx'][essential]).all() and np.isnan(unverified['var_yaw']).all()
+    assert verified['consistent'].any() and not unverified['consistent'].any()
+
+    # The example consumer: BetweenFactors of the verified and consistent rows with a pose, in the base frame.
+    spec = importlib.util.spec_from_file_location('consumer', REPO / 'examples' / 'loop_closure_consumer.py')
+    consumer = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(consumer)
+    odometry = {frame.stamp_ns + QUERY_OFFSET_NS: (frame.x, frame.y, 0.0) for frame in queries}
+    factors = []
+    for msg, decoded in zip(candidates, rows, strict=True):
+        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        edges = consumer.between_factors(msg, query_position=odometry[stamp])
+        chosen = decoded[(decoded['verified'] == 1) & (decoded['consistent'] == 1)]
+        assert [f.key2 for f in edges] == chosen['place_id'].tolist()
+        for factor, row in zip(edges, chosen, strict=True):
+            assert factor.key1 == -1 and factor.stamp1_ns == stamp and factor.stamp2_ns == int(row['stamp_ns'])
+            assert factor.measured.rotation_xyzw == pytest.approx([row[f'bq{a}'] for a in 'xyzw'])
+            diagonal = np.diag(np.asarray(factor.covariance))
+            assert diagonal[:3] == pytest.approx([row['var_roll'], row['var_pitch'], row['var_yaw']])  # GTSAM order
+            if row['verify_method'] == VERIFY_METHODS.index('essential'):
+                length = math.dist(odometry[stamp], (row['x'], row['y'], row['z']))
+                assert np.linalg.norm(factor.measured.translation) == pytest.approx(length, rel=1e-5)
+                assert (diagonal[3:] < UNKNOWN_VARIANCE).all()
+            else:  # rotation only: no translation information
+                assert factor.measured.translation == (0.0, 0.0, 0.0) and (diagonal[3:] == UNKNOWN_VARIANCE).all()
+        factors += edges
+    assert factors and len(factors) <= len(verified)
 
     truth = {frame.stamp_ns + QUERY_OFFSET_NS: (frame.x, frame.y) for frame in queries}
     assert len(poses) >= 0.5 * len(rows)

@@ -15,8 +15,11 @@ keyframe processed before it (k - 1) when both places are of one traverse of the
   ``slack_s`` (the map's drive may be up to ``max_slope`` times faster; the slack is
   a place spacing or two), and in the same direction as the chain so far (a traverse
   driven backwards is coherent too, a chain that turns back is not);
-- in space, where both places and both queries have positions: the places are at most
-  ``max_slope`` x the query's travel + ``radius_m`` apart.
+- in space, where both places and both queries have positions: the places are as far
+  apart as the two queries, within ``radius_m`` (a place spacing plus position noise).
+  Distances, not vectors, because the map's frame and the live odometry's may differ;
+  and distances do not depend on the two drives' speeds, so a wrong place matched again
+  and again while the query drives on (a repeated facade) breaks the chain here.
 
 A candidate's chain is 1 + the longest chain of an adjacent candidate of keyframe k - 1;
 it is *consistent* when its chain spans ``frames`` keyframes (``consistency_frames``;
@@ -96,7 +99,7 @@ class ConsistencyTracker:
             return None  # the chain turned back along the map
         if None not in (end.position, previous.end.position, query_position, last_position):
             travel = math.dist(query_position, last_position)
-            if math.dist(end.position, previous.end.position) > self._max_slope * travel + self._radius_m:
+            if abs(math.dist(end.position, previous.end.position) - travel) > self._radius_m:
                 return None
         return direction
 

@@ -40,14 +40,6 @@ OPTICAL_TO_BASE: tuple[float, float, float, float] = (-0.5, 0.5, -0.5, 0.5)
 UNIT_TOLERANCE = 1e-3
 
 
-def _vector(values: tuple[float, ...], width: int, what: str) -> tuple[float, ...]:
-    numbers = tuple(float(v) for v in values)
-    if len(numbers) != width or not all(math.isfinite(v) for v in numbers):
-        msg = f'{what}: expected {width} finite numbers, got {values!r}'
-        raise VerificationError(msg)
-    return numbers
-
-
 @dataclass(frozen=True)
 class CameraMounting:
     """``camera_to_base``: the camera's optical frame in the robot's base frame (see the module docstring).
@@ -61,8 +53,16 @@ class CameraMounting:
     rotation: tuple[float, float, float, float] = OPTICAL_TO_BASE
 
     def __post_init__(self) -> None:
-        translation = _vector(self.translation, 3, 'camera_to_base translation')
-        rotation = _vector(self.rotation, 4, 'camera_to_base rotation')
+        try:
+            values = np.asarray([*self.translation, *self.rotation], dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            msg = f'camera_to_base: expected numbers, got {self.translation!r}, {self.rotation!r}'
+            raise VerificationError(msg) from err
+        if values.shape != (7,) or not np.isfinite(values).all():
+            msg = (f'camera_to_base: expected 3 finite translation and 4 finite rotation numbers, got '
+                   f'{self.translation!r}, {self.rotation!r}')
+            raise VerificationError(msg)
+        translation, rotation = tuple(float(v) for v in values[:3]), tuple(float(v) for v in values[3:])
         norm = math.sqrt(sum(v * v for v in rotation))
         if abs(norm - 1.0) > UNIT_TOLERANCE:
             msg = (f'camera_to_base rotation {rotation}: norm {norm:.6g} is not 1 (within {UNIT_TOLERANCE:g}): '
