@@ -46,7 +46,7 @@
     verify: true
     min_inliers: 30
     verify_failed: flag                  # flag (kept with verified 0) or drop
-    consistency_frames: 2                # consistent = this many consecutive keyframes matched adjacent places
+    consistency_frames: 3                # consistent = this many consecutive keyframes matched adjacent places
     camera_fx: 0.0                       # > 0: intrinsics from these parameters instead of CameraInfo
     camera_fy: 0.0                       # 0 = camera_fx
     camera_cx: -1.0                      # -1 = image centre

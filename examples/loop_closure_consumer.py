@@ -20,8 +20,8 @@ y, z] (rotation first; ROS messages use [x, y, z, roll, pitch, yaw]), ready for
 ``gtsam.noiseModel.Gaussian.Covariance``; gtsam itself is not needed here.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: the tests load this file with importlib and no
+# sys.modules entry, where dataclasses cannot resolve string annotations.
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass

@@ -7,6 +7,7 @@
 - :mod:`.describer`: :class:`KeyframeDescriber`, keyframes to network inputs, descriptors and
   verification features, live and offline alike (one preprocessor cache, one small-frame policy).
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
+- :mod:`.consistency`: :class:`ConsistencyTracker`, which verified candidates the keyframes before confirm.
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the verified match with the most inliers.
 - :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
   every counter (the node's ``/diagnostics``).
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map
 from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, PipelineConfig
+from fe_fusion_vpr_ros.pipeline.consistency import ClosureEnd, ConsistencyTracker
 from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber, NetworkInputs, network_inputs
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.health import CallerCounters, Health, HealthLevel, HealthMonitor, assess_health
@@ -35,6 +37,8 @@ __all__ = [
     'VERIFY_FAILED',
     'CallerCounters',
     'Candidate',
+    'ClosureEnd',
+    'ConsistencyTracker',
     'Health',
     'HealthLevel',
     'HealthMonitor',

@@ -86,8 +86,9 @@ class PipelineConfig:
     verify_failed: str = setting('flag', 'candidates failing verification: flag (kept, verified = 0) or drop',
                                  dynamic=True)
     consistency_frames: int = setting(
-        2, 'a verified candidate is consistent (the consistent field) when this many consecutive query keyframes, '
-        'it included, matched adjacent places of one traverse with coherent motion; 1 = every verified one',
+        3, 'a verified candidate is consistent (the consistent field) when this many consecutive query keyframes, '
+        'it included, matched adjacent places of one traverse with coherent motion; 1 = every verified one '
+        '(3: the one setting with no wrong closure in bench/results/bench_consistency.md)',
         bounds=(1, 20))
     camera_fx: float = setting(0.0, 'focal length x (pixels) for verification; 0 = from CameraInfo, and without '
                                'one verification counts inliers only (no relative pose)', bounds=(0.0, 1e6))
