@@ -116,6 +116,7 @@ def test_localize_mode_publishes_verified_candidates_a_pose_and_markers(tmp_path
 
     assert returncode == 0, node.output
     assert 'CameraInfo on /test/camera_info: 346x260 images' in node.output
+    assert 'camera_to_base: the default, a forward-looking camera at the base origin' in node.output  # stated
     rows = [decode_candidate_pointcloud(msg) for msg in candidates]
     assert len(rows) >= 10, node.output
     verified = np.concatenate([r[r['verified'] == 1] for r in rows])
