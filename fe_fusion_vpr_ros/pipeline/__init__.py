@@ -7,10 +7,12 @@
 - :mod:`.describer`: :class:`KeyframeDescriber`, keyframes to network inputs, descriptors and
   verification features, live and offline alike (one preprocessor cache, one small-frame policy).
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
+- :mod:`.consistency`: :class:`ConsistencyTracker`, which verified candidates the keyframes before confirm.
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the verified match with the most inliers.
 - :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
   every counter (the node's ``/diagnostics``).
-- :mod:`.notes`: :func:`startup_notes` and :func:`verification_notes`, what to know before it runs.
+- :mod:`.notes`: :func:`startup_notes`, :func:`verification_notes` and :func:`mounting_note`, what to
+  know before it runs.
 - :mod:`.components`: the network and the map a config names.
 - :mod:`.worker`: :class:`NewestKeyframeWorker`, the processing thread.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 from fe_fusion_vpr_ros.pipeline.components import build_extractor, open_map
 from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, PipelineConfig
+from fe_fusion_vpr_ros.pipeline.consistency import ClosureEnd, ConsistencyTracker
 from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber, NetworkInputs, network_inputs
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.health import CallerCounters, Health, HealthLevel, HealthMonitor, assess_health
@@ -26,7 +29,7 @@ from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
-from fe_fusion_vpr_ros.pipeline.notes import Note, startup_notes, verification_notes
+from fe_fusion_vpr_ros.pipeline.notes import Note, mounting_note, startup_notes, verification_notes
 from fe_fusion_vpr_ros.pipeline.worker import NewestKeyframeWorker
 
 __all__ = [
@@ -34,6 +37,8 @@ __all__ = [
     'VERIFY_FAILED',
     'CallerCounters',
     'Candidate',
+    'ClosureEnd',
+    'ConsistencyTracker',
     'Health',
     'HealthLevel',
     'HealthMonitor',
@@ -53,6 +58,7 @@ __all__ = [
     'assess_health',
     'build_extractor',
     'estimate_pose',
+    'mounting_note',
     'network_inputs',
     'open_map',
     'startup_notes',
