@@ -13,7 +13,7 @@ input:                    # network input size, multiples of 32
   width: 256
 normalization:            # applied by preprocessing, stored in checkpoints
   frame_mode: local_contrast  # fixed, image or local_contrast (bench/results/bench_normalization.md)
-  local_sigma_px: 8.0     # local_contrast: Gaussian local mean and deviation, at the input size
+  local_sigma_px: 8.0     # local_contrast: Gaussian local mean and deviation, px at a 256-px width
   contrast_floor: 2.0     # local_contrast: divide by local deviation + floor x the frame's deviation
   frame_mean: 0.449       # fixed: gray in [0, 1] -> (gray - mean) / std
   frame_std: 0.226

@@ -170,13 +170,16 @@ def test_image_mode_standardizes_each_frame_of_a_batch_alone() -> None:
 
 
 def test_local_contrast_keeps_texture_and_flattens_a_uniform_frame() -> None:
-    norm = Normalization(frame_mode='local_contrast', local_sigma_px=4.0)
+    norm = Normalization(frame_mode='local_contrast', local_sigma_px=16.0)  # 4 px at this 64-px width
     assert np.array_equal(norm.apply_frame(np.full((32, 32), 0.7, np.float32)), np.zeros((32, 32), np.float32))
     # A brightness ramp carries no local contrast; a checkerboard on it does, in sign with the squares.
     ramp = np.tile(np.linspace(0.2, 0.8, 64, dtype=np.float32), (64, 1))
     checker = ((np.indices((64, 64)).sum(axis=0) // 4) % 2).astype(np.float32)
     out = norm.apply_frame(ramp + 0.1 * (checker - 0.5))
     inner = (slice(8, -8), slice(8, -8))
+    # The sigma is given for a 256-px-wide input: a frame 4 times as wide sees the same squares.
+    wide = cv2.resize(ramp + 0.1 * (checker - 0.5), (256, 256), interpolation=cv2.INTER_NEAREST)
+    assert np.abs(cv2.resize(norm.apply_frame(wide), (64, 64), interpolation=cv2.INTER_AREA) - out)[inner].mean() < 0.1
     assert np.corrcoef(out[inner].ravel(), checker[inner].ravel())[0, 1] > 0.95
 
 

@@ -52,7 +52,11 @@ def _spin(executor: rclpy.executors.Executor, seconds: float) -> None:
 @pytest.mark.slow
 def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_domain: int) -> None:
     checkpoint = tmp_path / 'tiny.pt'
-    fingerprint = save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))
+    # The node's path is under test, not recognition: a tiny random network without k-means
+    # centroids matches this same-condition pass reliably only on the first input contract
+    # (with local contrast it found 4-6 of 11 revisits).
+    fingerprint = save_checkpoint(checkpoint, build_model({**TINY_MODEL, 'normalization': {'frame_mode': 'fixed'}},
+                                                          seed=0))
     frames = list(TraverseSimulation(3, 'daytime', 1, route_length=60.0,
                                      config=SimulationConfig(frame_rate_hz=5.0, duration_s=6.0)))
     map_path = tmp_path / 'map'

@@ -15,7 +15,8 @@ Those are the ``fixed`` frame mode and the ``clip`` event mode. Two more frame m
 the input independent of the camera's exposure and gain, which is what lets a network whose
 encoders never learned illumination invariance match a dusk frame against a day map:
 ``image`` standardizes each frame by its own mean and deviation; ``local_contrast`` subtracts
-a Gaussian local mean (``local_sigma_px`` at the network's input size) and divides by the
+a Gaussian local mean (``local_sigma_px`` in pixels of a 256-pixel-wide input, scaled with
+the input's width) and divides by the
 Gaussian local deviation plus ``contrast_floor`` times the frame's own deviation (a floor
 relative to the frame, so a dark frame is not flattened, and flat regions are not amplified
 into noise). The ``rate`` event mode divides the counts by the frame's mean count over pixels
@@ -67,6 +68,7 @@ FRAME_MODES: tuple[str, ...] = ('fixed', 'image', 'local_contrast')
 EVENT_MODES: tuple[str, ...] = ('clip', 'rate')
 # Normalization settings added after checkpoints existed (whose contract is fixed + clip).
 _LATER_SETTINGS = ('frame_mode', 'local_sigma_px', 'contrast_floor', 'event_mode')
+_LOCAL_SIGMA_WIDTH = 256  # local_sigma_px is in pixels of an input this wide
 # A frame whose deviation is below this (a fortieth of an 8-bit step) has no contrast to
 # normalize: it becomes 0 rather than amplified rounding noise.
 _FLAT_STD = 1e-4
@@ -151,10 +153,11 @@ class Normalization:
         return normalized.reshape(gray.shape)
 
     def _local_contrast(self, frame: np.ndarray, deviation: float) -> np.ndarray:
-        # Reflected borders (OpenCV's default) keep the image edge from reading as contrast.
-        blur = (0, 0)
-        centred = frame - cv2.GaussianBlur(frame, blur, self.local_sigma_px)
-        local_std = np.sqrt(np.maximum(cv2.GaussianBlur(centred * centred, blur, self.local_sigma_px), 0.0))
+        # Reflected borders (OpenCV's default) keep the image edge from reading as contrast. The
+        # sigma scales with the width, so every input size sees the same structures.
+        blur, sigma = (0, 0), self.local_sigma_px * frame.shape[-1] / _LOCAL_SIGMA_WIDTH
+        centred = frame - cv2.GaussianBlur(frame, blur, sigma)
+        local_std = np.sqrt(np.maximum(cv2.GaussianBlur(centred * centred, blur, sigma), 0.0))
         return centred / (local_std + self.contrast_floor * deviation)
 
     def apply_events(self, counts: np.ndarray) -> np.ndarray:
