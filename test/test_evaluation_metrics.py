@@ -76,3 +76,51 @@ def test_recall_at_full_precision_is_the_recall_before_the_first_wrong_accepted_
     # Sorted by score: 0 (ok), 1 (ok), 3 (ok), 2 (wrong), ...: 3 of 6 before the first error.
     assert precision_recall(top1, scores, positives).recall_at_full_precision == pytest.approx(0.5)
     assert precision_recall(top1, -scores, positives).recall_at_full_precision == 0.0
+
+
+def test_recall_over_every_query_counts_queries_without_a_positive_as_misses() -> None:
+    # Four queries, one without any true place: 2 of the 3 judgeable are right at N=1,
+    # and 2 of all 4 (VPR-methods-evaluation's denominator).
+    positives = [np.array([0]), np.array([1]), np.array([2]), np.array([], dtype=np.int64)]
+    predictions = np.array([[0, 5], [1, 6], [7, 2], [3, 4]])
+    assert recall_at_n(predictions, positives, ns=(1, 2)) == pytest.approx({1: 2 / 3, 2: 1.0})
+    assert recall_at_n(predictions, positives, ns=(1, 2), denominator='all') == pytest.approx({1: 0.5, 2: 0.75})
+    with pytest.raises(FeFusionVprError, match='denominator must be one of with_positive, all'):
+        recall_at_n(predictions, positives, denominator='every')
+
+
+def test_recall_at_99_precision_allows_one_wrong_match_in_a_hundred() -> None:
+    # 200 queries ranked by score: 150 right, then one wrong, then 49 right (150/151 and
+    # 199/200 >= 99%), so 99% precision reaches recall 199/200 while 100% stops at 150/200.
+    positives = [np.array([i]) for i in range(200)]
+    top1 = np.arange(200)
+    top1[150] = 999
+    scores = np.linspace(1.0, 0.0, 200)
+    curve = precision_recall(top1, scores, positives)
+    assert curve.recall_at_full_precision == pytest.approx(150 / 200)
+    assert curve.recall_at_99_precision == pytest.approx(199 / 200)
+    top1[[150, 151, 152]] = 999  # 150/153 < 99%: from there on precision stays below 99%
+    assert precision_recall(top1, scores, positives).recall_at_99_precision == pytest.approx(150 / 200)
+
+
+def test_positives_at_utm_sized_coordinates_are_exact_to_the_decimetre() -> None:
+    # A UTM easting/northing: float32 keeps 0.5 m steps at 5,000 km, which would put the
+    # place 10.1 m away inside a 10 m ball (5000000.3 -> .5, 5000010.4 -> .5: 10.0 m).
+    query = np.array([[500000.3, 5000000.3]])
+    places = np.array([[500000.3, 5000010.2],    # 9.9 m north: a positive
+                       [500000.3, 5000010.4],    # 10.1 m north: not one
+                       [500010.35, 5000000.3],   # 10.05 m east: not one
+                       [500007.3, 5000007.3]])   # 9.90 m diagonal: a positive
+    found = positives_within(places, query, 10.0)
+    np.testing.assert_array_equal(found[0], [0, 3])
+    assert np.float32(5000010.4) - np.float32(5000000.3) == 10.0  # what float32 would have judged
+
+
+def test_positives_far_from_the_origin_match_a_float64_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    origin = np.array([500000.0, 5000000.0, 20.0])
+    database = origin + rng.uniform(0, 300, size=(500, 3))
+    queries = origin + rng.uniform(0, 300, size=(80, 3))
+    found = positives_within(database, queries, 25.0)
+    for got, want in zip(found, _brute_positives(database, queries, 25.0), strict=True):
+        np.testing.assert_array_equal(got, want)

@@ -53,10 +53,11 @@ def _keyframes(bag: Path) -> tuple[np.ndarray, np.ndarray]:
             np.array([k.position for k in frames], dtype=np.float64))
 
 
-def _rows(out: Path, bag: Path) -> dict[str, dict]:
+def _rows(out: Path, bag: Path, radius: float = RADIUS) -> dict[str, dict]:
     report = json.loads((out / 'results.json').read_text())
     return {('sad' if row['matcher'] == 'sad' else 'fe_fusion') + (f'+{row["sequence_length"]}'
-            if row['sequence_length'] > 1 else ''): row for row in report['comparison'][bag.name]}
+            if row['sequence_length'] > 1 else ''): row for row in report['comparison'][bag.name]
+            if row['radius_m'] == radius}
 
 
 def test_the_sad_baseline_is_scored_on_the_same_keyframes_with_sequences(drives: dict, tiny_model: str,
@@ -66,7 +67,7 @@ def test_the_sad_baseline_is_scored_on_the_same_keyframes_with_sequences(drives:
     assert main(['build-map', str(drives['daytime']), '--out', str(tmp_path / 'map'), '--thumbnails',
                  '--no-features', *common]) == 0
     assert main(['evaluate', '--map', str(tmp_path / 'map'), str(drives['sunset']), '--out', str(tmp_path / 'eval'),
-                 '--baseline', 'sad', '--sequence-length', '1,4', '--radius-m', str(RADIUS), '--k', '1,5',
+                 '--baseline', 'sad', '--sequence-length', '1,4', '--radius-m', f'{RADIUS},1', '--k', '1,5',
                  *common]) == 0
     rows = _rows(tmp_path / 'eval', drives['sunset'])
     assert set(rows) == {'fe_fusion+4', 'sad', 'sad+4'}
@@ -79,9 +80,20 @@ def test_the_sad_baseline_is_scored_on_the_same_keyframes_with_sequences(drives:
     assert rows['sad']['queries'] == len(query_positions)
     assert rows['sad']['recall@1'] == pytest.approx(correct[has_positive].mean())
     assert rows['sad+4']['shorter_sequences'] == 3
-    assert 0.0 <= rows['sad']['recall@100%precision'] <= rows['sad']['recall@1']
+    assert 0.0 <= rows['sad']['recall@100%precision'] <= rows['sad']['recall@99%precision'] <= rows['sad']['recall@1']
+    # Every query in the denominator (VPR-methods-evaluation), and a second radius from the same run.
+    assert rows['sad']['recall@1_all_queries'] == pytest.approx(correct.mean())
+    assert rows['sad']['queries_without_positive'] == int((~has_positive).sum())
+    distances = np.linalg.norm(query_positions[:, None] - map_positions[None], axis=2)
+    near = _rows(tmp_path / 'eval', drives['sunset'], radius=1.0)['sad']
+    assert near['recall@1_all_queries'] == pytest.approx((distances[np.arange(len(best)), best] <= 1.0).mean())
+    assert near['queries_without_positive'] == int((distances.min(axis=1) > 1.0).sum())
+    report = json.loads((tmp_path / 'eval' / 'results.json').read_text())
+    assert report['radii_m'] == [RADIUS, 1.0] and set(report['results_by_radius']) == {'3', '1'}
+    assert report['results'][drives['sunset'].name] == report['results_by_radius']['3'][drives['sunset'].name]
     table = (tmp_path / 'eval' / 'results.md').read_text()
-    assert '| sad + sequence 4 |' in table and 'untrained network' in table
+    assert '| sad + sequence 4 | 1 |' in table and '| sad + sequence 4 | 3 |' in table
+    assert 'untrained network' in table and 'R@1 all' in table and 'R@99%P' in table
     # The same figures from a map without thumbnails, given its reference bag instead.
     assert main(['build-map', str(drives['daytime']), '--out', str(tmp_path / 'bare'), '--no-features',
                  *common]) == 0
@@ -101,6 +113,13 @@ def test_a_bad_sequence_length_is_refused_before_any_replay(lengths: str, tmp_pa
     assert main(['evaluate', '--map', str(tmp_path / 'none'), str(tmp_path / 'none.mcap'), '--out', str(tmp_path),
                  '--sequence-length', lengths]) == 2
     assert '--sequence-length' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('radii', ['0', '10,-5', '10,x', 'nan'])
+def test_a_bad_radius_is_refused_before_any_replay(radii: str, tmp_path: Path, capsys) -> None:
+    assert main(['evaluate', '--map', str(tmp_path / 'none'), str(tmp_path / 'none.mcap'), '--out', str(tmp_path),
+                 '--radius-m', radii]) == 2
+    assert 'expected comma-separated positive distances' in capsys.readouterr().err
 
 
 def test_live_sequence_matching_through_run_bag_equals_the_offline_matcher(drives: dict, tiny_model: str,

@@ -18,9 +18,10 @@ from fe_fusion_vpr_ros.evaluation.retrieval import (
     RetrievalEvaluation,
     evaluate_retrieval,
     map_positions,
+    rank_database,
     score_rankings,
 )
 
 __all__ = ['MatcherScores', 'PrecisionRecall', 'RetrievalEvaluation', 'compare_matchers', 'descriptor_differences',
-           'evaluate_retrieval', 'map_positions', 'positives_within', 'precision_recall', 'recall_at_n',
-           'score_rankings']
+           'evaluate_retrieval', 'map_positions', 'positives_within', 'precision_recall', 'rank_database',
+           'recall_at_n', 'score_rankings']

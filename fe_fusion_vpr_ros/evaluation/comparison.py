@@ -55,15 +55,17 @@ def descriptor_differences(query_descriptors: np.ndarray, map_descriptors: np.nd
 
 def compare_matchers(differences: Mapping[str, np.ndarray], map_positions: np.ndarray, query_positions: np.ndarray,
                      *, sequence_lengths: Sequence[int] = (1,), map_traverses: np.ndarray | None = None,
-                     radius_m: float = 75.0, ns: tuple[int, ...] = (1, 5, 10, 20),
+                     radius_m: float | Sequence[float] = 75.0, ns: tuple[int, ...] = (1, 5, 10, 20),
                      sequence: SequenceSettings | None = None) -> list[MatcherScores]:
     """Score each matcher's difference matrix alone and as sequences of each length, row by row.
 
+    Several radii give one row per radius for each ranking, which is computed once.
     ``map_traverses`` labels the places' traverses (sequences never cross them); the
     queries are one traverse in travel order. ``sequence`` gives the slopes (its length is
     replaced by each of ``sequence_lengths``).
     """
     settings = sequence or SequenceSettings()
+    radii = (radius_m,) if isinstance(radius_m, int | float) else tuple(radius_m)
     k = max(ns)
     rows = []
     for matcher, matrix in differences.items():
@@ -83,6 +85,7 @@ def compare_matchers(differences: Mapping[str, np.ndarray], map_positions: np.nd
                                           map_traverses=map_traverses)
                 ids, best = matches.ranked(k)
                 shorter = int((matches.lengths < length).sum())
-            evaluation = score_rankings(ids, -best[:, 0], map_positions, query_positions, radius_m=radius_m, ns=ns)
-            rows.append(MatcherScores(matcher, length, evaluation, shorter))
+            for radius in radii:
+                evaluation = score_rankings(ids, -best[:, 0], map_positions, query_positions, radius_m=radius, ns=ns)
+                rows.append(MatcherScores(matcher, length, evaluation, shorter))
     return rows

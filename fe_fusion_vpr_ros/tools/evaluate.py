@@ -2,9 +2,16 @@
 
 Each query bag is replayed through the node's ingestion with the map's network and
 ENU frame, its keyframes are searched in the map, and a retrieval counts as correct
-within ``--radius-m`` (the paper's 75 m). Writes ``results.json``, ``results.md``,
+within ``--radius-m`` (the paper's 75 m; comma-separated radii score one search at each,
+the first is the plots' radius). Writes ``results.json``, ``results.md``,
 ``pr_curve.png``, ``recall_at_n.png`` and ``success_map.png`` (the query trajectory,
 each keyframe correct, wrong or without position).
+
+Recall@N is given over two denominators: the queries with a true place within the
+radius (``recall@N``, the headline) and every query with a position (``recall@N_all_queries``,
+as VPR-methods-evaluation counts, a query outside the map's coverage being a miss); the
+number of queries without a true place is reported beside them. The PR curve, F1-max and
+recall at 100% and 99% precision use the first denominator.
 
 ``--baseline sad`` adds the pixel baseline (patch-normalised SAD of 64 x 48 thumbnails)
 computed on the very same query keyframes, against the map's thumbnails (``build-map
@@ -34,8 +41,9 @@ from fe_fusion_vpr_ros.evaluation import (
     RetrievalEvaluation,
     compare_matchers,
     descriptor_differences,
-    evaluate_retrieval,
     map_positions,
+    rank_database,
+    score_rankings,
 )
 from fe_fusion_vpr_ros.matching import sad_differences, traverse_labels
 from fe_fusion_vpr_ros.pipeline import PipelineConfig, build_extractor
@@ -55,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('queries', nargs='+', type=Path, help='query traverse bags')
     parser.add_argument('--map', type=Path, required=True, help='place database (from build-map)')
     parser.add_argument('--out', type=Path, required=True, help='results directory')
-    parser.add_argument('--radius-m', type=float, default=75.0, help='a match is correct within this distance')
+    parser.add_argument('--radius-m', default='75', metavar='M[,M...]',
+                        help='a match is correct within this distance; comma-separated radii are each scored')
     parser.add_argument('--k', default='1,5,10,20', help='the N of Recall@N, comma separated')
     parser.add_argument('--baseline', choices=('sad',), help='also score the pixel baseline on the same keyframes')
     parser.add_argument('--map-bags', nargs='+', type=Path, default=[], metavar='BAG',
@@ -76,6 +85,38 @@ def _positive_integers(text: str, flag: str) -> tuple[int, ...]:
     if not values or values[0] < 1:
         raise ConfigError(f'{flag} {text!r}: expected comma-separated positive integers')
     return values
+
+
+def _radii(text: str) -> tuple[float, ...]:
+    """``--radius-m`` as distinct positive radii in the order given (the first one is the plots')."""
+    try:
+        radii = tuple(dict.fromkeys(float(part) for part in text.split(',') if part.strip()))
+    except ValueError as err:
+        raise ConfigError(f'--radius-m {text!r}: expected comma-separated positive distances in metres') from err
+    if not radii or not all(np.isfinite(radius) and radius > 0 for radius in radii):
+        raise ConfigError(f'--radius-m {text!r}: expected comma-separated positive distances in metres')
+    return radii
+
+
+def _markdown_table(evaluations: dict[str, dict[float, RetrievalEvaluation]],
+                    comparison: dict[str, list[MatcherScores]], ns: tuple[int, ...]) -> str:
+    """One row per query, radius and matcher: both Recall@N denominators, F1-max, R@100%P and R@99%P."""
+    header = ('| query | matcher | radius (m) | queries | no true place | '
+              + ' | '.join(f'R@{n}' for n in ns) + ' | ' + ' | '.join(f'R@{n} all' for n in ns)
+              + ' | F1-max | R@100%P | R@99%P |')
+    lines = [header, '|' + ' --- |' * (2 * len(ns) + 8)]
+    for name, by_radius in evaluations.items():
+        for radius, score in by_radius.items():
+            rows = [('fe_fusion', score), *((row.label, row.evaluation) for row in comparison[name]
+                                            if row.evaluation.radius_m == radius)]
+            for label, evaluation in rows:
+                lines.append(f'| {name} | {label} | {radius:g} | {evaluation.queries} | '
+                             f'{evaluation.curve.queries_without_positive} | '
+                             + ' | '.join(f'{evaluation.recall[n]:.3f}' for n in ns) + ' | '
+                             + ' | '.join(f'{evaluation.recall_all_queries[n]:.3f}' for n in ns)
+                             + f' | {evaluation.curve.f1_max:.3f} | {evaluation.curve.recall_at_full_precision:.3f}'
+                             f' | {evaluation.curve.recall_at_99_precision:.3f} |')
+    return '\n'.join(lines)
 
 
 def _map_thumbnails(database: PlaceDatabase, args: argparse.Namespace, config: PipelineConfig,
@@ -174,6 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     ns = _positive_integers(args.k, '--k')
     lengths = _positive_integers(args.sequence_length, '--sequence-length')
+    radii = _radii(args.radius_m)
     config = pipeline_config(args, verify=False)  # retrieval metrics: no verification features needed
     extractor = build_extractor(config)
     database = PlaceDatabase.load(args.map, model_fingerprint=extractor.fingerprint,
@@ -189,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     map_traverses = traverse_labels([(place.source_bag, place.sequence) for place in places])
     map_thumbnails = _map_thumbnails(database, args, config, reference) if args.baseline else None
     map_descriptors = _map_descriptors(database, args) if max(lengths) > 1 else None
-    scores: dict[str, RetrievalEvaluation] = {}
+    evaluations: dict[str, dict[float, RetrievalEvaluation]] = {}
     comparison: dict[str, list[MatcherScores]] = {}
     exposure: dict[str, str] = {}
     for bag in args.queries:
@@ -201,39 +243,46 @@ def main(argv: Sequence[str] | None = None) -> int:
                    f'{database.reference_frame.get("frame_id")!r}: the two cannot be compared')
             raise RecordingError(msg)
         described = recording.described
-        scores[bag.name] = evaluate_retrieval(database, described.descriptors, described.positions,
-                                              radius_m=args.radius_m, ns=ns)
+        predictions, similarities = rank_database(database, described.descriptors, max(ns))
+        evaluations[bag.name] = {radius: score_rankings(predictions, similarities, map_positions(database),
+                                                        described.positions, radius_m=radius, ns=ns)
+                                 for radius in radii}
         exposure[bag.name] = _training_exposure(extractor.metadata, bag)
         rows = []
         if map_descriptors is not None:
             rows += compare_matchers({'fe_fusion': descriptor_differences(described.descriptors, map_descriptors)},
                                      map_positions(database), described.positions,
                                      sequence_lengths=[n for n in lengths if n > 1], map_traverses=map_traverses,
-                                     radius_m=args.radius_m, ns=ns)
+                                     radius_m=radii, ns=ns)
         if map_thumbnails is not None:
             rows += compare_matchers({'sad': sad_differences(described.thumbnails, map_thumbnails)},
                                      map_positions(database), described.positions, sequence_lengths=lengths,
-                                     map_traverses=map_traverses, radius_m=args.radius_m, ns=ns)
+                                     map_traverses=map_traverses, radius_m=radii, ns=ns)
         comparison[bag.name] = rows
     args.out.mkdir(parents=True, exist_ok=True)
+    scores = {name: by_radius[radii[0]] for name, by_radius in evaluations.items()}
     report = {'map': str(args.map), 'map_places': len(database), 'map_traverses': int(map_traverses.max()) + 1,
-              'radius_m': args.radius_m, 'network': extractor.fingerprint,
+              'radius_m': radii[0], 'radii_m': list(radii), 'network': extractor.fingerprint,
+              'denominators': {'recall@N': 'queries with a true place within the radius',
+                               'recall@N_all_queries': 'every query with a position (VPR-methods-evaluation)',
+                               'precision_recall': 'queries with a true place within the radius'},
               'results': {name: s.summary() for name, s in scores.items()},
+              'results_by_radius': {f'{radius:g}': {name: by_radius[radius].summary()
+                                                    for name, by_radius in evaluations.items()} for radius in radii},
               'comparison': {name: [row.summary() for row in rows] for name, rows in comparison.items()},
               'training_exposure': exposure, 'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(args.out / 'results.json', json.dumps(report, indent=2) + '\n')
-    header = '| query | matcher | queries | ' + ' | '.join(f'R@{n}' for n in ns) + ' | F1-max | R@100%P |'
-    lines = [header, '|' + ' --- |' * (len(ns) + 5)]
-    for name, score in scores.items():
-        for label, evaluation in [('fe_fusion', score), *((row.label, row.evaluation) for row in comparison[name])]:
-            lines.append(f'| {name} | {label} | {evaluation.queries} | '
-                         + ' | '.join(f'{evaluation.recall[n]:.3f}' for n in ns)
-                         + f' | {evaluation.curve.f1_max:.3f} | {evaluation.curve.recall_at_full_precision:.3f} |')
-    table = '\n'.join(lines)
+    table = _markdown_table(evaluations, comparison, ns)
     trained = '; '.join(f'{name}: {text}' for name, text in exposure.items())
+    radius_text = ', '.join(f'{radius:g}' for radius in radii)
     atomic_write_text(args.out / 'results.md', f'Map {args.map} ({len(database)} places), correct within '
-                      f'{args.radius_m:g} m; network {extractor.fingerprint[:12]} ({trained})\n\n{table}\n')
-    _plots(args.out, scores, args.radius_m, comparison)
+                      f'{radius_text} m; network {extractor.fingerprint[:12]} ({trained})\n\n'
+                      'R@N counts the queries with a true place within the radius; R@N all counts every query '
+                      '(as VPR-methods-evaluation does), a query without a true place being a miss. F1-max and '
+                      'R@100%P / R@99%P (recall at 100% / 99% precision) use the first.\n\n'
+                      f'{table}\n')
+    _plots(args.out, scores, radii[0],
+           {name: [row for row in rows if row.evaluation.radius_m == radii[0]] for name, rows in comparison.items()})
     print(table)
     print(f'network: {trained}')
     print(f'results in {args.out} ({np.round(time.monotonic() - started, 1)} s)')
