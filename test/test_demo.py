@@ -37,7 +37,8 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     assert results['results']['sad']['night']['queries'] == results['results']['trained']['night']['queries']
     for network in ('untrained', 'trained'):
         checkpoint = load_checkpoint(results['checkpoints'][network])
-        assert checkpoint.metadata['trained'] is (network == 'trained')
+        # A run whose best epoch is the k-means start (epoch 0) is not called trained.
+        assert checkpoint.metadata['trained'] is (network == 'trained' and results['training']['best_epoch'] > 0)
         database = PlaceDatabase.load(out / 'maps' / network, model_fingerprint=checkpoint.fingerprint,
                                       dimension=checkpoint.descriptor_dim)
         assert len(database) == results['map_places'] > 0

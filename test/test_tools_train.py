@@ -18,7 +18,7 @@ from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.network import load_checkpoint
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
-from fe_fusion_vpr_ros.training import TrainingConfig
+from fe_fusion_vpr_ros.training import NotTrainedWarning, TrainingConfig
 
 QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_dim=4', '--set', 'kmeans_images=8',
          '--set', 'kmeans_per_image=20', '--set', 'positive_radius_m=3', '--set', 'negative_radius_m=6',
@@ -48,10 +48,15 @@ def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: di
     argv = ['train', '--train', str(setup['ref']), str(setup['query']), '--validate', str(setup['vref']),
             str(setup['vquery']), '--out', str(out), '--model', setup['model'], *QUICK,
             '--set', 'pca_max_recall_loss=1.0']  # keep the PCA whatever it costs on this tiny set
-    assert main(argv) == 0
+    with pytest.warns(NotTrainedWarning, match='marked trained: false'):
+        assert main(argv) == 0
     checkpoint = load_checkpoint(out / 'model.pt')
     metadata = checkpoint.metadata
-    assert metadata['trained'] is True
+    # Validation R@5 is already 1.0 at the k-means start of this tiny set, so no epoch can beat
+    # it: the checkpoint holds the initial weights and must not be called trained.
+    assert metadata['epoch'] == 0 and metadata['trained'] is False
+    assert 'best epoch 0' in metadata['untrained_reason']
+    assert 'best epoch 0 (the k-means start: the checkpoint is marked trained: false)' in capsys.readouterr().out
     assert checkpoint.pca is not None and checkpoint.descriptor_dim == 4
     assert (out / 'log.jsonl').stat().st_size > 0 and (out / 'curves.png').stat().st_size > 1000
     caches = sorted(p.name for p in (out / 'cache').iterdir())
@@ -86,7 +91,7 @@ def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict
     assert main(argv) == 0
     assert capsys.readouterr().out.startswith('1 epochs')  # the first epoch always runs, no second one
     checkpoint = load_checkpoint(tmp_path / 'run' / 'model.pt')
-    assert checkpoint.metadata['trained'] is True
+    assert checkpoint.metadata['trained'] is (checkpoint.metadata['epoch'] > 0)
     # PCA is kept only when it costs at most 0.01 of validation Recall@1 (the default tolerance).
     full, whitened = checkpoint.metadata['validation']['recall@1'], checkpoint.metadata['validation_pca']['recall@1']
     assert (checkpoint.pca is not None) == (full - whitened <= 0.01), checkpoint.metadata['pca']

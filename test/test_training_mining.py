@@ -102,10 +102,8 @@ def test_bad_positions_are_refused_with_the_reason(scene: dict[str, np.ndarray])
     unknown[4] = np.nan
     with pytest.raises(TrainingError, match=r'1 of 100 query samples have no position \(first: sample 4\)'):
         TripletMiner(database, unknown)
-    astray = queries.copy()
-    astray[7] += 5000.0
-    with pytest.raises(TrainingError, match=r'1 of 100 queries have no database sample within 25.0 m.*query 7'):
-        TripletMiner(database, astray)
+    with pytest.raises(TrainingError, match=r'none of the 100 queries has a database sample within 25.0 m'):
+        TripletMiner(database, queries + 5000.0)
     short = database[:10]  # about 50 m of travel
     with pytest.raises(TrainingError, match=r'no database sample lies beyond the negative distance 75.0 m.*spans only'):
         TripletMiner(short, short[:3])
@@ -128,3 +126,18 @@ def test_the_loss_is_the_mean_hinge_on_squared_distances() -> None:
         triplet_ranking_loss(q, p, n, owners[:2])
     with pytest.raises(TrainingError, match='no negatives'):
         triplet_ranking_loss(q, p, n[:0], owners[:0])
+
+
+def test_a_query_without_a_potential_positive_is_skipped_and_counted(scene: dict[str, np.ndarray]) -> None:
+    # Query 7 drove a detour (or its GPS is offset) 5 km away: never a triplet, never fatal.
+    astray = scene['queries'].copy()
+    astray[7] += 5000.0
+    miner = TripletMiner(scene['database'], astray, candidates=100, negatives=10, margin=0.1)
+    np.testing.assert_array_equal(miner.without_positive, [7])
+    np.testing.assert_array_equal(miner.trainable_queries, np.delete(np.arange(100), 7))
+    mined = miner.mine(np.arange(100), scene['q_desc'], scene['db_desc'], np.random.default_rng(0))
+    assert mined.without_positive == 1 and 7 not in {t.query for t in mined.triplets}
+    # The other queries' triplets are those of a miner that never saw query 7 (same draws).
+    reference = TripletMiner(scene['database'], scene['queries'], candidates=100, negatives=10, margin=0.1)
+    kept = reference.mine(np.arange(100), scene['q_desc'], scene['db_desc'], np.random.default_rng(0))
+    assert mined.triplets == tuple(t for t in kept.triplets if t.query != 7)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 from collections.abc import Callable, Iterator, Mapping
@@ -15,8 +16,10 @@ import torch
 
 from fe_fusion_vpr_ros.evaluation import positives_within, recall_at_n
 from fe_fusion_vpr_ros.network import DescriptorExtractor, build_model, load_checkpoint
+from fe_fusion_vpr_ros.pipeline import LoopClosurePipeline, PipelineConfig, startup_notes
 from fe_fusion_vpr_ros.testing.training_inputs import RADII, TINY, as_samples, corridor, corridor_sets, traverse_samples
 from fe_fusion_vpr_ros.training import (
+    NotTrainedWarning,
     Samples,
     StepReport,
     TrainingConfig,
@@ -276,7 +279,32 @@ def test_a_run_whose_recall_never_leaves_the_start_is_warned_about(tmp_path: Pat
     # A learning rate too small to move a weight: every epoch validates exactly like the start.
     sets = corridor_sets(300.0, query_passes=1)
     config = _short_config(epochs=STALL_EPOCHS, lr=1e-30, patience=STALL_EPOCHS + 1)
-    with pytest.warns(TrainingStalledWarning, match=f'no better than the k-means start .* after {STALL_EPOCHS} '
-                                                     'epochs with adam lr 1e-30'):
+    with (pytest.warns(TrainingStalledWarning, match=f'no better than the k-means start .* after {STALL_EPOCHS} '
+                                                      'epochs with adam lr 1e-30'),
+          pytest.warns(NotTrainedWarning, match='marked trained: false')):
         result = train(build_model(TINY, seed=0), *sets, config, tmp_path)
     assert result.best_epoch == 0
+    # Epoch 0's k-means weights are not called trained, and the node keeps warning about them.
+    for path in (result.checkpoint, result.best_checkpoint):
+        metadata = load_checkpoint(path).metadata
+        assert metadata['trained'] is False and 'best epoch 0' in metadata['untrained_reason']
+    pipeline = LoopClosurePipeline(PipelineConfig(checkpoint=str(result.checkpoint), optimization='eager',
+                                                  torch_threads=1))
+    assert pipeline.untrained
+    level, note = startup_notes(pipeline, odometry=False)[0]
+    assert level == logging.WARNING and note.startswith(
+        f'UNTRAINED network: checkpoint {result.checkpoint} is not marked trained (metadata trained: False: no '
+        'trained epoch beat the k-means start')
+
+
+def test_training_queries_without_a_database_sample_nearby_are_skipped_and_counted(tmp_path: Path) -> None:
+    # Two query samples of the pass 5 km off the route (a GPS offset, a detour): not fatal.
+    train_set, validation_set = corridor_sets(300.0, query_passes=1)
+    astray = np.flatnonzero(train_set.traverses == 'pass0')[[4, 9]]
+    moved = train_set.positions + np.isin(np.arange(len(train_set)), astray)[:, None] * 5000.0
+    offset = Samples.from_arrays(train_set.frames, train_set.events, train_set.stamps_ns, moved,
+                                 train_set.traverses)
+    result = train(build_model(TINY, seed=0), offset, validation_set, _short_config(), tmp_path)
+    assert result.queries_without_positive == 2 and result.query_samples == int((train_set.traverses == 'pass0').sum())
+    assert result.history[1]['queries'] + result.history[1]['skipped_queries'] == result.query_samples - 2
+    assert load_checkpoint(result.best_checkpoint).metadata['samples']['train']['queries_without_positive'] == 2

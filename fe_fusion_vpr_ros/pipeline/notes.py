@@ -38,8 +38,10 @@ def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note
                                            'load: saves there will be refused; set map_path to it to continue '
                                            'that map, or choose another save_map_path'))
     if pipeline.untrained:
+        reason = extractor.metadata.get('untrained_reason')  # written by train for a best epoch 0
         source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
-                  f'{extractor.metadata.get("trained")!r})' if config.checkpoint
+                  f'{extractor.metadata.get("trained")!r}' + (f': {reason}' if reason else '') + ')'
+                  if config.checkpoint
                   else f'{config.model!r} with random weights (seed {config.seed})')
         notes.append((logging.WARNING, f'UNTRAINED network: {source}; pass a trained checkpoint '
                                        '(fe-fusion-vpr train) for real loop closures'))

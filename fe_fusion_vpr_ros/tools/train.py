@@ -124,7 +124,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         recall = ', '.join(f'R@{n} {value:.3f}' for n, value in result.recall.items())
         pca = (f', with PCA-whitening to {result.pca_dim}-d: '
                + ', '.join(f'R@{n} {v:.3f}' for n, v in result.recall_pca.items())) if result.recall_pca else ''
-        print(f'{result.epochs} epochs, {result.steps} steps; best epoch {result.best_epoch}: validation {recall}{pca}')
+        start = ' (the k-means start: the checkpoint is marked trained: false)' if result.best_epoch == 0 else ''
+        print(f'{result.epochs} epochs, {result.steps} steps; best epoch {result.best_epoch}{start}: '
+              f'validation {recall}{pca}')
+        if result.queries_without_positive:
+            print(f'{result.queries_without_positive} of {result.query_samples} training queries have no database '
+                  f'sample within positive_radius_m {settings.positive_radius_m:g} m (a GPS offset or a detour): '
+                  'skipped')
         print(f'checkpoint {result.checkpoint or result.best_checkpoint}' + (
             '; interrupted: continue with --resume' if result.interrupted else ''))
     return _INTERRUPTED if result.interrupted else 0

@@ -20,7 +20,7 @@ from fe_fusion_vpr_ros.training.cache import (
 )
 from fe_fusion_vpr_ros.training.config import TrainingConfig
 from fe_fusion_vpr_ros.training.distributed import DistributedContext, init_distributed
-from fe_fusion_vpr_ros.training.errors import TrainingError, TrainingStalledWarning
+from fe_fusion_vpr_ros.training.errors import NotTrainedWarning, TrainingError, TrainingStalledWarning
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import MinedTriplets, Triplet, TripletMiner
 from fe_fusion_vpr_ros.training.resnet_init import ResNetInitReport, init_from_resnet34, load_resnet34_state_dict
@@ -29,6 +29,7 @@ from fe_fusion_vpr_ros.training.trainer import StepReport, TrainingResult, train
 __all__ = [
     'DistributedContext',
     'MinedTriplets',
+    'NotTrainedWarning',
     'ResNetInitReport',
     'Samples',
     'StepReport',

@@ -1,10 +1,10 @@
-"""The error and the warning of the training subpackage."""
+"""The error and the warnings of the training subpackage."""
 
 from __future__ import annotations
 
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 
-__all__ = ['TrainingError', 'TrainingStalledWarning']
+__all__ = ['NotTrainedWarning', 'TrainingError', 'TrainingStalledWarning']
 
 
 class TrainingError(FeFusionVprError):
@@ -13,3 +13,7 @@ class TrainingError(FeFusionVprError):
 
 class TrainingStalledWarning(UserWarning):
     """Validation recall has not moved from the untrained start: the settings may not suit the run."""
+
+
+class NotTrainedWarning(UserWarning):
+    """A run ended with epoch 0's k-means weights as its best: its checkpoint is marked untrained."""

@@ -5,7 +5,10 @@ train with. Only positions are known, not which database image shows the query's
 
 * the *potential positives* of a query are the database samples within ``positive_radius``
   (lambda = 25 m); the one used is the potential positive nearest to the query in
-  descriptor space (the best match under the current network);
+  descriptor space (the best match under the current network). A query with none (a GPS
+  offset, a detour off the database route) cannot be trained on: it is skipped and
+  counted (:attr:`TripletMiner.without_positive`), and only a set where no query has one
+  is refused;
 * *negatives* are database samples farther than ``negative_radius`` (delta = 75 m); samples
   between the radii are neither (they may or may not show the place);
 * *hard negatives*: from a random sample of ``candidates`` (1000) negatives per query, the
@@ -44,10 +47,11 @@ class Triplet:
 
 @dataclass(frozen=True)
 class MinedTriplets:
-    """The tuples mined for a block of queries, and how many queries had no hard negative."""
+    """The tuples mined for a block of queries, and how many queries gave none, and why."""
 
     triplets: tuple[Triplet, ...]
-    skipped: int
+    skipped: int  # no hard negative violated the margin
+    without_positive: int = 0  # no database sample within the positive radius
 
 
 class TripletMiner:
@@ -73,12 +77,15 @@ class TripletMiner:
         self.margin = margin
         self.potential_positives = positives_within(database, queries, positive_radius)
         self.non_negatives = positives_within(database, queries, negative_radius)
-        lonely = [i for i, positives in enumerate(self.potential_positives) if positives.size == 0]
-        if lonely:
-            msg = (f'mining: {len(lonely)} of {len(queries)} queries have no database sample within '
-                   f'{positive_radius} m (first: query {lonely[0]} at {queries[lonely[0]].tolist()}); '
-                   'every query needs a potential positive, so the query traverse must revisit the '
-                   'database traverse (drop the queries off its route)')
+        #: Query rows without a database sample within ``positive_radius``: never mined, counted.
+        self.without_positive = np.array([i for i, positives in enumerate(self.potential_positives)
+                                          if positives.size == 0], dtype=np.int64)
+        #: Query rows that can be trained on, in order (what an epoch permutes).
+        self.trainable_queries = np.setdiff1d(np.arange(len(queries)), self.without_positive)
+        if not self.trainable_queries.size:
+            msg = (f'mining: none of the {len(queries)} queries has a database sample within {positive_radius} m '
+                   f'(first: query 0 at {queries[0].tolist()}); the query traverse must revisit the database '
+                   'traverse (check the GPS offset and that both drive the same route)')
             raise TrainingError(msg)
         crowded = [i for i, near in enumerate(self.non_negatives) if near.size == len(database)]
         if crowded:
@@ -109,10 +116,13 @@ class TripletMiner:
             raise TrainingError(msg)
         database_norms = np.einsum('ij,ij->i', database, database)
         triplets: list[Triplet] = []
-        skipped = 0
+        skipped = without_positive = 0
         for query_id, descriptor in zip(query_ids.tolist(), queries, strict=True):
-            candidates = self._negative_candidates(query_id, rng)
+            candidates = self._negative_candidates(query_id, rng)  # drawn first: draws stay one per query
             positives = self.potential_positives[query_id]
+            if positives.size == 0:
+                without_positive += 1
+                continue
             own_norm = float(descriptor @ descriptor)
             positive_distances = own_norm + database_norms[positives] - 2 * (database[positives] @ descriptor)
             best = int(np.argmin(positive_distances))
@@ -123,7 +133,7 @@ class TripletMiner:
                 continue
             hardest = violating[np.argsort(negative_distances[violating], kind='stable')[:self.negatives]]
             triplets.append(Triplet(query_id, int(positives[best]), tuple(int(i) for i in candidates[hardest])))
-        return MinedTriplets(tuple(triplets), skipped)
+        return MinedTriplets(tuple(triplets), skipped, without_positive)
 
     def _negative_candidates(self, query_id: int, rng: np.random.Generator) -> np.ndarray:
         """Up to ``candidates`` distinct database rows beyond the negative radius, drawn uniformly."""

@@ -13,9 +13,10 @@ not what a step does.
 ``best.pt`` (the weights of the best validation Recall@5) and ``model.pt`` (the best
 weights with their PCA-whitening) are checkpoints of
 :func:`~fe_fusion_vpr_ros.network.save_checkpoint` with :func:`checkpoint_metadata`
-(``trained: true``, the config, the caller's data description, the samples, steps and
-validation figures). Every file is written atomically; under ``torchrun`` only rank 0
-calls the writers.
+(``trained: true`` when the weights come from a trained epoch, ``trained: false`` with
+``untrained_reason`` when the best validation was epoch 0's k-means start; the config, the
+caller's data description, the samples, steps and validation figures). Every file is
+written atomically; under ``torchrun`` only rank 0 calls the writers.
 """
 
 from __future__ import annotations
@@ -193,8 +194,14 @@ def checkpoint_metadata(config: TrainingConfig, data: Mapping[str, Any], samples
 
     ``data`` is the caller's plain-JSON description of the data, ``samples`` the
     :func:`sample_summary` of the sets and ``recalls`` the weights' validation Recall@N.
+    Epoch 0's weights are the random start with k-means centroids, never improved on by
+    training: they are marked ``trained: False`` (with the reason), so the node keeps its
+    untrained-network warning and ``evaluate`` does not call them trained.
     """
-    return {'trained': True, 'training_config': config.to_dict(), 'data': data, 'samples': samples,
+    trained = epoch > 0
+    reason = {} if trained else {'untrained_reason': 'no trained epoch beat the k-means start (best epoch 0): '
+                                                     'these are the initial weights with k-means centroids'}
+    return {'trained': trained, **reason, 'training_config': config.to_dict(), 'data': data, 'samples': samples,
             'epoch': epoch, 'steps': steps, 'validation': recall_fields(recalls),
             'recall_radius_m': config.recall_radius_m}
 

@@ -75,7 +75,7 @@ from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 from fe_fusion_vpr_ros.training.cache import Samples
 from fe_fusion_vpr_ros.training.config import STALL_EPOCHS, TrainingConfig
 from fe_fusion_vpr_ros.training.distributed import DistributedContext, current_context
-from fe_fusion_vpr_ros.training.errors import TrainingError, TrainingStalledWarning
+from fe_fusion_vpr_ros.training.errors import NotTrainedWarning, TrainingError, TrainingStalledWarning
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import Triplet, TripletMiner, require_positions
 from fe_fusion_vpr_ros.training.report import RECALL_NS, epoch_entry, recall_fields, start_entry, write_report
@@ -126,6 +126,9 @@ class TrainingResult:
     interrupted: bool
     stopped_early: bool
     history: tuple[dict[str, Any], ...]
+    #: Training queries without a database sample within ``positive_radius_m``: skipped every epoch.
+    queries_without_positive: int = 0
+    query_samples: int = 0  # training queries in all
 
 
 def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, config: TrainingConfig,
@@ -208,6 +211,7 @@ class _Run:
         self.resumable = Resumable(config, model, self.optimizer, self.scheduler, self.rng,
                                    {name: samples.content_sha256 for name, samples in self.sets.items()})
         self.samples_summary = sample_summary(self.sets, self.split)
+        self.samples_summary['train']['queries_without_positive'] = int(self.miner.without_positive.size)
         self.scratch = scratch
         self.maps: dict[str, list[np.ndarray] | None] = {'train': None, 'validation': None}
 
@@ -266,7 +270,9 @@ class _Run:
         """Train the rest of the current epoch; False when stopped by a signal (state not yet saved)."""
         config = self.config
         if progress.order is None:
-            progress.order = self.rng.permutation(self.miner.query_size).tolist()
+            # The queries with a potential positive; permuting the array draws as permuting its
+            # length would, so a set without such queries trains exactly as before.
+            progress.order = self.rng.permutation(self.miner.trainable_queries).tolist()
         blocks = math.ceil(len(progress.order) / config.cache_refresh_queries)
         while progress.block < blocks:
             if stop_requested():
@@ -388,6 +394,11 @@ class _Run:
         metadata['validation_pca'] = recall_fields(recalls_pca) if recalls_pca is not None else None
         if self.dist.is_main:
             save_model(self.output, self.model, pca, metadata)
+            if not metadata['trained']:
+                warnings.warn(f'training: no epoch beat the k-means start (validation Recall@5 '
+                              f'{progress.best_recall5:.3f} at epoch 0), so {self.output / MODEL_FILE} holds the '
+                              'initial weights and is marked trained: false; the node will warn that its network '
+                              'is untrained', NotTrainedWarning, stacklevel=2)
         return self._result(progress, interrupted=False, recalls=recalls, recalls_pca=recalls_pca,
                             pca_dim=pca_dim if pca is not None else 0, pca_note=pca_note)
 
@@ -401,7 +412,8 @@ class _Run:
             recall=recalls or {n: best_entry[f'recall@{n}'] for n in RECALL_NS}, recall_pca=recalls_pca,
             pca_dim=pca_dim, pca_note=pca_note, interrupted=interrupted,
             stopped_early=not interrupted and progress.epoch <= self.config.epochs,
-            history=tuple(progress.history))
+            history=tuple(progress.history), queries_without_positive=int(self.miner.without_positive.size),
+            query_samples=self.miner.query_size)
 
     # -- descriptors ---------------------------------------------------------------------
 
