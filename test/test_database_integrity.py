@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from fe_fusion_vpr_ros.database import (
     PlaceDatabase,
 )
 from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
-from fe_fusion_vpr_ros.database.storage import INDEX_NAME, TABLE_NAME, read_manifest
+from fe_fusion_vpr_ros.database.storage import INDEX_NAME, TABLE_NAME, TRAINED_NAME, read_manifest
 
 FINGERPRINT = 'a1b2c3d4e5f60718'
 DIMENSION = 32
@@ -91,17 +92,31 @@ def test_edited_manifest_is_detected(saved: Path) -> None:
         _load(saved)
 
 
+def _reseal(root: Path) -> None:
+    """Re-digest the manifest over the files as they are now, as a forger would after an edit."""
+    version = _version(root)
+    manifest = read_manifest(version)
+    files = tuple(file_digest(version / d.name) for d in manifest.files)
+    (version / MANIFEST_NAME).write_text(manifest.with_files(files).to_json())
+
+
 def _edit_table_and_reseal(root: Path, statement: str) -> None:
     """Run one SQL statement on the saved place table, then re-digest the manifest (a forger's edit)."""
     import sqlite3
 
-    version = _version(root)
-    with sqlite3.connect(version / TABLE_NAME) as connection:
+    with sqlite3.connect(_version(root) / TABLE_NAME) as connection:
         connection.execute(statement)
     connection.close()
-    manifest = read_manifest(version)
-    files = tuple(file_digest(version / d.name) for d in manifest.files)
-    (version / MANIFEST_NAME).write_text(manifest.with_files(files).to_json())
+    _reseal(root)
+
+
+def _forge_index_and_reseal(root: Path, name: str, offset: int, fmt: str, value: int) -> None:
+    """Overwrite one little-endian field of a FAISS file at ``offset``, then reseal."""
+    path = _version(root) / name
+    data = bytearray(path.read_bytes())
+    struct.pack_into(fmt, data, offset, value)
+    path.write_bytes(bytes(data))
+    _reseal(root)
 
 
 def test_count_disagreement_is_detected(saved: Path) -> None:
@@ -152,6 +167,53 @@ def test_a_resealed_row_that_is_no_place_is_refused_at_load(saved_with_positions
         _load(saved_with_positions)
     message = str(caught.value)
     assert f'{TABLE_NAME}: place id 13 is not a valid place' in message and reason in message
+
+
+# A FAISS index file: fourcc, d (int32), ntotal (int64), two int64 dummies, is_trained (1 byte),
+# metric (int32): 37 bytes; then an IndexFlat's codes (uint64 count of floats, data), or an
+# HNSW graph's vectors (uint64 count, data: assign_probas doubles, cum_nneighbor ints, levels ...).
+_NTOTAL_AT, _FIRST_VECTOR_AT = 8, 37
+_128_GIB = 128 << 30
+
+
+@pytest.mark.parametrize(('name', 'places'), [(INDEX_NAME, 300), (TRAINED_NAME, 0)])
+def test_an_index_header_claiming_absurd_places_is_refused_before_faiss_reads_it(saved: Path, name: str,
+                                                                                 places: int) -> None:
+    _forge_index_and_reseal(saved, name, _NTOTAL_AT, '<q', _128_GIB // (4 * DIMENSION))
+    with pytest.raises(CorruptDatabaseError) as caught:
+        _load(saved)
+    message = str(caught.value)
+    assert f'{name}: its header claims {_128_GIB // (4 * DIMENSION)} vectors of dimension {DIMENSION}' in message
+    assert f'records {places} of dimension {DIMENSION}' in message and 'refused before FAISS reads it' in message
+
+
+def _hnsw_levels_size_at(path: Path) -> int:
+    """Where an HNSW file's ``levels`` count lies: after assign_probas (doubles) and cum_nneighbor (int32)."""
+    data = path.read_bytes()
+    offset = _FIRST_VECTOR_AT
+    for item_size in (8, 4):
+        count = struct.unpack_from('<Q', data, offset)[0]
+        offset += 8 + count * item_size
+    return offset
+
+
+@pytest.mark.parametrize('index_type', ['exact', 'hnsw'])
+def test_a_vector_claiming_128_gib_is_refused_before_it_is_allocated(tmp_path: Path, index_type: str) -> None:
+    """Digests resealed, header honest, one vector size forged: refused, never allocated (this is a 23 GiB box)."""
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT, index_type)
+    database.add(np.random.default_rng(7).standard_normal((50, DIMENSION)).astype(np.float32),
+                 [Place(stamp_ns=i) for i in range(50)])
+    database.save(tmp_path / 'map')
+    index_path = _version(tmp_path / 'map') / INDEX_NAME
+    if index_type == 'exact':  # the flat codes, counted in floats
+        _forge_index_and_reseal(tmp_path / 'map', INDEX_NAME, _FIRST_VECTOR_AT, '<Q', _128_GIB // 4)
+    else:  # the graph's per-place levels, int32
+        _forge_index_and_reseal(tmp_path / 'map', INDEX_NAME, _hnsw_levels_size_at(index_path), '<Q', _128_GIB // 4)
+    with pytest.raises(CorruptDatabaseError) as caught:
+        _load(tmp_path / 'map')
+    message = str(caught.value)
+    assert f"{index_path}: a FAISS vector in it claims more than the file's {index_path.stat().st_size} bytes" in \
+        message and 'refused before allocating it' in message
 
 
 def test_places_that_pass_the_row_checks_still_load(saved_with_positions: Path) -> None:

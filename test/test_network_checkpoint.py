@@ -13,8 +13,9 @@ import pytest
 import torch
 
 from fe_fusion_vpr_ros.network import CheckpointError, FEFusionNet, ModelConfig, build_model
+from fe_fusion_vpr_ros.network import config as config_module
 from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
-from fe_fusion_vpr_ros.network.pca import fit_pca_whitening
+from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 SMALL = {'name': 'small', 'scales': [32], 'aggregation': 'concat', 'netvlad_clusters': 8}  # no conv5_x
@@ -38,6 +39,16 @@ def _rewrite(path: Path, edit: Callable[[dict], object]) -> None:
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     path.write_bytes(buffer.getvalue())
+
+
+def _rewrite_and_reseal(path: Path, edit: Callable[[dict], object]) -> None:
+    """Edit the payload, then recompute its fingerprint as a forger would: only content checks are left."""
+    def resealed(payload: dict) -> None:
+        edit(payload)
+        pca = PCAWhitening.from_state(payload['pca']) if payload['pca'] is not None else None
+        payload['fingerprint'] = model_fingerprint(ModelConfig.from_dict(payload['config']), payload['state_dict'],
+                                                   pca)
+    _rewrite(path, resealed)
 
 
 def test_round_trip_of_the_full_network_restores_config_contract_weights_and_descriptors(tmp_path: Path) -> None:
@@ -130,13 +141,51 @@ def test_weights_that_do_not_match_the_config_are_named(saved: Path) -> None:
     def edit(payload: dict) -> None:
         payload['state_dict'] = OrderedDict(other.state_dict())
         del payload['state_dict']['tsfe.encoders.frame.conv1.0.weight']
-        # A consistent fingerprint: only the config/weights mismatch is left to detect.
-        payload['fingerprint'] = model_fingerprint(ModelConfig.from_dict(payload['config']), payload['state_dict'])
-    _rewrite(saved, edit)
+    _rewrite_and_reseal(saved, edit)  # a consistent fingerprint: only the config/weights mismatch is left
     with pytest.raises(CheckpointError, match=(
             rf"{saved}: weights do not match model 'small': missing \['tsfe.encoders.frame.conv1.0.weight'\].*"
             r"shape mismatches \[.*'netvlads.32.assign.bias \(4,\) != \(8,\)'\] \(3\)")):
         load_checkpoint(saved)
+
+
+@pytest.mark.parametrize('value', [float('nan'), float('inf')])
+def test_resealed_weights_that_are_not_finite_are_refused_naming_the_tensor(saved: Path, value: float) -> None:
+    def edit(payload: dict) -> None:
+        payload['state_dict']['netvlads.32.centroids'][2, 3] = value
+    _rewrite_and_reseal(saved, edit)
+    with pytest.raises(CheckpointError, match=(
+            rf'{saved}: tensor netvlads.32.centroids \(8, \d+\) holds 1 NaN or infinite value\(s\) \(1 tensor\(s\) '
+            r'in all\); expected finite weights')):
+        load_checkpoint(saved)
+
+
+def test_resealed_pca_terms_that_are_not_finite_are_refused(tmp_path: Path, small_model: FEFusionNet) -> None:
+    rng = np.random.default_rng(0)
+    pca = fit_pca_whitening(rng.standard_normal((64, small_model.descriptor_dim)).astype(np.float32), 8)
+    path = tmp_path / 'pca.pt'
+    save_checkpoint(path, small_model, pca=pca)
+    _rewrite_and_reseal(path, lambda payload: payload['pca']['bias'].fill_(float('nan')))
+    with pytest.raises(CheckpointError, match=rf'{path}: tensor pca.bias \(8,\) holds 8 NaN'):
+        load_checkpoint(path)
+
+
+def test_a_resealed_huge_input_size_is_refused_before_any_network_is_built(saved: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    # The probe's 16384 x 16384 reached 14.4 GB in warm-up. Reseal as a forger would (the
+    # bound lifted only while computing the fingerprint), then load with the bound in place.
+    monkeypatch.setattr(config_module, 'MAX_INPUT_SIDE', 16384)
+
+    def edit(payload: dict) -> None:
+        payload['config']['input'] = {'height': 16384, 'width': 16384}
+        payload['input_size'] = [16384, 16384]
+    _rewrite_and_reseal(saved, edit)
+    monkeypatch.undo()
+    with pytest.raises(CheckpointError, match=(
+            rf'{saved}: invalid checkpoint contents: .*input.height: expected a positive multiple of 32 of at '
+            r'most 4096, got 16384')):
+        load_checkpoint(saved)
+    assert config_module.MAX_INPUT_SIDE == 4096
+    ModelConfig.from_dict({**SMALL, 'input': {'height': 4096, 'width': 4096}})  # the bound itself is allowed
 
 
 def test_a_contract_that_disagrees_with_the_config_is_refused(saved: Path) -> None:

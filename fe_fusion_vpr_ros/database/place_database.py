@@ -83,7 +83,7 @@ from fe_fusion_vpr_ros.database.locking import ReadWriteLock
 from fe_fusion_vpr_ros.database.manifest import Manifest, validate_fingerprint
 from fe_fusion_vpr_ros.database.metadata import Place, PlaceTable
 from fe_fusion_vpr_ros.database.stamps import StampLog
-from fe_fusion_vpr_ros.database.storage import read_version, resolve_version, write_version
+from fe_fusion_vpr_ros.database.storage import bounded_index, read_version, resolve_version, write_version
 from fe_fusion_vpr_ros.database.validation import as_descriptors
 from fe_fusion_vpr_ros.errors import AtomicWriteError
 from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM
@@ -181,13 +181,13 @@ class PlaceDatabase:
         trained = faiss.serialize_index(faiss_index).tobytes()
         # Use the index as FAISS reads it back (index_factory's IndexFlat with an IP metric
         # reads back as IndexFlatIP), so built, loaded and create_like maps merge alike.
-        faiss_index = faiss.deserialize_index(np.frombuffer(trained, dtype=np.uint8))
+        faiss_index = bounded_index(trained, 'the trained index')  # every FAISS read takes the same limit
         return cls(dimension=dimension, model_fingerprint=model_fingerprint, spec=spec,
                    index=faiss_index, trained=trained, table=PlaceTable(), stamps=StampLog())
 
     def create_like(self) -> PlaceDatabase:
         """An empty database with this one's model, index type and training."""
-        index = faiss.deserialize_index(np.frombuffer(self._trained, dtype=np.uint8))
+        index = bounded_index(self._trained, 'the trained index')
         return PlaceDatabase(dimension=self._dimension, model_fingerprint=self._fingerprint,
                              spec=self._spec, index=index, trained=self._trained,
                              table=PlaceTable(), stamps=StampLog())

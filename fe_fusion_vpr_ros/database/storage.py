@@ -5,10 +5,18 @@ the pointer names a version, the manifest parses and is unedited, the caller's m
 and dimension match, every file has its recorded size and SHA-256 (checked before FAISS
 or SQLite parse it, so a truncated file is reported as such, not as a parser crash), and
 the index, the manifest and the place table agree on the place count.
+
+A forged map can pass the digests (resealed), so the index files' content is bounded too,
+before FAISS allocates anything: their headers must claim the manifest's dimension and
+place count (none for ``trained.faiss``), and FAISS is told that no vector in a file may
+be longer than the file itself (an honest one is stored inline), so a claim of 128 GiB in
+a small file is refused instead of allocated.
 """
 
 from __future__ import annotations
 
+import struct
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +36,7 @@ from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM
 from fe_fusion_vpr_ros.verification import FeatureFormatError, PlaceFeatures, pack_features, unpack_features
 
 __all__ = ['FEATURES_NAME', 'INDEX_NAME', 'StoredDatabase', 'TABLE_NAME', 'THUMBNAILS_NAME', 'TRAINED_NAME',
-           'read_manifest', 'read_version', 'resolve_version', 'write_version']
+           'bounded_index', 'read_manifest', 'read_version', 'resolve_version', 'write_version']
 
 INDEX_NAME = 'index.faiss'
 TRAINED_NAME = 'trained.faiss'
@@ -38,6 +46,10 @@ FEATURES_NAME = 'features.npz'
 #: SAD-baseline thumbnails (``ids`` int64, ``values`` float32 (m, 3072)); only in maps that have any.
 THUMBNAILS_NAME = 'thumbnails.npz'
 _DATA_FILES = (INDEX_NAME, TRAINED_NAME, TABLE_NAME)
+#: Every FAISS index header: a fourcc, then ``d`` (int32) and ``ntotal`` (int64), little-endian.
+_HEADER = struct.Struct('<4siq')
+#: FAISS's vector size limit is process-wide: reads that lower it take turns.
+_BOUNDED_READS = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -148,13 +160,12 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     for name in (*_DATA_FILES, *optional):
         _verify_file(manifest, version / name, manifest_path)
     index_path = version / INDEX_NAME
-    try:
-        index = faiss.read_index(str(index_path))
-        trained = (version / TRAINED_NAME).read_bytes()
-        faiss.deserialize_index(np.frombuffer(trained, dtype=np.uint8))
-    except (RuntimeError, OSError) as err:
-        msg = f'{version}: FAISS cannot read the index files ({err})'
-        raise CorruptDatabaseError(msg) from err
+    with open(index_path, 'rb') as stream:
+        _check_header(index_path, stream.read(_HEADER.size), manifest, manifest_path, places=manifest.place_count)
+    trained = (version / TRAINED_NAME).read_bytes()
+    _check_header(version / TRAINED_NAME, trained, manifest, manifest_path, places=0)
+    index = bounded_index(index_path)
+    bounded_index(trained, version / TRAINED_NAME)
     table = PlaceTable.read(version / TABLE_NAME)
     counts = {f'{index_path} ntotal': index.ntotal, f'{manifest_path} place_count': manifest.place_count,
               f'{version / TABLE_NAME} rows': len(table)}
@@ -176,6 +187,49 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     thumbnails = _read_thumbnails(version / THUMBNAILS_NAME, index.ntotal) if has_thumbnails else [None] * index.ntotal
     return StoredDatabase(manifest=manifest, index=index, trained=trained, table=table, features=features,
                           thumbnails=thumbnails)
+
+
+def _check_header(path: Path, data: bytes, manifest: Manifest, manifest_path: Path, *, places: int) -> None:
+    """Refuse an index file whose header claims another dimension or place count than the manifest."""
+    if len(data) < _HEADER.size:
+        msg = f'{path}: {len(data)} bytes, too short for a FAISS index header ({_HEADER.size} bytes)'
+        raise CorruptDatabaseError(msg)
+    _, dimension, count = _HEADER.unpack_from(data)
+    if dimension != manifest.dimension or count != places:
+        msg = (f'{path}: its header claims {count} vectors of dimension {dimension}, but {manifest_path} records '
+               f'{places} of dimension {manifest.dimension} (place_count x dimension x float32 = '
+               f'{places * manifest.dimension * 4} bytes); a forged or damaged index, refused before FAISS reads it')
+        raise CorruptDatabaseError(msg)
+
+
+def bounded_index(data: Path | bytes, source: Path | str = '') -> faiss.Index:
+    """The FAISS index in file ``data`` (or serialized in bytes), refused when a vector claims more than its size.
+
+    FAISS allocates a vector's claimed size before reading it; capping that size at the
+    file's length (an honest vector is stored inline, so it always fits) turns a forged
+    claim into an error instead of a gigabyte allocation. ``source`` names bytes in errors.
+    """
+    source = source or data
+    size = data.stat().st_size if isinstance(data, Path) else len(data)
+    with _BOUNDED_READS:
+        previous = faiss.get_deserialization_vector_byte_limit()
+        faiss.set_deserialization_vector_byte_limit(max(size, 1))
+        try:
+            if isinstance(data, Path):
+                return faiss.read_index(str(data))  # from the file: no second copy of a large map
+            return faiss.deserialize_index(np.frombuffer(data, dtype=np.uint8))
+        except (RuntimeError, OSError) as err:
+            if 'deserialization_vector_byte_limit' in str(err):
+                msg = (f'{source}: a FAISS vector in it claims more than the file\'s {size} bytes; a forged '
+                       'or damaged index, refused before allocating it')
+                raise CorruptDatabaseError(msg) from err
+            msg = f'{source}: FAISS cannot read the index ({err})'
+            raise CorruptDatabaseError(msg) from err
+        except MemoryError as err:  # a claim within the file's size that still does not fit in memory
+            msg = f'{source}: FAISS ran out of memory reading it ({size} bytes on disk)'
+            raise CorruptDatabaseError(msg) from err
+        finally:
+            faiss.set_deserialization_vector_byte_limit(previous)
 
 
 def _read_thumbnails(path: Path, count: int) -> list[np.ndarray | None]:

@@ -13,7 +13,9 @@ The fingerprint is the SHA-256 (hex) of the canonical JSON of the config (less i
 weight's name, dtype, shape and raw bytes in name order, then the PCA tensors: exactly
 what determines the descriptors. Place databases store it as a plain string and refuse
 descriptors from any other model; loading recomputes it, so a file edited or corrupted
-after saving is refused too. Saving goes through :func:`atomic_write_bytes`.
+after saving is refused too. Content a forger could reseal is bounded as well: the config's
+input size is at most :data:`~fe_fusion_vpr_ros.network.config.MAX_INPUT_SIDE` per side, and
+every weight and PCA term must be finite. Saving goes through :func:`atomic_write_bytes`.
 
 :func:`write_torch_file` and :func:`read_torch_file` are that saving and that safe reading
 for any such payload; the trainer's state file uses them too.
@@ -131,6 +133,7 @@ def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device 
     if expected_fingerprint is not None and expected_fingerprint != stored:
         msg = f'{path}: model fingerprint {stored} differs from the expected {expected_fingerprint}'
         raise CheckpointError(msg)
+    _check_finite(path, state_dict, pca)
     model = FEFusionNet(config)
     _check_weights(path, model, state_dict)
     model.load_state_dict(state_dict, strict=True)
@@ -200,4 +203,21 @@ def _check_weights(path: Path, model: FEFusionNet, state_dict: Mapping[str, torc
                f'missing {missing[:5]}{"..." if len(missing) > 5 else ""} ({len(missing)}), '
                f'unexpected {unexpected[:5]}{"..." if len(unexpected) > 5 else ""} ({len(unexpected)}), '
                f'shape mismatches {reshaped[:5]} ({len(reshaped)})')
+        raise CheckpointError(msg)
+
+
+def _check_finite(path: Path, state_dict: Mapping[str, torch.Tensor], pca: PCAWhitening | None) -> None:
+    """Refuse NaN or infinite weights (or PCA terms), naming the first tensor that holds any.
+
+    A resealed file passes the fingerprint, and such weights would make every descriptor
+    NaN: the node would start and fail every query. Checked at load instead.
+    """
+    tensors = [*state_dict.items(), *((('pca.matrix', pca.matrix), ('pca.bias', pca.bias)) if pca else ())]
+    bad = [(name, tensor) for name, tensor in tensors
+           if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+    if bad:
+        name, tensor = bad[0]
+        count = int((~torch.isfinite(tensor)).sum())
+        msg = (f'{path}: tensor {name} {tuple(tensor.shape)} holds {count} NaN or infinite value(s) '
+               f'({len(bad)} tensor(s) in all); expected finite weights')
         raise CheckpointError(msg)

@@ -48,6 +48,7 @@ __all__ = [
     'DEFAULT_MODEL',
     'EVENT_MODES',
     'FRAME_MODES',
+    'MAX_INPUT_SIDE',
     'MODALITY_CHANNELS',
     'SCALES',
     'InputSize',
@@ -73,11 +74,15 @@ _FLAT_STD = 1e-4
 #: Output scales of MSF-Net, named by map side at a 256x256 input (strides 32, 16, 8).
 SCALES: tuple[int, ...] = (8, 16, 32)
 _INPUT_MULTIPLE = 32  # the coarsest map has stride 32
+#: The largest input side a config may ask for. 16x the paper's 256 px; a bound because the
+#: config comes from files (checkpoints included): a forged 16384 x 16384 input reached
+#: 14.4 GB during warm-up, where 4096 x 4096 is already more than any event camera gives.
+MAX_INPUT_SIDE = 4096
 
 
 @dataclass(frozen=True)
 class InputSize:
-    """Network input size in pixels; both sides must be positive multiples of 32."""
+    """Network input size in pixels; both sides must be positive multiples of 32, at most :data:`MAX_INPUT_SIDE`."""
 
     height: int = 256
     width: int = 256
@@ -85,8 +90,9 @@ class InputSize:
     def __post_init__(self) -> None:
         for name in ('height', 'width'):
             value = getattr(self, name)
-            if not _is_int(value) or value <= 0 or value % _INPUT_MULTIPLE:
-                msg = f'input.{name}: expected a positive multiple of {_INPUT_MULTIPLE}, got {value!r}'
+            if not _is_int(value) or value <= 0 or value % _INPUT_MULTIPLE or value > MAX_INPUT_SIDE:
+                msg = (f'input.{name}: expected a positive multiple of {_INPUT_MULTIPLE} of at most '
+                       f'{MAX_INPUT_SIDE}, got {value!r}')
                 raise ModelConfigError(msg)
 
 
