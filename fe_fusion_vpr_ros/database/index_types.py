@@ -34,7 +34,7 @@ from fe_fusion_vpr_ros.database.errors import DatabaseError, IncompatibleDatabas
 from msg_adapters.registry import lookup
 
 __all__ = ['INDEX_TYPES', 'IndexSpec', 'IndexType', 'build_index', 'drop_training_state', 'index_type',
-           'merge_index', 'search_parameters']
+           'load_allocation_bytes', 'merge_index', 'search_parameters']
 
 _RECONSTRUCT_ROWS = 65536
 
@@ -155,6 +155,20 @@ class IndexSpec:
                    f'search-time parameters: {", ".join(sorted(allowed)) or "none"}')
             raise DatabaseError(msg)
         return IndexSpec(kind=self.kind, params={**self.params, **changes})
+
+
+def load_allocation_bytes(spec: IndexSpec) -> int:
+    """The largest buffer FAISS builds while reading an index of ``spec`` that its file does not hold.
+
+    Only ``ivfpq`` has one: the precomputed table of nlist x pq_m x 2^nbits floats, which
+    FAISS skips past ``precomputed_table_max_bytes`` (2 GiB), so that caps it. A reader
+    bounding FAISS's allocations by the file's size must allow this much more.
+    """
+    if spec.kind != 'ivfpq':
+        return 0
+    table = spec.params['nlist'] * spec.params['pq_m'] * (1 << min(spec.params['nbits'], 24)) * 4
+    # FAISS requires the table strictly below its cap: one float more.
+    return min(table, int(faiss.cvar.precomputed_table_max_bytes)) + 4
 
 
 def build_index(spec: IndexSpec, dimension: int) -> faiss.Index:

@@ -76,6 +76,7 @@ from fe_fusion_vpr_ros.database.index_types import (
     IndexSpec,
     build_index,
     drop_training_state,
+    load_allocation_bytes,
     merge_index,
     search_parameters,
 )
@@ -181,13 +182,13 @@ class PlaceDatabase:
         trained = faiss.serialize_index(faiss_index).tobytes()
         # Use the index as FAISS reads it back (index_factory's IndexFlat with an IP metric
         # reads back as IndexFlatIP), so built, loaded and create_like maps merge alike.
-        faiss_index = bounded_index(trained, 'the trained index')  # every FAISS read takes the same limit
+        faiss_index = bounded_index(trained, 'the trained index', allowance=load_allocation_bytes(spec))
         return cls(dimension=dimension, model_fingerprint=model_fingerprint, spec=spec,
                    index=faiss_index, trained=trained, table=PlaceTable(), stamps=StampLog())
 
     def create_like(self) -> PlaceDatabase:
         """An empty database with this one's model, index type and training."""
-        index = bounded_index(self._trained, 'the trained index')
+        index = bounded_index(self._trained, 'the trained index', allowance=load_allocation_bytes(self._spec))
         return PlaceDatabase(dimension=self._dimension, model_fingerprint=self._fingerprint,
                              spec=self._spec, index=index, trained=self._trained,
                              table=PlaceTable(), stamps=StampLog())

@@ -29,6 +29,7 @@ from fe_fusion_vpr_ros.database.errors import (
     DatabaseError,
     IncompatibleDatabaseError,
 )
+from fe_fusion_vpr_ros.database.index_types import load_allocation_bytes
 from fe_fusion_vpr_ros.database.manifest import MANIFEST_NAME, Manifest, file_digest
 from fe_fusion_vpr_ros.database.metadata import PlaceTable
 from fe_fusion_vpr_ros.errors import AtomicWriteError
@@ -164,8 +165,9 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
         _check_header(index_path, stream.read(_HEADER.size), manifest, manifest_path, places=manifest.place_count)
     trained = (version / TRAINED_NAME).read_bytes()
     _check_header(version / TRAINED_NAME, trained, manifest, manifest_path, places=0)
-    index = bounded_index(index_path)
-    bounded_index(trained, version / TRAINED_NAME)
+    derived = load_allocation_bytes(manifest.index)
+    index = bounded_index(index_path, allowance=derived)
+    bounded_index(trained, version / TRAINED_NAME, allowance=derived)
     table = PlaceTable.read(version / TABLE_NAME)
     counts = {f'{index_path} ntotal': index.ntotal, f'{manifest_path} place_count': manifest.place_count,
               f'{version / TABLE_NAME} rows': len(table)}
@@ -202,26 +204,29 @@ def _check_header(path: Path, data: bytes, manifest: Manifest, manifest_path: Pa
         raise CorruptDatabaseError(msg)
 
 
-def bounded_index(data: Path | bytes, source: Path | str = '') -> faiss.Index:
+def bounded_index(data: Path | bytes, source: Path | str = '', *, allowance: int = 0) -> faiss.Index:
     """The FAISS index in file ``data`` (or serialized in bytes), refused when a vector claims more than its size.
 
     FAISS allocates a vector's claimed size before reading it; capping that size at the
     file's length (an honest vector is stored inline, so it always fits) turns a forged
-    claim into an error instead of a gigabyte allocation. ``source`` names bytes in errors.
+    claim into an error instead of a gigabyte allocation. ``allowance`` raises the cap for
+    what FAISS derives at load (:func:`load_allocation_bytes`); ``source`` names bytes in errors.
     """
     source = source or data
     size = data.stat().st_size if isinstance(data, Path) else len(data)
+    limit = max(size, allowance, 1)
     with _BOUNDED_READS:
         previous = faiss.get_deserialization_vector_byte_limit()
-        faiss.set_deserialization_vector_byte_limit(max(size, 1))
+        faiss.set_deserialization_vector_byte_limit(limit)
         try:
             if isinstance(data, Path):
                 return faiss.read_index(str(data))  # from the file: no second copy of a large map
             return faiss.deserialize_index(np.frombuffer(data, dtype=np.uint8))
         except (RuntimeError, OSError) as err:
-            if 'deserialization_vector_byte_limit' in str(err):
-                msg = (f'{source}: a FAISS vector in it claims more than the file\'s {size} bytes; a forged '
-                       'or damaged index, refused before allocating it')
+            if 'deserialization' in str(err) and 'limit' in str(err):  # FAISS's own words for the cap
+                allowed = f"the file's {size} bytes" + (f' ({limit} for its index type)' if limit > size else '')
+                msg = (f'{source}: a FAISS vector in it claims more than {allowed}; a forged or damaged index, '
+                       'refused before allocating it')
                 raise CorruptDatabaseError(msg) from err
             msg = f'{source}: FAISS cannot read the index ({err})'
             raise CorruptDatabaseError(msg) from err
