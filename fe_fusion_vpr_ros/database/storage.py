@@ -161,9 +161,14 @@ def read_version(version: Path, model_fingerprint: str | None, dimension: int | 
     for name in (*_DATA_FILES, *optional):
         _verify_file(manifest, version / name, manifest_path)
     index_path = version / INDEX_NAME
-    with open(index_path, 'rb') as stream:
-        _check_header(index_path, stream.read(_HEADER.size), manifest, manifest_path, places=manifest.place_count)
-    trained = (version / TRAINED_NAME).read_bytes()
+    try:
+        with open(index_path, 'rb') as stream:
+            header = stream.read(_HEADER.size)
+        trained = (version / TRAINED_NAME).read_bytes()
+    except OSError as err:  # e.g. a version retired by a concurrent save: the loader retries
+        msg = f'{version}: cannot read the index files ({err})'
+        raise CorruptDatabaseError(msg) from err
+    _check_header(index_path, header, manifest, manifest_path, places=manifest.place_count)
     _check_header(version / TRAINED_NAME, trained, manifest, manifest_path, places=0)
     derived = load_allocation_bytes(manifest.index)
     index = bounded_index(index_path, allowance=derived)
