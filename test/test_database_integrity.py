@@ -15,6 +15,7 @@ from fe_fusion_vpr_ros.database import (
     CorruptDatabaseError,
     DatabaseError,
     IncompatibleDatabaseError,
+    IndexSpec,
     Place,
     PlaceDatabase,
 )
@@ -197,18 +198,24 @@ def _hnsw_levels_size_at(path: Path) -> int:
     return offset
 
 
-@pytest.mark.parametrize('index_type', ['exact', 'hnsw'])
+def _pq_centroids_size_at(path: Path) -> int:
+    """Where an IVFPQ file's PQ centroids count (2^8 x dimension floats) first appears."""
+    return path.read_bytes().index(struct.pack('<Q', 256 * DIMENSION))
+
+
+@pytest.mark.parametrize('index_type', ['exact', 'hnsw', 'ivfpq'])
 def test_a_vector_claiming_128_gib_is_refused_before_it_is_allocated(tmp_path: Path, index_type: str) -> None:
     """Digests resealed, header honest, one vector size forged: refused, never allocated (this is a 23 GiB box)."""
-    database = PlaceDatabase.create(DIMENSION, FINGERPRINT, index_type)
-    database.add(np.random.default_rng(7).standard_normal((50, DIMENSION)).astype(np.float32),
-                 [Place(stamp_ns=i) for i in range(50)])
+    rng = np.random.default_rng(7)
+    spec = IndexSpec('ivfpq', {'nlist': 4, 'pq_m': 4}) if index_type == 'ivfpq' else index_type
+    training = rng.standard_normal((300, DIMENSION)).astype(np.float32) if index_type == 'ivfpq' else None
+    database = PlaceDatabase.create(DIMENSION, FINGERPRINT, spec, training_descriptors=training)
+    database.add(rng.standard_normal((50, DIMENSION)).astype(np.float32), [Place(stamp_ns=i) for i in range(50)])
     database.save(tmp_path / 'map')
     index_path = _version(tmp_path / 'map') / INDEX_NAME
-    if index_type == 'exact':  # the flat codes, counted in floats
-        _forge_index_and_reseal(tmp_path / 'map', INDEX_NAME, _FIRST_VECTOR_AT, '<Q', _128_GIB // 4)
-    else:  # the graph's per-place levels, int32
-        _forge_index_and_reseal(tmp_path / 'map', INDEX_NAME, _hnsw_levels_size_at(index_path), '<Q', _128_GIB // 4)
+    # The flat codes (floats), the graph's per-place levels (int32), the PQ centroids (floats).
+    at = {'exact': lambda _: _FIRST_VECTOR_AT, 'hnsw': _hnsw_levels_size_at, 'ivfpq': _pq_centroids_size_at}
+    _forge_index_and_reseal(tmp_path / 'map', INDEX_NAME, at[index_type](index_path), '<Q', _128_GIB // 4)
     with pytest.raises(CorruptDatabaseError) as caught:
         _load(tmp_path / 'map')
     message = str(caught.value)
