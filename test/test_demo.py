@@ -26,6 +26,10 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     results = json.loads((out / 'results.json').read_text())
     rows = ['untrained', 'untrained + sequence 10', 'trained', 'trained + sequence 10', 'sad', 'sad + sequence 10']
     assert list(results['results']) == rows and results['training']['epochs'] >= 1
+    # The untrained rows are the training run's own k-means start, and its validation recall is reported.
+    assert set(results['training']['start_validation_recall']) == {'1', '5', '10'}
+    start = load_checkpoint(results['checkpoints']['untrained'])
+    assert start.metadata['epoch'] == 0 and start.metadata['samples'] is not None
     assert 'places and conditions seen in training' in results['training_exposure']
     for by_condition in results['results'].values():
         assert set(by_condition) == {'sunset', 'night'}

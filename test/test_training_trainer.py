@@ -65,7 +65,12 @@ def test_the_run_writes_its_log_plot_and_checkpoints(learned: tuple[TrainingResu
     lines = [json.loads(line) for line in (out / 'log.jsonl').read_text().splitlines()]
     assert lines == list(result.history)
     assert (out / 'curves.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
-    assert sorted(p.name for p in out.iterdir()) == ['best.pt', 'curves.png', 'log.jsonl', 'model.pt', 'state.pt']
+    assert sorted(p.name for p in out.iterdir()) == ['best.pt', 'curves.png', 'log.jsonl', 'model.pt', 'start.pt',
+                                                     'state.pt']
+    # The k-means start, kept as the untrained baseline: epoch 0's validation, not called trained.
+    start = load_checkpoint(result.start_checkpoint)
+    assert start.metadata['epoch'] == 0 and start.metadata['trained'] is False
+    assert start.metadata['validation'] == {f'recall@{n}': result.history[0][f'recall@{n}'] for n in (1, 5, 10)}
     final = load_checkpoint(result.checkpoint)
     metadata = final.metadata
     assert metadata['trained'] is True and metadata['data'] == {'bags': ['synthetic'], 'traverses': 4}

@@ -4,12 +4,13 @@
    (reused when already there): a training set (daytime database, sunset and night
    queries), a validation drive (night, against the training daytime) and held-out test
    drives (daytime map, sunset and night queries, other traverse seeds).
-2. Untrained: the default FE-Fusion network with random weights and NetVLAD centroids fitted
-   by k-means on the training daytime frames.
-3. Trained: the same network trained with the paper's weakly supervised triplet ranking
-   loss (:mod:`fe_fusion_vpr_ros.training`; hard negatives; NetVLAD + DRW-Net on the frozen,
-   cached encoder maps, which is what a 2-core CPU can train in minutes) within a fixed
-   time budget, best epoch by validation Recall@5.
+2. Trained: the default FE-Fusion network trained with the paper's weakly supervised
+   triplet ranking loss (:mod:`fe_fusion_vpr_ros.training`; hard negatives; NetVLAD +
+   DRW-Net on the frozen, cached encoder maps, which is what a 2-core CPU can train in
+   minutes) within a fixed time budget, best epoch by validation Recall@5.
+3. Untrained: that run's own start (``start.pt``: the random weights with the NetVLAD
+   centroids k-means fitted on the training frames, epoch 0), so the comparison shows what
+   training bought and nothing else; its validation recall is printed beside the best epoch's.
 4. Map the held-out daytime drive with each network and query it with the held-out sunset
    and night drives: Recall@1/5/10, F1-max and recall at 100% precision side by side, each
    network alone and with sequence matching (the last 10 keyframes), beside the SAD pixel
@@ -122,7 +123,11 @@ def simulate_drives(out: Path, args: argparse.Namespace) -> dict[tuple[str, str]
 
 
 def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> DescriptorExtractor:
-    """Random weights with NetVLAD centroids by k-means on ``bag``'s frames, saved to ``checkpoint``."""
+    """Random weights with NetVLAD centroids by k-means on ``bag``'s frames, saved to ``checkpoint``.
+
+    A network without a training run (the live demo, bench_normalization); the demo's own
+    untrained row is its training run's start instead, for a like-for-like comparison.
+    """
     torch.manual_seed(args.seed)
     model = build_model(args.model)
     spacing = PipelineConfig.distance_keyframes(args.route_length / _INIT_IMAGES)
@@ -135,7 +140,9 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> 
     return DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
 
 
-def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path) -> tuple[Path, dict]:
+def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace,
+             out: Path) -> tuple[Path, Path, dict]:
+    """Train on the training drives; returns the trained checkpoint, the run's k-means start and a summary."""
     spacing = PipelineConfig.distance_keyframes(args.spacing)
     daytime = Traverse(bags[('train', 'daytime')], name='0-daytime')
     sets = {'train': [daytime, *(Traverse(bags[('train', c)], name=f'1-{c}') for c in QUERIES)],
@@ -157,8 +164,10 @@ def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: P
     result = train(model, samples['train'], samples['validation'], config, run,
                    data={name: [t.name for t in traverses] for name, traverses in sets.items()})
     summary = {'epochs': result.epochs, 'steps': result.steps, 'best_epoch': result.best_epoch,
-               'validation_recall': {str(n): v for n, v in result.recall.items()}}
-    return result.checkpoint or result.best_checkpoint, summary
+               'validation_recall': {str(n): v for n, v in result.recall.items()},
+               'start_validation_recall': {key.split('@')[1]: value for key, value in result.history[0].items()
+                                           if key.startswith('recall@')}}
+    return result.checkpoint or result.best_checkpoint, result.start_checkpoint, summary
 
 
 def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float, *,
@@ -244,13 +253,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     out = args.out
     bags = simulate_drives(out / 'bags', args)
-    print('[2/4] untrained network: random weights, NetVLAD centroids by k-means')
-    untrained = untrained_network(bags[('train', 'daytime')], args, out / 'models' / 'fe_fusion_untrained.pt')
-    print(f'[3/4] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
+    print(f'[2/4] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
     train_started = time.monotonic()
-    checkpoint, training = _trained(bags, args, out)
+    checkpoint, start, training = _trained(bags, args, out)
     training['seconds'] = round(time.monotonic() - train_started, 1)
     trained = DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
+    recall = training['validation_recall']
+    begun = training['start_validation_recall']
+    print(f'[3/4] untrained network: the run\'s k-means start (epoch 0), validation R@1 {begun["1"]:.2f} '
+          f'R@5 {begun["5"]:.2f}; best epoch {training["best_epoch"]}: R@1 {recall["1"]:.2f} R@5 {recall["5"]:.2f}')
+    untrained = DescriptorExtractor.from_checkpoint(start, optimization=args.optimization)
     print('[4/4] held-out drives: daytime map, sunset and night queries')
     report, curves, places = {}, {}, 0
     for name, extractor in (('untrained', untrained), ('trained', trained)):
@@ -266,7 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                'spacing_m': args.spacing, 'route_length_m': args.route_length, 'map_places': places,
                'training_exposure': EXPOSURE, 'sequence_length': SEQUENCE_LENGTH, 'results': report,
                'training': training,
-               'checkpoints': {'untrained': str(out / 'models' / 'fe_fusion_untrained.pt'), 'trained': str(checkpoint)},
+               'checkpoints': {'untrained': str(start), 'trained': str(checkpoint)},
                'seconds': round(time.monotonic() - started, 1)}
     atomic_write_text(out / 'results.json', json.dumps(summary, indent=2) + '\n')
     print(f'\n  held-out daytime map: {places} places; {EXPOSURE}')

@@ -10,8 +10,8 @@ code. :func:`load_state` refuses one of another model config, other samples or o
 settings, but for those in :data:`RESUMABLE_CHANGES`, which decide when training stops,
 not what a step does.
 
-``best.pt`` (the weights of the best validation Recall@5) and ``model.pt`` (the best
-weights with their PCA-whitening) are checkpoints of
+``start.pt`` (the k-means start, epoch 0), ``best.pt`` (the weights of the best validation
+Recall@5) and ``model.pt`` (the best weights with their PCA-whitening) are checkpoints of
 :func:`~fe_fusion_vpr_ros.network.save_checkpoint` with :func:`checkpoint_metadata`
 (``trained: true`` when the weights come from a trained epoch, ``trained: false`` with
 ``untrained_reason`` when the best validation was epoch 0's k-means start; the config, the
@@ -47,15 +47,17 @@ from fe_fusion_vpr_ros.training.errors import TrainingError
 from fe_fusion_vpr_ros.training.mining import Triplet
 from fe_fusion_vpr_ros.training.report import recall_fields
 
-__all__ = ['BEST_FILE', 'MODEL_FILE', 'RESUMABLE_CHANGES', 'STATE_FILE', 'STATE_FORMAT', 'Progress', 'Resumable',
-           'checkpoint_metadata', 'load_best', 'load_state', 'plain_json', 'refuse_existing_state', 'sample_summary',
-           'save_best', 'save_model', 'save_state']
+__all__ = ['BEST_FILE', 'MODEL_FILE', 'RESUMABLE_CHANGES', 'START_FILE', 'STATE_FILE', 'STATE_FORMAT', 'Progress',
+           'Resumable', 'checkpoint_metadata', 'load_best', 'load_state', 'plain_json', 'refuse_existing_state',
+           'sample_summary', 'save_best', 'save_model', 'save_start', 'save_state']
 
 STATE_FORMAT = 'fe_fusion_vpr.training_state'
 _STATE_VERSION = 1
 STATE_FILE = 'state.pt'
 BEST_FILE = 'best.pt'
 MODEL_FILE = 'model.pt'
+#: The k-means start (epoch 0): the untrained baseline that shows what training bought.
+START_FILE = 'start.pt'
 #: Settings a resumed run may change: they decide when training stops, not what a step does.
 RESUMABLE_CHANGES = ('epochs', 'patience')
 
@@ -209,6 +211,15 @@ def checkpoint_metadata(config: TrainingConfig, data: Mapping[str, Any], samples
 def save_best(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
     """Write ``output/best.pt``: the weights of the best validation so far."""
     save_checkpoint(output / BEST_FILE, model, metadata=metadata)
+
+
+def save_start(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
+    """Write ``output/start.pt``: the weights training starts from (random, k-means centroids), kept as they are.
+
+    The baseline a comparison needs: the same weights, centroids and k-means data as the
+    trained run, so the difference is what training did and nothing else.
+    """
+    save_checkpoint(output / START_FILE, model, metadata=metadata)
 
 
 def load_best(output: Path, device: torch.device) -> LoadedCheckpoint:

@@ -27,8 +27,8 @@ The loop, after NetVLAD's reference training:
 are frozen in eval mode, so their maps are computed once per run into scratch files and
 every step and every mining pass runs on those maps, orders of magnitude cheaper on a CPU.
 
-Output directory: ``state.pt`` (the training state), ``best.pt`` and ``model.pt``
-(checkpoints), all three of :mod:`~fe_fusion_vpr_ros.training.state`, and ``log.jsonl`` and
+Output directory: ``state.pt`` (the training state), ``start.pt``, ``best.pt`` and ``model.pt``
+(checkpoints), all of :mod:`~fe_fusion_vpr_ros.training.state`, and ``log.jsonl`` and
 ``curves.png`` of :mod:`~fe_fusion_vpr_ros.training.report`; every file is written
 atomically. The settings are :class:`~fe_fusion_vpr_ros.training.config.TrainingConfig`.
 
@@ -82,6 +82,7 @@ from fe_fusion_vpr_ros.training.report import RECALL_NS, epoch_entry, recall_fie
 from fe_fusion_vpr_ros.training.state import (
     BEST_FILE,
     MODEL_FILE,
+    START_FILE,
     Progress,
     Resumable,
     checkpoint_metadata,
@@ -92,6 +93,7 @@ from fe_fusion_vpr_ros.training.state import (
     sample_summary,
     save_best,
     save_model,
+    save_start,
     save_state,
 )
 
@@ -116,6 +118,7 @@ class TrainingResult:
     output_dir: Path
     checkpoint: Path | None  # model.pt: best weights + PCA; None when interrupted
     best_checkpoint: Path
+    start_checkpoint: Path  # start.pt: the k-means start (epoch 0), the untrained baseline
     epochs: int  # completed epochs
     steps: int
     best_epoch: int
@@ -261,6 +264,8 @@ class _Run:
             self._cache_maps()
         recalls = self._validate()
         progress.history.append(start_entry(recalls, self.optimizer.param_groups[0]['lr']))
+        if self.dist.is_main:
+            save_start(self.output, self.model, self._metadata(progress, 0, recalls))
         self._improved(progress, recalls, epoch=0)
         self._write_log(progress)
         return progress
@@ -407,7 +412,8 @@ class _Run:
         best_entry = next(h for h in progress.history if h['epoch'] == progress.best_epoch)
         return TrainingResult(
             output_dir=self.output, checkpoint=None if interrupted else self.output / MODEL_FILE,
-            best_checkpoint=self.output / BEST_FILE, epochs=progress.epoch - 1, steps=progress.step,
+            best_checkpoint=self.output / BEST_FILE, start_checkpoint=self.output / START_FILE,
+            epochs=progress.epoch - 1, steps=progress.step,
             best_epoch=progress.best_epoch,
             recall=recalls or {n: best_entry[f'recall@{n}'] for n in RECALL_NS}, recall_pca=recalls_pca,
             pca_dim=pca_dim, pca_note=pca_note, interrupted=interrupted,
