@@ -8,6 +8,10 @@
   :class:`CameraIntrinsics`; relative rotation and translation direction) or a
   fundamental/homography fallback (inliers only), giving a :class:`Verification`;
   :func:`verify_matches` is the same fit on matched points (synthetic scenes).
+- :mod:`.frames`: :class:`CameraMounting` (the ``camera_to_base`` extrinsics), relative poses
+  from the query camera's optical frame to the robot's base frame.
+- :mod:`.uncertainty`: :func:`edge_variances`, the measured variances of a verified pose in
+  the base frame (method, modality, inliers).
 - :mod:`.intrinsics`: :class:`CameraIntrinsics` from a ``sensor_msgs/CameraInfo``-like
   object or a simulated bag's manifest.
 - :mod:`.packing`: :func:`pack_features`/:func:`unpack_features`, all places' features as
@@ -33,6 +37,7 @@ from fe_fusion_vpr_ros.verification.features import (
     extract_features,
     frame_quality,
 )
+from fe_fusion_vpr_ros.verification.frames import OPTICAL_TO_BASE, UNIT_TOLERANCE, CameraMounting, base_yaw
 from fe_fusion_vpr_ros.verification.geometry import (
     METHODS,
     MIN_INLIERS,
@@ -46,15 +51,22 @@ from fe_fusion_vpr_ros.verification.geometry import (
 )
 from fe_fusion_vpr_ros.verification.intrinsics import DISTORTION_MODELS, CameraIntrinsics
 from fe_fusion_vpr_ros.verification.packing import FEATURES_FORMAT_VERSION, pack_features, unpack_features
+from fe_fusion_vpr_ros.verification.uncertainty import EDGE_SIGMAS_DEG, MAX_SHRINK, UNKNOWN_VARIANCE, edge_variances
 
 __all__ = [
     'DISTORTION_MODELS',
+    'EDGE_SIGMAS_DEG',
     'EVENT_POLICIES',
     'FEATURES_FORMAT_VERSION',
     'KEYPOINT_COLUMNS',
+    'MAX_SHRINK',
     'METHODS',
     'MIN_INLIERS',
+    'OPTICAL_TO_BASE',
+    'UNIT_TOLERANCE',
+    'UNKNOWN_VARIANCE',
     'CameraIntrinsics',
+    'CameraMounting',
     'FeatureConfig',
     'FeatureFormatError',
     'FeatureSet',
@@ -63,6 +75,8 @@ __all__ = [
     'PlaceFeatures',
     'Verification',
     'VerificationError',
+    'base_yaw',
+    'edge_variances',
     'event_image',
     'extract_features',
     'frame_quality',
