@@ -10,12 +10,13 @@ code. :func:`load_state` refuses one of another model config, other samples or o
 settings, but for those in :data:`RESUMABLE_CHANGES`, which decide when training stops,
 not what a step does.
 
-``best.pt`` (the weights of the best validation Recall@5) and ``model.pt`` (the best
-weights with their PCA-whitening) are checkpoints of
+``start.pt`` (the k-means start, epoch 0), ``best.pt`` (the weights of the best validation
+Recall@5) and ``model.pt`` (the best weights with their PCA-whitening) are checkpoints of
 :func:`~fe_fusion_vpr_ros.network.save_checkpoint` with :func:`checkpoint_metadata`
-(``trained: true``, the config, the caller's data description, the samples, steps and
-validation figures). Every file is written atomically; under ``torchrun`` only rank 0
-calls the writers.
+(``trained: true`` when the weights come from a trained epoch, ``trained: false`` with
+``untrained_reason`` when the best validation was epoch 0's k-means start; the config, the
+caller's data description, the samples, steps and validation figures). Every file is
+written atomically; under ``torchrun`` only rank 0 calls the writers.
 """
 
 from __future__ import annotations
@@ -46,15 +47,17 @@ from fe_fusion_vpr_ros.training.errors import TrainingError
 from fe_fusion_vpr_ros.training.mining import Triplet
 from fe_fusion_vpr_ros.training.report import recall_fields
 
-__all__ = ['BEST_FILE', 'MODEL_FILE', 'RESUMABLE_CHANGES', 'STATE_FILE', 'STATE_FORMAT', 'Progress', 'Resumable',
-           'checkpoint_metadata', 'load_best', 'load_state', 'plain_json', 'refuse_existing_state', 'sample_summary',
-           'save_best', 'save_model', 'save_state']
+__all__ = ['BEST_FILE', 'MODEL_FILE', 'RESUMABLE_CHANGES', 'START_FILE', 'STATE_FILE', 'STATE_FORMAT', 'Progress',
+           'Resumable', 'checkpoint_metadata', 'load_best', 'load_state', 'plain_json', 'refuse_existing_state',
+           'sample_summary', 'save_best', 'save_model', 'save_start', 'save_state']
 
 STATE_FORMAT = 'fe_fusion_vpr.training_state'
 _STATE_VERSION = 1
 STATE_FILE = 'state.pt'
 BEST_FILE = 'best.pt'
 MODEL_FILE = 'model.pt'
+#: The k-means start (epoch 0): the untrained baseline that shows what training bought.
+START_FILE = 'start.pt'
 #: Settings a resumed run may change: they decide when training stops, not what a step does.
 RESUMABLE_CHANGES = ('epochs', 'patience')
 
@@ -193,8 +196,14 @@ def checkpoint_metadata(config: TrainingConfig, data: Mapping[str, Any], samples
 
     ``data`` is the caller's plain-JSON description of the data, ``samples`` the
     :func:`sample_summary` of the sets and ``recalls`` the weights' validation Recall@N.
+    Epoch 0's weights are the random start with k-means centroids, never improved on by
+    training: they are marked ``trained: False`` (with the reason), so the node keeps its
+    untrained-network warning and ``evaluate`` does not call them trained.
     """
-    return {'trained': True, 'training_config': config.to_dict(), 'data': data, 'samples': samples,
+    trained = epoch > 0
+    reason = {} if trained else {'untrained_reason': 'no trained epoch beat the k-means start (best epoch 0): '
+                                                     'these are the initial weights with k-means centroids'}
+    return {'trained': trained, **reason, 'training_config': config.to_dict(), 'data': data, 'samples': samples,
             'epoch': epoch, 'steps': steps, 'validation': recall_fields(recalls),
             'recall_radius_m': config.recall_radius_m}
 
@@ -202,6 +211,15 @@ def checkpoint_metadata(config: TrainingConfig, data: Mapping[str, Any], samples
 def save_best(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
     """Write ``output/best.pt``: the weights of the best validation so far."""
     save_checkpoint(output / BEST_FILE, model, metadata=metadata)
+
+
+def save_start(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
+    """Write ``output/start.pt``: the weights training starts from (random, k-means centroids), kept as they are.
+
+    The baseline a comparison needs: the same weights, centroids and k-means data as the
+    trained run, so the difference is what training did and nothing else.
+    """
+    save_checkpoint(output / START_FILE, model, metadata=metadata)
 
 
 def load_best(output: Path, device: torch.device) -> LoadedCheckpoint:
