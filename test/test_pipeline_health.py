@@ -11,6 +11,7 @@ import dataclasses
 import logging
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -81,6 +82,17 @@ def test_every_problem_is_a_warning_listed_in_the_summary() -> None:
                                  '3 images discarded by event-stream restarts')
 
 
+def test_an_unusable_camera_info_is_a_warning_that_names_the_fallback() -> None:
+    problem = 'camera focal lengths must be positive, got fx=0.0, fy=0.0 (an uncalibrated CameraInfo?)'
+    health = _assess(PipelineStats(map_size=2), intrinsics_problem=problem)
+    assert health.level is HealthLevel.WARN
+    assert health.message == (f'2 places, 0 queries, last nan ms; unusable CameraInfo ({problem}): verification '
+                              'without intrinsics, no relative pose')
+    assert (health.values['verification_intrinsics'], health.values['verification_intrinsics_problem']) == \
+        ('none', problem)
+    assert _assess(PipelineStats()).values['verification_intrinsics_problem'] == ''
+
+
 def test_a_restarted_worker_is_an_error_and_comes_first() -> None:
     counters = CallerCounters(worker_restarts=1, worker_restarted=True)
     health = _assess(PipelineStats(map_size=1), counters)
@@ -130,6 +142,13 @@ def test_the_monitor_checks_a_pipeline(checkpoint: tuple[Path, str]) -> None:
     assert (values['map_mode'], values['untrained_network'], values['verification_intrinsics']) == \
         ('slam', 'True', 'none')
     assert 'decoder_messages' in values and values['odom_topic'] == ''
+    # A CameraInfo verification cannot use reaches the check through the pipeline.
+    pipeline.apply_camera_info(SimpleNamespace(width=346, height=260, k=[0.0] * 9, d=[], distortion_model=''))
+    health = monitor.check(pipeline, CallerCounters(), now=14.0)
+    assert health.values['verification_intrinsics_problem'] == pipeline.intrinsics_problem
+    assert 'focal lengths must be positive' in pipeline.intrinsics_problem
+    assert health.message.endswith(f'unusable CameraInfo ({pipeline.intrinsics_problem}): verification without '
+                                   'intrinsics, no relative pose')
 
 
 def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_path: Path) -> None:

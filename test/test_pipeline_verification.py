@@ -242,3 +242,42 @@ def test_camera_info_sets_the_size_and_the_intrinsics_once_and_an_uncalibrated_o
     assert pipeline.ingestion.sensor_size == (480, 640) and pipeline.intrinsics_source == 'none'
     with pytest.raises(PipelineError, match='integer width'):
         pipeline.apply_camera_info(SimpleNamespace(width='wide', height=480, k=[0] * 9))
+
+
+def _camera_info(fx: float, **fields: object) -> SimpleNamespace:
+    values = {'width': 346, 'height': 260, 'binning_x': 0, 'binning_y': 0, 'distortion_model': 'plumb_bob',
+              'd': [0.0] * 5, 'k': [fx, 0.0, 172.5, 0.0, fx, 129.5, 0.0, 0.0, 1.0], **fields}
+    return SimpleNamespace(**values)
+
+
+@pytest.mark.parametrize(('info', 'reason'), [
+    (_camera_info(0.0), 'focal lengths must be positive, got fx=0.0'),
+    (_camera_info(-243.0), 'focal lengths must be positive, got fx=-243.0'),
+    (_camera_info(math.nan), 'must be finite numbers, got fx=nan'),
+    (_camera_info(math.inf), 'must be finite numbers, got fx=inf'),
+    (_camera_info(243.0, distortion_model='kannala_brandt', d=[0.1, 0.01, 0.0, 0.0]),
+     "distortion model 'kannala_brandt' is not supported"),
+    (_camera_info(243.0, d=[0.1, 0.01, 0.0]), 'plumb_bob distortion needs 4 or 5 or 8 or 12 or 14 coefficients'),
+])
+def test_an_unusable_camera_info_is_reported_once_and_verification_runs_without_intrinsics_until_a_good_one(
+        checkpoint, info: SimpleNamespace, reason: str) -> None:
+    pipeline = _pipeline(checkpoint)
+    line = pipeline.apply_camera_info(info)
+    assert line.startswith('346x260 images, no usable calibration (') and reason in line
+    assert line.endswith('verification falls back to a fundamental matrix or homography: inliers, no relative pose')
+    assert reason in pipeline.intrinsics_problem and pipeline.intrinsics_source == 'none'
+    assert pipeline.intrinsics_for(346, 260) is None  # verify_candidates' no-intrinsics path
+    assert pipeline.ingestion.sensor_size == (260, 346)  # the image size still holds
+    assert pipeline.apply_camera_info(info) == ''  # repeated with every image: reported once
+    good = _camera_info(243.0)
+    assert pipeline.apply_camera_info(good) == '346x260 images, fx 243.0 fy 243.0'  # a later good one is taken
+    assert pipeline.intrinsics_problem == '' and pipeline.intrinsics_source == 'camera_info'
+    assert pipeline.intrinsics_for(346, 260) == CameraIntrinsics(243.0, 243.0, 172.5, 129.5, 346, 260)
+    # The latest CameraInfo is the one in effect: the same bad one again drops the calibration, silently
+    # this time (already reported), and the problem is back for /diagnostics.
+    assert pipeline.apply_camera_info(info) == ''
+    assert reason in pipeline.intrinsics_problem and pipeline.intrinsics_for(346, 260) is None
+    # The camera_fx.. settings win over any CameraInfo: nothing is wrong with verification then.
+    settings = _pipeline(checkpoint, camera_fx=243.0)
+    assert settings.apply_camera_info(info) and settings.intrinsics_problem == ''
+    assert settings.intrinsics_source == 'settings'

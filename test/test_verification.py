@@ -391,6 +391,11 @@ def test_intrinsics_from_camera_info_and_from_the_simulator_manifest(tmp_path: P
         CameraIntrinsics.from_manifest(tmp_path / 'missing.json')
     with pytest.raises(IntrinsicsError, match='not supported'):
         CameraIntrinsics(243.0, 243.0, 172.5, 129.5, 346, 260, distortion=(0.1,), distortion_model='unknown')
+    # Coefficient counts OpenCV cannot undistort with are refused once, not at every query.
+    with pytest.raises(IntrinsicsError, match='plumb_bob distortion needs 4 or 5 or 8 or 12 or 14 coefficients, got 3'):
+        CameraIntrinsics(243.0, 243.0, 172.5, 129.5, 346, 260, distortion=(0.1, 0.0, 0.0))
+    with pytest.raises(IntrinsicsError, match='equidistant distortion needs 4 coefficients, got 5'):
+        CameraIntrinsics(243.0, 243.0, 172.5, 129.5, 346, 260, distortion=(0.1,) * 5, distortion_model='equidistant')
 
 
 def test_distorted_keypoints_are_undistorted_to_the_ideal_pinhole() -> None:

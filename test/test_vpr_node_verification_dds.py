@@ -28,6 +28,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2  # noqa: E402
 from test_pipeline_loop_closure import TINY_MODEL, events_msg, image_msg, odometry_msg  # noqa: E402
 from test_pipeline_verification import _drive, _pipeline  # noqa: E402
 from test_vpr_node_dds import NodeProcess, _spin  # noqa: E402
+from test_vpr_node_robustness_dds import _dds_client, _node, _spin_until  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
@@ -53,10 +54,12 @@ _NS = 1_000_000_000
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _camera_info(stamp_ns: int) -> CameraInfo:
+def _camera_info(stamp_ns: int, *, focal: float | None = None) -> CameraInfo:
+    """The simulated camera's CameraInfo; ``focal`` replaces both focal lengths (0: an uncalibrated camera)."""
     camera = CameraModel().intrinsics()
+    fx, fy = (camera['fx'], camera['fy']) if focal is None else (focal, focal)
     msg = CameraInfo(width=int(camera['width']), height=int(camera['height']), distortion_model='plumb_bob')
-    msg.k = [camera['fx'], 0.0, camera['cx'], 0.0, camera['fy'], camera['cy'], 0.0, 0.0, 1.0]
+    msg.k = [fx, 0.0, camera['cx'], 0.0, fy, camera['cy'], 0.0, 0.0, 1.0]
     msg.header.stamp.sec, msg.header.stamp.nanosec = stamp_ns // _NS, stamp_ns % _NS
     return msg
 
@@ -198,3 +201,43 @@ def test_localize_mode_publishes_verified_candidates_a_pose_and_markers(tmp_path
     values = {kv.key: kv.value for kv in status[-1].values}
     assert values['verification_intrinsics'] == 'camera_info' and int(values['camera_infos']) >= len(rows)
     assert int(values['verified_candidates']) == len(verified)
+
+
+def test_a_zero_focal_length_camera_info_is_warned_once_and_said_in_diagnostics_until_a_good_one(
+        tmp_path: Path, ros_domain: int) -> None:
+    checkpoint = tmp_path / 'tiny.pt'
+    save_checkpoint(checkpoint, build_model(TINY_MODEL, seed=0))
+    node = _node(checkpoint, camera_info_topic='/test/camera_info')
+    statuses: list[dict[str, str]] = []
+
+    def collect(msg: DiagnosticArray) -> None:
+        statuses.extend({'message': s.message, **{kv.key: kv.value for kv in s.values}}
+                        for s in msg.status if s.name == '/vpr_node: loop closure')
+
+    def last(key: str) -> str:
+        return statuses[-1][key] if statuses else ''
+
+    try:
+        with _dds_client(node, 'vpr_node_camera_info_test') as (client, executor):
+            infos = client.create_publisher(CameraInfo, '/test/camera_info', qos_profile_sensor_data)
+            client.create_subscription(DiagnosticArray, '/diagnostics', collect, 50)
+            bad, good = _camera_info(10**9, focal=0.0), _camera_info(10**9)
+            # A camera repeats its CameraInfo: published until the node has taken more than a few.
+            _spin_until(executor, lambda: last('verification_intrinsics_problem') and int(last('camera_infos')) > 5,
+                        each_round=lambda: infos.publish(bad))
+            during = statuses[-1]
+            _spin_until(executor, lambda: last('verification_intrinsics') == 'camera_info',
+                        each_round=lambda: infos.publish(good))
+            after = statuses[-1]
+    finally:
+        returncode = node.stop()
+    assert returncode == 0, node.output
+    assert 'focal lengths must be positive, got fx=0.0' in during['verification_intrinsics_problem'], during
+    assert during['verification_intrinsics'] == 'none' and int(during['camera_infos']) > 5
+    assert 'unusable CameraInfo (camera focal lengths must be positive' in during['message']
+    assert 'verification without intrinsics, no relative pose' in during['message']
+    warned = [line for line in node.output.splitlines() if 'no usable calibration' in line]
+    assert len(warned) == 1 and '[WARN]' in warned[0], node.output  # once, however many arrived
+    assert 'verification falls back to a fundamental matrix or homography' in warned[0]
+    assert after['verification_intrinsics_problem'] == '' and 'unusable CameraInfo' not in after['message']
+    assert 'CameraInfo on /test/camera_info: 346x260 images, fx ' in node.output  # the good one, taken

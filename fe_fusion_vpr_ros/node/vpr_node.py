@@ -333,8 +333,13 @@ class VprNode(Node):
     def _on_camera_info(self, msg: CameraInfo) -> None:
         def add() -> list[Keyframe]:
             change = self.pipeline.apply_camera_info(msg)
-            if change:
-                self.get_logger().info(f'CameraInfo on {self.settings.camera_info_topic}: {change}')
+            line = f'CameraInfo on {self.settings.camera_info_topic}: {change}'
+            # Each unusable calibration once, as a warning (/diagnostics keeps saying it). Two call
+            # sites: rclpy refuses one call site that logs at two severities.
+            if change and self.pipeline.intrinsics_problem:
+                self.get_logger().warning(line)
+            elif change:
+                self.get_logger().info(line)
             return []
         self._ingest('camera_info', self.settings.camera_info_topic, add)
 

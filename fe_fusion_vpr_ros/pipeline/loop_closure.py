@@ -99,6 +99,8 @@ class LoopClosurePipeline:
         self._camera_intrinsics: CameraIntrinsics | None = None  # from set_intrinsics (CameraInfo)
         self._intrinsics_cache: tuple[tuple[object, int, int], CameraIntrinsics | None] | None = None
         self._camera_info: tuple[int, int, CameraIntrinsics | None] | None = None  # the last one applied
+        self._camera_info_problem = ''  # why the CameraInfo in effect has no usable calibration
+        self._reported_problems: set[str] = set()  # those reasons, each returned (logged) once
         # The frame of this run's published positions, once decided (positions_frame); written by the
         # worker only. _odometry_seen: the ingestion has noted an odometry frame (named or not).
         self._run_frame: str | None = None
@@ -124,7 +126,14 @@ class LoopClosurePipeline:
         """A ``sensor_msgs/CameraInfo`` (rclpy or rosbags): the image size and the intrinsics.
 
         Returns what changed, as a log line, or ``''`` when nothing did (cameras repeat it
-        with every image). An uncalibrated one (``k`` all zero) still fixes the image size.
+        with every image). A CameraInfo whose calibration cannot be used (``k`` all zero, a
+        focal length that is not a positive finite number, a distortion model or coefficient
+        count the code cannot undo) still fixes the image size; verification then falls back
+        to the no-intrinsics path (fundamental matrix or homography: inliers, no relative pose)
+        and :attr:`intrinsics_problem` says why until a usable one arrives. Each such reason
+        is returned once per run (a bad camera repeats it with every image; the caller logs the
+        line as a warning while :attr:`intrinsics_problem` is set); the latest CameraInfo is
+        the one in effect, so a later good one is taken and a later bad one drops the calibration.
         """
         try:
             intrinsics, reason = CameraIntrinsics.from_camera_info(message), ''
@@ -139,14 +148,28 @@ class LoopClosurePipeline:
             except (AttributeError, TypeError, ValueError) as err:
                 msg = f'camera info: expected integer width, height and binning ({err})'
                 raise PipelineError(msg) from err
-        if self._camera_info == (width, height, intrinsics):
+        if self._camera_info == (width, height, intrinsics) and self._camera_info_problem == reason:
             return ''
         self.ingestion.set_camera_size(width, height)
         self.set_intrinsics(intrinsics)
         self._camera_info = (width, height, intrinsics)
+        self._camera_info_problem = reason
         if intrinsics is None:
-            return f'{width}x{height} images, no usable calibration ({reason}); verification counts inliers only'
+            if reason in self._reported_problems:  # reported once; /diagnostics keeps saying it
+                return ''
+            self._reported_problems.add(reason)
+            return (f'{width}x{height} images, no usable calibration ({reason}); verification falls back to a '
+                    'fundamental matrix or homography: inliers, no relative pose')
         return f'{width}x{height} images, fx {intrinsics.fx:.1f} fy {intrinsics.fy:.1f}'
+
+    @property
+    def intrinsics_problem(self) -> str:
+        """Why the CameraInfo in effect gives verification no calibration (``''``: none is wrong).
+
+        Empty too when the ``camera_fx``... settings are used (they win over any CameraInfo)
+        or no CameraInfo arrived yet (the start-up note says verification waits for one).
+        """
+        return '' if self._config.camera_fx > 0 else self._camera_info_problem
 
     @property
     def intrinsics_source(self) -> str:

@@ -27,6 +27,10 @@ __all__ = ['DISTORTION_MODELS', 'CameraIntrinsics']
 
 #: CameraInfo ``distortion_model`` names this module can undistort keypoints for.
 DISTORTION_MODELS: tuple[str, ...] = ('plumb_bob', 'rational_polynomial', 'equidistant')
+# How many ``d`` coefficients OpenCV's undistortion takes for each model (cv2.undistortPoints:
+# k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]; cv2.fisheye: k1..k4).
+_COEFFICIENT_COUNTS: dict[str, tuple[int, ...]] = {'plumb_bob': (4, 5, 8, 12, 14),
+                                                   'rational_polynomial': (4, 5, 8, 12, 14), 'equidistant': (4,)}
 
 
 def _field(message: Any, *names: str) -> Any:
@@ -92,8 +96,11 @@ class CameraIntrinsics:
             msg = (f'distortion model {self.distortion_model!r} is not supported; expected one of '
                    f'{", ".join(DISTORTION_MODELS)} (or rectified images with zero distortion)')
             raise IntrinsicsError(msg)
-        if self.distortion_model == 'equidistant' and any(self.distortion) and len(self.distortion) != 4:
-            msg = f'equidistant distortion needs 4 coefficients, got {len(self.distortion)}'
+        counts = _COEFFICIENT_COUNTS.get(self.distortion_model, ())
+        if any(self.distortion) and len(self.distortion) not in counts:
+            # Checked here, once: OpenCV would refuse these in every undistort call, failing every query.
+            msg = (f'{self.distortion_model} distortion needs {" or ".join(map(str, counts))} coefficients, '
+                   f'got {len(self.distortion)}')
             raise IntrinsicsError(msg)
 
     # ------------------------------------------------------------------ construction
