@@ -30,6 +30,7 @@
     map_mode: slam                       # localize (fixed map_path) or slam (add every keyframe)
     map_path: ''
     save_map_path: ''                    # slam: saved on shutdown and by the ~/save_map service
+    persistent_frames: map,earth,enu     # frames the same in every session; a map in another (odom): renamed/refused
     index_type: exact                    # exact or hnsw for a map built live
     index_upgrade_places: 10000          # slam: rebuilt as index_upgrade_type in the background from here
     index_upgrade_type: hnsw

@@ -28,12 +28,14 @@ from fe_fusion_vpr_ros.pipeline import (
     LoopClosurePipeline,
     LoopClosureResult,
     PipelineConfig,
+    PipelineError,
     PipelineStats,
     assess_health,
     startup_notes,
     verification_notes,
 )
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
+from fe_fusion_vpr_ros.pipeline.map_frames import parse_frames, served_frame
 
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 TINY_DIM = 8 * 32  # netvlad_clusters x fusion_channels: 256-d descriptors, 1 KiB of float32 per place
@@ -225,7 +227,8 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     pipeline.note_positions_frame('odom')
     pipeline.note_positions_frame('other')  # the first one stays: the places already stored are in odom
     assert pipeline.positions_frame('map', odometry_expected=True) == 'odom'
-    assert pipeline.database.reference_frame == {'frame_id': 'odom'}
+    # odom is a session frame: the map records whose (map_frames), so a later session can tell.
+    assert pipeline.database.reference_frame == {'frame_id': 'odom', 'session': pipeline.session_tag}
     # Odometry without a frame_id names nothing: the default, and a later name does not change it
     # (nor does the map claim it: the results already out were labelled map).
     unnamed = _pipeline(checkpoint[0])
@@ -266,3 +269,55 @@ def test_a_save_map_path_holding_a_map_the_pipeline_did_not_load_is_a_start_up_w
     assert all('save_map_path' not in text
                for _, text in startup_notes(_pipeline(checkpoint[0], save_map_path=str(tmp_path / 'new')),
                                             odometry=False))
+
+
+def _map_in(frame: dict[str, str], path: Path, fingerprint: str) -> str:
+    database = PlaceDatabase.create(TINY_DIM, fingerprint)
+    database.reference_frame.update(frame)
+    database.save(path)
+    return str(path)
+
+
+def test_a_map_saved_in_another_sessions_odometry_frame_is_renamed_in_localize_and_refused_in_slam(
+        checkpoint: tuple[Path, str], tmp_path: Path) -> None:
+    """Issue 20: a slam map saved in odom was served later as odom, another session's odometry."""
+    recorded = {'frame_id': 'odom', 'session': '20261220T130000Z'}
+    odom_map = _map_in(recorded, tmp_path / 'odom_map', checkpoint[1])
+    localize = _pipeline(checkpoint[0], map_mode='localize', map_path=odom_map)
+    assert localize.map_frame == 'odom@20261220T130000Z'
+    localize.note_positions_frame('odom')  # this session's odom names nothing of the map's
+    assert localize.positions_frame('map', odometry_expected=True) == 'odom@20261220T130000Z'
+    notes = startup_notes(localize, odometry=True)
+    assert (logging.WARNING, f"the map {odom_map} holds positions in 'odom' of an earlier session, not this "
+                             "session's 'odom': they are published as 'odom@20261220T130000Z' (persistent_frames: "
+                             "map,earth,enu)") in notes
+    # A map that records no session (saved before sessions were recorded): the map directory names it.
+    legacy = _map_in({'frame_id': 'odom'}, tmp_path / 'legacy', checkpoint[1])
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=legacy).map_frame == 'odom@legacy'
+    # Continuing it in slam would put this session's odometry positions under the same name: refused.
+    with pytest.raises(PipelineError, match=r"its positions are in 'odom' of session 20261220T130000Z, an "
+                                            r'odometry frame that does not outlive its session'):
+        _pipeline(checkpoint[0], map_path=odom_map)
+    # Unless the user says that frame's origin persists; persistent frames are served as they are.
+    kept = _pipeline(checkpoint[0], map_path=odom_map, persistent_frames='map, odom')
+    assert kept.map_frame == 'odom' and kept.positions_frame('map', odometry_expected=True) == 'odom'
+    enu = _map_in({'frame_id': 'enu'}, tmp_path / 'enu_map', checkpoint[1])
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=enu).map_frame == 'enu'
+    assert not [n for n in startup_notes(_pipeline(checkpoint[0], map_path=enu), odometry=True)
+                if 'earlier session' in n[1]]
+    # A slam run records its session only with a session frame: a persistent one is the same in every run.
+    in_map = _pipeline(checkpoint[0])
+    in_map.note_positions_frame('map')
+    assert in_map.database.reference_frame == {'frame_id': 'map'}
+    # The whole round trip: a slam run in odom saves, a later localize run serves it renamed.
+    first = _pipeline(checkpoint[0])
+    first.note_positions_frame('odom')
+    first.save_map(str(tmp_path / 'first'))
+    again = _pipeline(checkpoint[0], map_mode='localize', map_path=str(tmp_path / 'first'))
+    assert again.map_frame == f'odom@{first.session_tag}'
+
+
+def test_persistent_frames_are_a_comma_separated_list() -> None:
+    assert parse_frames(' map, enu ,,earth ') == frozenset({'map', 'enu', 'earth'})
+    assert parse_frames('') == frozenset()
+    assert served_frame({}, persistent=frozenset(), map_mode='slam', map_path='m') is None

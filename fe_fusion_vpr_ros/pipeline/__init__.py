@@ -9,6 +9,8 @@
 - :mod:`.loop_closure`: :class:`LoopClosurePipeline`, plain data in, (verified) candidates out.
 - :mod:`.consistency`: :class:`ConsistencyTracker`, which verified candidates the keyframes before confirm.
 - :mod:`.localization`: :func:`estimate_pose`, localize mode's pose from the verified match with the most inliers.
+- :mod:`.map_frames`: which frame a loaded map's positions are in for this session (another
+  session's ``odom`` is renamed in localize mode, refused in slam mode).
 - :mod:`.health`: :class:`HealthMonitor` and :func:`assess_health`, one level, summary and
   every counter (the node's ``/diagnostics``).
 - :mod:`.notes`: :func:`startup_notes`, :func:`verification_notes` and :func:`mounting_note`, what to

@@ -13,6 +13,7 @@ from fe_fusion_vpr_ros.database import IndexSpec
 from fe_fusion_vpr_ros.errors import ConfigError
 from fe_fusion_vpr_ros.matching import SequenceSettings
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, OPTIMIZATIONS
+from fe_fusion_vpr_ros.pipeline.map_frames import DEFAULT_PERSISTENT_FRAMES
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 from fe_fusion_vpr_ros.verification import (
     MIN_INLIERS,
@@ -53,6 +54,9 @@ class PipelineConfig:
     map_path: str = setting('', 'place database to load (required in localize mode; slam starts empty when empty)')
     save_map_path: str = setting(
         '', 'slam: save the map here (atomically) on shutdown and on ~/save_map; empty = never')
+    persistent_frames: str = setting(
+        DEFAULT_PERSISTENT_FRAMES, 'comma-separated frames whose origin is the same in every session; a map saved '
+        'in another (odom) is served as <frame>@<session> in localize mode and cannot be continued in slam mode')
     index_type: str = setting('exact', 'index of a new (slam) map: exact or hnsw')
     index_upgrade_places: int = setting(
         10000, 'slam: once the map has this many places, rebuild it as index_upgrade_type in the background '

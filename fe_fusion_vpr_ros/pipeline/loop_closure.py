@@ -52,6 +52,7 @@ from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
+from fe_fusion_vpr_ros.pipeline.map_frames import parse_frames, served_frame
 from fe_fusion_vpr_ros.pipeline.sequences import MapSequences
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.verification import (
@@ -88,7 +89,15 @@ class LoopClosurePipeline:
         self.sequences = (MapSequences(self.database, config.sequence)
                           if config.sequence_length > 1 and not self.sequences_off else None)
         # Places this run adds form one traverse of their own: sequences never run into a saved session.
-        self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}'
+        started = time.gmtime()
+        self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", started)}'
+        #: This run's session, as a map saved in a session frame (odom) records it: later runs rename that frame.
+        self.session_tag = time.strftime('%Y%m%dT%H%M%SZ', started)
+        self._persistent_frames = parse_frames(config.persistent_frames)
+        #: The name this run gives the loaded map's positions (map_frames.served_frame): its recorded
+        #: frame, or ``<frame>@<session>`` for another session's odometry frame; None: it records none.
+        self.map_frame = served_frame(self.database.reference_frame, persistent=self._persistent_frames,
+                                      map_mode=config.map_mode, map_path=config.map_path)
         # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.
         self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
         #: The ingestion (one thread): ``add_image``/``add_events``/``add_pose`` inside ``ingesting``.
@@ -224,19 +233,22 @@ class LoopClosurePipeline:
         if (self._config.map_mode == 'slam' and frame_id and not self.database.reference_frame.get('frame_id')
                 and self._run_frame in (None, frame_id)):
             self.database.reference_frame['frame_id'] = frame_id
+            if frame_id not in self._persistent_frames:  # another session's odom is not this one's
+                self.database.reference_frame['session'] = self.session_tag
 
     def positions_frame(self, default: str, *, odometry_expected: bool = False) -> str | None:
         """The ``frame_id`` of this run's published positions: decided once, then never changed.
 
-        Decided at the first call that can: the map's recorded frame (a loaded map's, or in slam
-        mode the first odometry frame noted); else ``default`` (the node's ``map_frame``). A slam
+        Decided at the first call that can: the map's recorded frame (a loaded map's, renamed when it
+        is another session's odometry frame, :attr:`map_frame`; or in slam mode the first odometry
+        frame noted); else ``default`` (the node's ``map_frame``). A slam
         run whose positions come from odometry (``odometry_expected``) waits for the first
         odometry message to name the frame: until then the answer is None (the node publishes
         nothing: at the start of a run every place is within ``exclude_recent_s`` anyway), so
         one run never labels its results with two frames.
         """
         if self._run_frame is None:
-            recorded = self.database.reference_frame.get('frame_id')
+            recorded = self.map_frame or self.database.reference_frame.get('frame_id')
             waiting = self._config.map_mode == 'slam' and odometry_expected and not self._odometry_seen
             if recorded or not waiting:
                 self._run_frame = recorded or default

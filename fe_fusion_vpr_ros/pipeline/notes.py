@@ -23,6 +23,9 @@ Note = tuple[int, str]
 def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note]:
     """The network (untrained, without PCA), keyframe selection (``min_travel_m`` without ``odometry``), sequences.
 
+    And a map whose positions are another session's odometry frame, served renamed
+    (:mod:`.map_frames`): a consumer looking for its ``odom`` must hear why it is not.
+
     And a ``save_map_path`` that holds a map this pipeline did not load: every save there
     would be refused (:meth:`~fe_fusion_vpr_ros.database.PlaceDatabase.save`), so the user
     hears it at start, not at shutdown.
@@ -38,6 +41,11 @@ def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note
             notes.append((logging.WARNING, f'save_map_path {config.save_map_path} holds a map this node did not '
                                            'load: saves there will be refused; set map_path to it to continue '
                                            'that map, or choose another save_map_path'))
+    recorded = pipeline.database.reference_frame.get('frame_id')
+    if pipeline.map_frame and pipeline.map_frame != recorded:
+        notes.append((logging.WARNING, f'the map {config.map_path} holds positions in {recorded!r} of an earlier '
+                                       f'session, not this session\'s {recorded!r}: they are published as '
+                                       f'{pipeline.map_frame!r} (persistent_frames: {config.persistent_frames})'))
     if pipeline.untrained:
         source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
                   f'{extractor.metadata.get("trained")!r})' if config.checkpoint
