@@ -284,7 +284,7 @@ def test_a_map_saved_in_another_sessions_odometry_frame_is_renamed_in_localize_a
     recorded = {'frame_id': 'odom', 'session': '20261220T130000Z'}
     odom_map = _map_in(recorded, tmp_path / 'odom_map', checkpoint[1])
     localize = _pipeline(checkpoint[0], map_mode='localize', map_path=odom_map)
-    assert localize.map_frame == 'odom@20261220T130000Z'
+    assert localize.loaded_map_frame == 'odom@20261220T130000Z'
     localize.note_positions_frame('odom')  # this session's odom names nothing of the map's
     assert localize.positions_frame('map', odometry_expected=True) == 'odom@20261220T130000Z'
     notes = startup_notes(localize, odometry=True)
@@ -293,16 +293,16 @@ def test_a_map_saved_in_another_sessions_odometry_frame_is_renamed_in_localize_a
                              "map,earth,enu)") in notes
     # A map that records no session (saved before sessions were recorded): the map directory names it.
     legacy = _map_in({'frame_id': 'odom'}, tmp_path / 'legacy', checkpoint[1])
-    assert _pipeline(checkpoint[0], map_mode='localize', map_path=legacy).map_frame == 'odom@legacy'
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=legacy).loaded_map_frame == 'odom@legacy'
     # Continuing it in slam would put this session's odometry positions under the same name: refused.
     with pytest.raises(PipelineError, match=r"its positions are in 'odom' of session 20261220T130000Z, an "
                                             r'odometry frame that does not outlive its session'):
         _pipeline(checkpoint[0], map_path=odom_map)
     # Unless the user says that frame's origin persists; persistent frames are served as they are.
     kept = _pipeline(checkpoint[0], map_path=odom_map, persistent_frames='map, odom')
-    assert kept.map_frame == 'odom' and kept.positions_frame('map', odometry_expected=True) == 'odom'
+    assert kept.loaded_map_frame == 'odom' and kept.positions_frame('map', odometry_expected=True) == 'odom'
     enu = _map_in({'frame_id': 'enu'}, tmp_path / 'enu_map', checkpoint[1])
-    assert _pipeline(checkpoint[0], map_mode='localize', map_path=enu).map_frame == 'enu'
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=enu).loaded_map_frame == 'enu'
     assert not [n for n in startup_notes(_pipeline(checkpoint[0], map_path=enu), odometry=True)
                 if 'earlier session' in n[1]]
     # A slam run records its session only with a session frame: a persistent one is the same in every run.
@@ -314,7 +314,7 @@ def test_a_map_saved_in_another_sessions_odometry_frame_is_renamed_in_localize_a
     first.note_positions_frame('odom')
     first.save_map(str(tmp_path / 'first'))
     again = _pipeline(checkpoint[0], map_mode='localize', map_path=str(tmp_path / 'first'))
-    assert again.map_frame == f'odom@{first.session_tag}'
+    assert again.loaded_map_frame == f'odom@{first.session_tag}'
 
 
 def test_persistent_frames_are_a_comma_separated_list() -> None:

@@ -96,7 +96,7 @@ class LoopClosurePipeline:
         self._persistent_frames = parse_frames(config.persistent_frames)
         #: The name this run gives the loaded map's positions (map_frames.served_frame): its recorded
         #: frame, or ``<frame>@<session>`` for another session's odometry frame; None: it records none.
-        self.map_frame = served_frame(self.database.reference_frame, persistent=self._persistent_frames,
+        self.loaded_map_frame = served_frame(self.database.reference_frame, persistent=self._persistent_frames,
                                       map_mode=config.map_mode, map_path=config.map_path)
         # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.
         self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
@@ -240,7 +240,7 @@ class LoopClosurePipeline:
         """The ``frame_id`` of this run's published positions: decided once, then never changed.
 
         Decided at the first call that can: the map's recorded frame (a loaded map's, renamed when it
-        is another session's odometry frame, :attr:`map_frame`; or in slam mode the first odometry
+        is another session's odometry frame, :attr:`loaded_map_frame`; or in slam mode the first odometry
         frame noted); else ``default`` (the node's ``map_frame``). A slam
         run whose positions come from odometry (``odometry_expected``) waits for the first
         odometry message to name the frame: until then the answer is None (the node publishes
@@ -248,7 +248,7 @@ class LoopClosurePipeline:
         one run never labels its results with two frames.
         """
         if self._run_frame is None:
-            recorded = self.map_frame or self.database.reference_frame.get('frame_id')
+            recorded = self.loaded_map_frame or self.database.reference_frame.get('frame_id')
             waiting = self._config.map_mode == 'slam' and odometry_expected and not self._odometry_seen
             if recorded or not waiting:
                 self._run_frame = recorded or default

@@ -41,11 +41,11 @@ def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note
             notes.append((logging.WARNING, f'save_map_path {config.save_map_path} holds a map this node did not '
                                            'load: saves there will be refused; set map_path to it to continue '
                                            'that map, or choose another save_map_path'))
-    recorded = pipeline.database.reference_frame.get('frame_id')
-    if pipeline.map_frame and pipeline.map_frame != recorded:
+    recorded, served = pipeline.database.reference_frame.get('frame_id'), pipeline.loaded_map_frame
+    if served and served != recorded:
         notes.append((logging.WARNING, f'the map {config.map_path} holds positions in {recorded!r} of an earlier '
                                        f'session, not this session\'s {recorded!r}: they are published as '
-                                       f'{pipeline.map_frame!r} (persistent_frames: {config.persistent_frames})'))
+                                       f'{served!r} (persistent_frames: {config.persistent_frames})'))
     if pipeline.untrained:
         source = (f'checkpoint {config.checkpoint} is not marked trained (metadata trained: '
                   f'{extractor.metadata.get("trained")!r})' if config.checkpoint
