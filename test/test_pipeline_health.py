@@ -225,8 +225,16 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     pipeline = _pipeline(checkpoint[0])
     assert pipeline.positions_frame('map', odometry_expected=True) is None
     pipeline.note_positions_frame('odom')
+    assert pipeline.frame_conflict == ''
     pipeline.note_positions_frame('other')  # the first one stays: the places already stored are in odom
     assert pipeline.positions_frame('map', odometry_expected=True) == 'odom'
+    # ... and the mix is said: the first conflict stays, for /diagnostics.
+    assert pipeline.frame_conflict == "odometry in 'other' but the positions are named 'odom'"
+    pipeline.note_positions_frame('third')
+    assert pipeline.frame_conflict == "odometry in 'other' but the positions are named 'odom'"
+    health = HealthMonitor([], stale_input_s=1.0, now=0.0).check(pipeline, CallerCounters(), now=1.0)
+    assert health.values['frame_conflict'] == pipeline.frame_conflict
+    assert health.message.endswith(f'; {pipeline.frame_conflict}: new places mix two frames')
     # odom is a session frame: the map records whose (map_frames), so a later session can tell.
     assert pipeline.database.reference_frame == {'frame_id': 'odom', 'session': pipeline.session_tag}
     # Odometry without a frame_id names nothing: the default, and a later name does not change it
@@ -236,6 +244,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     assert unnamed.positions_frame('map', odometry_expected=True) == 'map'
     unnamed.note_positions_frame('odom')
     assert unnamed.positions_frame('map', odometry_expected=True) == 'map' and unnamed.database.reference_frame == {}
+    assert unnamed.frame_conflict == "odometry in 'odom' but the positions are named 'map'"
     # Without odometry: the default from the first result on.
     assert _pipeline(checkpoint[0]).positions_frame('map') == 'map'
     # A map that names its frame: that one, from the start.
@@ -247,6 +256,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
     loaded.note_positions_frame('odom')
     assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
+    assert loaded.frame_conflict == "odometry in 'odom' but the positions are named 'enu'"
     # Localize: the map's positions are never named after the live odometry.
     bare = tmp_path / 'bare'
     PlaceDatabase.create(TINY_DIM, checkpoint[1]).save(bare)
@@ -254,6 +264,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     localize.note_positions_frame('odom')
     assert localize.positions_frame('map', odometry_expected=True) == 'map'
     assert localize.database.reference_frame == {}
+    assert localize.frame_conflict == ''  # localize adds no places: the live odometry's name is its own business
 
 
 def test_a_save_map_path_holding_a_map_the_pipeline_did_not_load_is_a_start_up_warning(

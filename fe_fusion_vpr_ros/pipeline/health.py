@@ -10,7 +10,8 @@ worker restarts). :class:`HealthMonitor` keeps what a check needs from the previ
 Levels (:class:`HealthLevel`): ERROR when the keyframe worker died (and was restarted);
 WARN on any problem: an input silent for over ``stale_input_s``, rejected messages, failed queries,
 messages lost (DDS, event sequence gaps, images discarded by event-stream restarts), an
-untrained network, a CameraInfo verification cannot use, internal errors; OK otherwise.
+untrained network, a CameraInfo verification cannot use, slam odometry in another frame than
+the positions', internal errors; OK otherwise.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class Health:
 def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], counters: CallerCounters, *,
                   ages_s: Mapping[str, float], rates_hz: Mapping[str, float], stale_input_s: float,
                   map_mode: str, untrained: bool, intrinsics_source: str, intrinsics_problem: str = '',
+                  frame_conflict: str = '',
                   context: Mapping[str, str] | None = None, problems: Sequence[str] = ()) -> Health:
     """The health of one check; see the module docstring.
 
@@ -68,7 +70,9 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
     appended as they are (the node's topics); ``problems``: what the caller found wrong
     itself (the node: sim time without /clock), each a WARN; ``intrinsics_problem``: why the
     CameraInfo gives no calibration (:attr:`LoopClosurePipeline.intrinsics_problem`), a WARN
-    that names the fallback, since poses silently stop coming otherwise.
+    that names the fallback, since poses silently stop coming otherwise; ``frame_conflict``:
+    a slam run's odometry in another frame than its positions' name
+    (:attr:`LoopClosurePipeline.frame_conflict`), a WARN.
     """
     values = {**dataclasses.asdict(stats), **stream_counters,
               'dropped_keyframes': counters.dropped_keyframes, 'internal_errors': counters.internal_errors,
@@ -77,7 +81,8 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
               **{f'{role}_age_s': f'{age:.2f}' for role, age in ages_s.items()},
               **{name: f'{rate:.1f}' for name, rate in rates_hz.items()},
               'map_mode': map_mode, 'untrained_network': untrained, 'verification_intrinsics': intrinsics_source,
-              'verification_intrinsics_problem': intrinsics_problem, **(context or {})}
+              'verification_intrinsics_problem': intrinsics_problem, 'frame_conflict': frame_conflict,
+              **(context or {})}
     stale = [role for role, age in ages_s.items() if age > stale_input_s]
     rejected = stats.rejected_images + stats.rejected_events + stats.rejected_odometry + stats.rejected_camera_info
     lost = {'messages lost in DDS': sum(counters.dds_lost.values()),
@@ -90,6 +95,7 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
              + (['untrained network'] if untrained else [])
              + ([f'unusable CameraInfo ({intrinsics_problem}): verification without intrinsics, no relative pose']
                 if intrinsics_problem else [])
+             + ([f'{frame_conflict}: new places mix two frames'] if frame_conflict else [])
              + ([f'{counters.internal_errors} internal errors'] if counters.internal_errors else []))
     if counters.worker_restarted:
         level, found = HealthLevel.ERROR, ['keyframe worker died and was restarted', *found]
@@ -144,4 +150,5 @@ class HealthMonitor:
                              rates_hz=self.rates(stats, now), stale_input_s=self._stale_input_s,
                              map_mode=pipeline.config.map_mode, untrained=pipeline.untrained,
                              intrinsics_source=pipeline.intrinsics_source,
-                             intrinsics_problem=pipeline.intrinsics_problem, context=context, problems=problems)
+                             intrinsics_problem=pipeline.intrinsics_problem,
+                             frame_conflict=pipeline.frame_conflict, context=context, problems=problems)

@@ -114,6 +114,9 @@ class LoopClosurePipeline:
         # worker only. _odometry_seen: the ingestion has noted an odometry frame (named or not).
         self._run_frame: str | None = None
         self._odometry_seen = False
+        #: A slam run's odometry names another frame than its positions' (the first such; '' none):
+        #: the places it adds mix two frames under one name (``/diagnostics`` warns).
+        self.frame_conflict = ''
         self._consistency = ConsistencyTracker(config.consistency_frames)  # the worker's alone
 
     @property
@@ -224,17 +227,23 @@ class LoopClosurePipeline:
         """The frame of the live poses (odometry ``header.frame_id``): a slam map records the first one given.
 
         In slam mode place positions are those poses, so a map saved later names their frame; a
-        map that already names one (loaded, or noted before) keeps it. In localize mode the
+        map that already names one (loaded, or noted before) keeps it, and odometry in another
+        frame is a conflict (:attr:`frame_conflict`, the first one). In localize mode the
         positions are the map's, whatever the live odometry calls its own frame: nothing is noted.
         """
         self._odometry_seen = True
+        if self._config.map_mode != 'slam' or not frame_id:
+            return
+        named = self.database.reference_frame.get('frame_id') or self._run_frame
         # Recorded only while it can still be this run's frame: once results went out under
         # another name, the saved map must not claim their positions were in this one.
-        if (self._config.map_mode == 'slam' and frame_id and not self.database.reference_frame.get('frame_id')
-                and self._run_frame in (None, frame_id)):
+        if not self.database.reference_frame.get('frame_id') and self._run_frame in (None, frame_id):
             self.database.reference_frame['frame_id'] = frame_id
             if frame_id not in self._persistent_frames:  # another session's odom is not this one's
                 self.database.reference_frame['session'] = self.session_tag
+        elif frame_id != named and not self.frame_conflict:
+            # The places added from here on carry these positions under the other name: said, not hidden.
+            self.frame_conflict = f'odometry in {frame_id!r} but the positions are named {named!r}'
 
     def positions_frame(self, default: str, *, odometry_expected: bool = False) -> str | None:
         """The ``frame_id`` of this run's published positions: decided once, then never changed.
