@@ -35,7 +35,7 @@ from fe_fusion_vpr_ros.pipeline import (
     verification_notes,
 )
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
-from fe_fusion_vpr_ros.pipeline.map_frames import parse_frames, served_frame
+from fe_fusion_vpr_ros.pipeline.map_frames import built_frame, parse_frames, served_frame
 
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 TINY_DIM = 8 * 32  # netvlad_clusters x fusion_channels: 256-d descriptors, 1 KiB of float32 per place
@@ -332,3 +332,21 @@ def test_persistent_frames_are_a_comma_separated_list() -> None:
     assert parse_frames(' map, enu ,,earth ') == frozenset({'map', 'enu', 'earth'})
     assert parse_frames('') == frozenset()
     assert served_frame({}, persistent=frozenset(), map_mode='slam', map_path='m') is None
+
+
+def test_a_map_built_from_bags_records_their_pose_frame_and_for_a_session_frame_the_bags() -> None:
+    persistent = parse_frames('map,earth,enu')
+    assert built_frame({}, {}, persistent=persistent) == {'frame_id': 'map'}  # no pose topic: as before
+    assert built_frame({}, {'/b/one.mcap': ''}, persistent=persistent) == {'frame_id': 'map'}
+    assert built_frame({}, {'/b/one.mcap': 'map', '/b/two': 'map'}, persistent=persistent) == {'frame_id': 'map'}
+    assert built_frame({}, {'/b/one.mcap': 'odom', '/b/two': ''}, persistent=persistent) == \
+        {'frame_id': 'odom', 'session': 'one.mcap'}
+    # Appended to a map of that frame: the sessions add up, so the name says whose odometry it holds.
+    previous = {'frame_id': 'odom', 'session': 'one.mcap', 'enu_origin': None}
+    assert built_frame(previous, {'/b/two': 'odom'}, persistent=persistent) == \
+        {'frame_id': 'odom', 'session': 'one.mcap+two'}
+    assert built_frame(previous, {}, persistent=persistent) == {'frame_id': 'odom', 'session': 'one.mcap'}
+    with pytest.raises(PipelineError, match=r"in different frames \(one.mcap: 'map', two: 'odom'\)"):
+        built_frame({}, {'/b/one.mcap': 'map', '/b/two': 'odom'}, persistent=persistent)
+    with pytest.raises(PipelineError, match=r"\(two: 'odom'; the map appended to: 'map'\)"):
+        built_frame({'frame_id': 'map'}, {'/b/two': 'odom'}, persistent=persistent)

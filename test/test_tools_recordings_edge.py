@@ -394,3 +394,39 @@ def test_a_gps_offset_for_a_bag_whose_positions_are_odometry_is_refused(traverse
         assert f'--gps-offset-s {bag}=2: its positions come from /ground_truth/pose' in err, err
         assert 'a GPS offset needs GPS fixes' in err
     assert not (tmp_path / 'map').exists() and not (tmp_path / 'run.jsonl').exists()
+
+
+def _reframed(bag: Path, path: Path, frame_id: str) -> Path:
+    """A copy of ``bag`` whose pose topic names ``frame_id`` (the images, events and poses as they were)."""
+    with BagReader(bag) as reader, BagWriter(path, 'mcap') as writer:
+        kinds = reader.topics
+        connections = {topic: writer.add_topic(topic, kinds[topic])
+                       for topic in ('/dvs/image_raw', '/dvs/events', '/ground_truth/pose')}
+        for message in reader.messages(list(connections)):
+            if message.topic == '/ground_truth/pose':
+                pose = reader.deserialize(message)
+                pose.header.frame_id = frame_id
+                writer.write_message(connections[message.topic], message.timestamp_ns, pose)
+            else:
+                writer.write(connections[message.topic], message.timestamp_ns, message.data)
+    return path
+
+
+def test_build_map_records_the_frame_of_the_pose_topic_with_the_bag_as_the_session_of_an_odometry_frame(
+        traverses: dict, tiny_model: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 20: a map built from odometry in odom recorded 'map', and was served later as that."""
+    bag = traverses['mcap'].bag  # its poses name 'map' (the simulator's)
+    odom = _reframed(bag, tmp_path / 'drive_odom.mcap', 'odom')
+    common = ['--model', tiny_model, '--interval-s', '0.5', *FAST, *POSE]
+    assert main(['build-map', str(odom), '--out', str(tmp_path / 'odom_map'), *common]) == 0
+    database = PlaceDatabase.load(tmp_path / 'odom_map', model_fingerprint=None, dimension=None)
+    assert database.reference_frame == {'frame_id': 'odom', 'session': 'drive_odom.mcap', 'enu_origin': None}
+    assert main(['build-map', str(bag), '--out', str(tmp_path / 'map_map'), *common]) == 0
+    database = PlaceDatabase.load(tmp_path / 'map_map', model_fingerprint=None, dimension=None)
+    assert database.reference_frame == {'frame_id': 'map', 'enu_origin': None}  # persistent: no session
+    capsys.readouterr()
+    # Bags whose poses name two frames cannot share one map's name: refused, nothing written.
+    assert main(['build-map', str(bag), str(odom), '--out', str(tmp_path / 'mixed'), *common]) == 2
+    err = capsys.readouterr().err
+    assert f"the positions of these bags are in different frames ({bag.name}: 'map', drive_odom.mcap: 'odom')" in err
+    assert not (tmp_path / 'mixed').exists()

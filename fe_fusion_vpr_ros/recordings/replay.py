@@ -13,7 +13,7 @@ that ends in a damaged chunk is read up to there and the report says where it st
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,7 @@ from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.bag.reader import BagMessage
 from fe_fusion_vpr_ros.errors import FeFusionVprError
 from fe_fusion_vpr_ros.pipeline import Keyframe, KeyframeIngestion
+from fe_fusion_vpr_ros.pipeline.map_frames import built_frame
 from fe_fusion_vpr_ros.positions import LocalEnuFrame, PositionTrack, geo_track, read_nmea, read_position_csv
 from fe_fusion_vpr_ros.recordings.errors import RecordingError
 from fe_fusion_vpr_ros.recordings.topics import RecordingTopics
@@ -51,10 +52,17 @@ class GeoReference:
         origin = reference_frame.get('enu_origin')
         return cls(LocalEnuFrame.from_dict(origin) if origin else None)
 
-    def as_map_frame(self, previous: dict[str, Any]) -> dict[str, Any]:
-        """What a map built in this frame records: ``enu`` with its origin, else the previous frame."""
+    def as_map_frame(self, previous: dict[str, Any], position_frames: Mapping[str, str] | None = None,
+                     *, persistent: frozenset[str] = frozenset()) -> dict[str, Any]:
+        """What a map built in this frame records: ``enu`` with its origin, else the bags' pose frame.
+
+        ``position_frames``: each bag's pose-topic ``header.frame_id`` (empty: none); without
+        GPS the map records that frame (:func:`~fe_fusion_vpr_ros.pipeline.map_frames.built_frame`:
+        a session frame with the bags as its session, bags in two frames refused), else the
+        previous frame, else ``map``.
+        """
         if self.frame is None:
-            return {'frame_id': previous.get('frame_id', 'map'), 'enu_origin': None}
+            return {**built_frame(previous, position_frames or {}, persistent=persistent), 'enu_origin': None}
         return {'frame_id': 'enu', 'enu_origin': self.frame.to_dict()}
 
     def to_enu(self, latitude: Any, longitude: Any, altitude: Any) -> np.ndarray:
@@ -98,6 +106,7 @@ class ReplayReport:
     last_log_ns: int | None = None  # log time of the last message read
     first_fix_ns: int | None = None  # stamps of the first and last fix of a NavSatFix topic
     last_fix_ns: int | None = None
+    position_frame: str = ''  # header.frame_id of the first pose message (a pose topic's positions)
     stopped: str | None = None  # None: read to the end
 
 
@@ -161,6 +170,7 @@ def _ingest(reader: BagReader, ingestion: KeyframeIngestion, message: BagMessage
         position = reference.to_enu(fix.latitude, fix.longitude, fix.altitude)[0]
         return ingestion.add_pose(fix.stamp_ns, tuple(position.tolist()), None)
     pose = pose_message_to_pose(decoded)
+    report.position_frame = report.position_frame or pose.frame_id
     return ingestion.add_pose(pose.stamp_ns, pose.position, pose.orientation)
 
 

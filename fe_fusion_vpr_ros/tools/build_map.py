@@ -22,6 +22,7 @@ from pathlib import Path
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.database.index_types import INDEX_TYPES
 from fe_fusion_vpr_ros.pipeline import build_extractor
+from fe_fusion_vpr_ros.pipeline.map_frames import parse_frames
 from fe_fusion_vpr_ros.recordings import GeoReference, RecordingError, describe_recording
 from fe_fusion_vpr_ros.tools.recording_args import (
     add_network_options,
@@ -66,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, args.index)
     reference = GeoReference.of_map(database.reference_frame)
     options = recording_options(args, bags=args.bags)
-    lines, stopped = [], []
+    lines, stopped, position_frames = [], [], {}
     for bag in args.bags:
         recording = describe_recording(bag, extractor, config, options, reference, batch_size=args.batch_size,
                                        progress=True, thumbnails=args.thumbnails)
@@ -74,6 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             database.add(recording.described.descriptors, list(recording.described.places),
                          features=recording.described.features or None, thumbnails=recording.described.thumbnails)
         stats = recording.stats
+        position_frames[str(bag)] = recording.report.position_frame
         # The node's small-frame policy: such a place is searched but can never be verified.
         unverifiable = recording.described.without_features
         lines.append(f'  {bag}: {stats.keyframes} places from {stats.images} images '
@@ -88,7 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         why = f' ({"; ".join(stopped)})' if stopped else ' (are the bags empty?)'
         msg = f'no keyframes in {", ".join(map(str, args.bags))}: nothing to map{why}'
         raise RecordingError(msg)
-    database.reference_frame = reference.as_map_frame(database.reference_frame)
+    database.reference_frame = reference.as_map_frame(database.reference_frame, position_frames,
+                                                      persistent=parse_frames(config.persistent_frames))
     version = database.save(args.out)
     print('\n'.join(lines))
     print(f'map {args.out}: {len(database)} places ({version.name}), network {extractor.fingerprint[:12]}, '
