@@ -23,7 +23,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
 from test_database_integrity import _edit_table_and_reseal  # noqa: E402
 from test_pipeline_loop_closure import TINY_MODEL, image_msg  # noqa: E402
 from test_vpr_node_dds import NodeProcess, _spin  # noqa: E402
@@ -273,3 +273,40 @@ def test_sigint_while_the_background_index_upgrade_runs_waits_for_it_and_saves_t
     saved = PlaceDatabase.load(map_path, model_fingerprint=None, dimension=None)
     assert saved.index_spec.kind == 'hnsw' and len(saved) > places, node.output  # the save waited for it
     assert 'waiting up to 300 s for the background index upgrade to finish' in node.output
+
+
+def test_a_map_saved_in_another_sessions_odom_is_served_renamed_in_localize_and_refused_in_slam(
+        checkpoint_and_map: tuple[Path, Path], ros_domain: int) -> None:
+    """Issue 20: a slam map saved in odom was served by a later session as its own odom."""
+    checkpoint, map_path = checkpoint_and_map
+    database = PlaceDatabase.load(map_path, model_fingerprint=None, dimension=None)
+    database.reference_frame = {'frame_id': 'odom', 'session': '20261220T130000Z'}
+    database.save(map_path)
+    refused = _node(checkpoint, map_path=map_path)  # slam: would continue it with this session's odom
+    try:
+        returncode = refused.process.wait(timeout=60)
+    finally:
+        refused.stop()
+    assert returncode == 1, refused.output
+    assert "cannot start: map_path" in refused.output
+    assert "its positions are in 'odom' of session 20261220T130000Z" in refused.output
+
+    node = _node(checkpoint, map_path=map_path, map_mode='localize', exclude_recent_s=0.0)
+    clouds: list[PointCloud2] = []
+    stamp = [100 * 10**9]
+
+    def publish(images: object) -> None:
+        stamp[0] += 10**9  # one keyframe a second
+        images.publish(image_msg(np.full((64, 64), stamp[0] // 10**9 % 200, np.uint8), stamp[0]))
+
+    try:
+        with _dds_client(node, 'vpr_node_frames_test') as (client, executor):
+            images = client.create_publisher(Image, '/test/image', qos_profile_sensor_data)
+            client.create_subscription(PointCloud2, '/vpr_node/candidates', clouds.append, 10)
+            _spin_until(executor, lambda: bool(clouds), each_round=lambda: publish(images))
+    finally:
+        returncode = node.stop()
+    assert returncode == 0, node.output
+    assert clouds, node.output
+    assert {cloud.header.frame_id for cloud in clouds} == {'odom@20261220T130000Z'}
+    assert "holds positions in 'odom' of an earlier session" in node.output
