@@ -11,6 +11,7 @@ import dataclasses
 import logging
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,12 +28,14 @@ from fe_fusion_vpr_ros.pipeline import (
     LoopClosurePipeline,
     LoopClosureResult,
     PipelineConfig,
+    PipelineError,
     PipelineStats,
     assess_health,
     startup_notes,
     verification_notes,
 )
 from fe_fusion_vpr_ros.pipeline.localization import UNKNOWN_VARIANCE
+from fe_fusion_vpr_ros.pipeline.map_frames import built_frame, parse_frames, served_frame
 
 TINY_MODEL = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 TINY_DIM = 8 * 32  # netvlad_clusters x fusion_channels: 256-d descriptors, 1 KiB of float32 per place
@@ -79,6 +82,17 @@ def test_every_problem_is_a_warning_listed_in_the_summary() -> None:
     assert reset.level is HealthLevel.WARN
     assert reset.message == ('0 places, 0 queries, last nan ms; 4 messages rejected; '
                                  '3 images discarded by event-stream restarts')
+
+
+def test_an_unusable_camera_info_is_a_warning_that_names_the_fallback() -> None:
+    problem = 'camera focal lengths must be positive, got fx=0.0, fy=0.0 (an uncalibrated CameraInfo?)'
+    health = _assess(PipelineStats(map_size=2), intrinsics_problem=problem)
+    assert health.level is HealthLevel.WARN
+    assert health.message == (f'2 places, 0 queries, last nan ms; unusable CameraInfo ({problem}): verification '
+                              'without intrinsics, no relative pose')
+    assert (health.values['verification_intrinsics'], health.values['verification_intrinsics_problem']) == \
+        ('none', problem)
+    assert _assess(PipelineStats()).values['verification_intrinsics_problem'] == ''
 
 
 def test_a_restarted_worker_is_an_error_and_comes_first() -> None:
@@ -130,6 +144,13 @@ def test_the_monitor_checks_a_pipeline(checkpoint: tuple[Path, str]) -> None:
     assert (values['map_mode'], values['untrained_network'], values['verification_intrinsics']) == \
         ('slam', 'True', 'none')
     assert 'decoder_messages' in values and values['odom_topic'] == ''
+    # A CameraInfo verification cannot use reaches the check through the pipeline.
+    pipeline.apply_camera_info(SimpleNamespace(width=346, height=260, k=[0.0] * 9, d=[], distortion_model=''))
+    health = monitor.check(pipeline, CallerCounters(), now=14.0)
+    assert health.values['verification_intrinsics_problem'] == pipeline.intrinsics_problem
+    assert 'focal lengths must be positive' in pipeline.intrinsics_problem
+    assert health.message.endswith(f'unusable CameraInfo ({pipeline.intrinsics_problem}): verification without '
+                                   'intrinsics, no relative pose')
 
 
 def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_path: Path) -> None:
@@ -204,9 +225,18 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     pipeline = _pipeline(checkpoint[0])
     assert pipeline.positions_frame('map', odometry_expected=True) is None
     pipeline.note_positions_frame('odom')
+    assert pipeline.frame_conflict == ''
     pipeline.note_positions_frame('other')  # the first one stays: the places already stored are in odom
     assert pipeline.positions_frame('map', odometry_expected=True) == 'odom'
-    assert pipeline.database.reference_frame == {'frame_id': 'odom'}
+    # ... and the mix is said: the first conflict stays, for /diagnostics.
+    assert pipeline.frame_conflict == "odometry in 'other' but the positions are named 'odom'"
+    pipeline.note_positions_frame('third')
+    assert pipeline.frame_conflict == "odometry in 'other' but the positions are named 'odom'"
+    health = HealthMonitor([], stale_input_s=1.0, now=0.0).check(pipeline, CallerCounters(), now=1.0)
+    assert health.values['frame_conflict'] == pipeline.frame_conflict
+    assert health.message.endswith(f'; {pipeline.frame_conflict}: new places mix two frames')
+    # odom is a session frame: the map records whose (map_frames), so a later session can tell.
+    assert pipeline.database.reference_frame == {'frame_id': 'odom', 'session': pipeline.session_tag}
     # Odometry without a frame_id names nothing: the default, and a later name does not change it
     # (nor does the map claim it: the results already out were labelled map).
     unnamed = _pipeline(checkpoint[0])
@@ -214,6 +244,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     assert unnamed.positions_frame('map', odometry_expected=True) == 'map'
     unnamed.note_positions_frame('odom')
     assert unnamed.positions_frame('map', odometry_expected=True) == 'map' and unnamed.database.reference_frame == {}
+    assert unnamed.frame_conflict == "odometry in 'odom' but the positions are named 'map'"
     # Without odometry: the default from the first result on.
     assert _pipeline(checkpoint[0]).positions_frame('map') == 'map'
     # A map that names its frame: that one, from the start.
@@ -225,6 +256,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
     loaded.note_positions_frame('odom')
     assert loaded.positions_frame('map', odometry_expected=True) == 'enu'
+    assert loaded.frame_conflict == "odometry in 'odom' but the positions are named 'enu'"
     # Localize: the map's positions are never named after the live odometry.
     bare = tmp_path / 'bare'
     PlaceDatabase.create(TINY_DIM, checkpoint[1]).save(bare)
@@ -232,6 +264,7 @@ def test_a_run_publishes_its_positions_in_one_frame_decided_once(checkpoint: tup
     localize.note_positions_frame('odom')
     assert localize.positions_frame('map', odometry_expected=True) == 'map'
     assert localize.database.reference_frame == {}
+    assert localize.frame_conflict == ''  # localize adds no places: the live odometry's name is its own business
 
 
 def test_a_save_map_path_holding_a_map_the_pipeline_did_not_load_is_a_start_up_warning(
@@ -247,3 +280,73 @@ def test_a_save_map_path_holding_a_map_the_pipeline_did_not_load_is_a_start_up_w
     assert all('save_map_path' not in text
                for _, text in startup_notes(_pipeline(checkpoint[0], save_map_path=str(tmp_path / 'new')),
                                             odometry=False))
+
+
+def _map_in(frame: dict[str, str], path: Path, fingerprint: str) -> str:
+    database = PlaceDatabase.create(TINY_DIM, fingerprint)
+    database.reference_frame.update(frame)
+    database.save(path)
+    return str(path)
+
+
+def test_a_map_saved_in_another_sessions_odometry_frame_is_renamed_in_localize_and_refused_in_slam(
+        checkpoint: tuple[Path, str], tmp_path: Path) -> None:
+    """Issue 20: a slam map saved in odom was served later as odom, another session's odometry."""
+    recorded = {'frame_id': 'odom', 'session': '20261220T130000Z'}
+    odom_map = _map_in(recorded, tmp_path / 'odom_map', checkpoint[1])
+    localize = _pipeline(checkpoint[0], map_mode='localize', map_path=odom_map)
+    assert localize.loaded_map_frame == 'odom@20261220T130000Z'
+    localize.note_positions_frame('odom')  # this session's odom names nothing of the map's
+    assert localize.positions_frame('map', odometry_expected=True) == 'odom@20261220T130000Z'
+    notes = startup_notes(localize, odometry=True)
+    assert (logging.WARNING, f"the map {odom_map} holds positions in 'odom' of an earlier session, not this "
+                             "session's 'odom': they are published as 'odom@20261220T130000Z' (persistent_frames: "
+                             "map,earth,enu)") in notes
+    # A map that records no session (saved before sessions were recorded): the map directory names it.
+    legacy = _map_in({'frame_id': 'odom'}, tmp_path / 'legacy', checkpoint[1])
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=legacy).loaded_map_frame == 'odom@legacy'
+    # Continuing it in slam would put this session's odometry positions under the same name: refused.
+    with pytest.raises(PipelineError, match=r"its positions are in 'odom' of session 20261220T130000Z, an "
+                                            r'odometry frame that does not outlive its session'):
+        _pipeline(checkpoint[0], map_path=odom_map)
+    # Unless the user says that frame's origin persists; persistent frames are served as they are.
+    kept = _pipeline(checkpoint[0], map_path=odom_map, persistent_frames='map, odom')
+    assert kept.loaded_map_frame == 'odom' and kept.positions_frame('map', odometry_expected=True) == 'odom'
+    enu = _map_in({'frame_id': 'enu'}, tmp_path / 'enu_map', checkpoint[1])
+    assert _pipeline(checkpoint[0], map_mode='localize', map_path=enu).loaded_map_frame == 'enu'
+    assert not [n for n in startup_notes(_pipeline(checkpoint[0], map_path=enu), odometry=True)
+                if 'earlier session' in n[1]]
+    # A slam run records its session only with a session frame: a persistent one is the same in every run.
+    in_map = _pipeline(checkpoint[0])
+    in_map.note_positions_frame('map')
+    assert in_map.database.reference_frame == {'frame_id': 'map'}
+    # The whole round trip: a slam run in odom saves, a later localize run serves it renamed.
+    first = _pipeline(checkpoint[0])
+    first.note_positions_frame('odom')
+    first.save_map(str(tmp_path / 'first'))
+    again = _pipeline(checkpoint[0], map_mode='localize', map_path=str(tmp_path / 'first'))
+    assert again.loaded_map_frame == f'odom@{first.session_tag}'
+
+
+def test_persistent_frames_are_a_comma_separated_list() -> None:
+    assert parse_frames(' map, enu ,,earth ') == frozenset({'map', 'enu', 'earth'})
+    assert parse_frames('') == frozenset()
+    assert served_frame({}, persistent=frozenset(), map_mode='slam', map_path='m') is None
+
+
+def test_a_map_built_from_bags_records_their_pose_frame_and_for_a_session_frame_the_bags() -> None:
+    persistent = parse_frames('map,earth,enu')
+    assert built_frame({}, {}, persistent=persistent) == {'frame_id': 'map'}  # no pose topic: as before
+    assert built_frame({}, {'/b/one.mcap': ''}, persistent=persistent) == {'frame_id': 'map'}
+    assert built_frame({}, {'/b/one.mcap': 'map', '/b/two': 'map'}, persistent=persistent) == {'frame_id': 'map'}
+    assert built_frame({}, {'/b/one.mcap': 'odom', '/b/two': ''}, persistent=persistent) == \
+        {'frame_id': 'odom', 'session': 'one.mcap'}
+    # Appended to a map of that frame: the sessions add up, so the name says whose odometry it holds.
+    previous = {'frame_id': 'odom', 'session': 'one.mcap', 'enu_origin': None}
+    assert built_frame(previous, {'/b/two': 'odom'}, persistent=persistent) == \
+        {'frame_id': 'odom', 'session': 'one.mcap+two'}
+    assert built_frame(previous, {}, persistent=persistent) == {'frame_id': 'odom', 'session': 'one.mcap'}
+    with pytest.raises(PipelineError, match=r"in different frames \(one.mcap: 'map', two: 'odom'\)"):
+        built_frame({}, {'/b/one.mcap': 'map', '/b/two': 'odom'}, persistent=persistent)
+    with pytest.raises(PipelineError, match=r"\(two: 'odom'; the map appended to: 'map'\)"):
+        built_frame({'frame_id': 'map'}, {'/b/two': 'odom'}, persistent=persistent)

@@ -52,6 +52,7 @@ from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
+from fe_fusion_vpr_ros.pipeline.map_frames import parse_frames, served_frame
 from fe_fusion_vpr_ros.pipeline.sequences import MapSequences
 from fe_fusion_vpr_ros.positions import PositionTrack
 from fe_fusion_vpr_ros.verification import (
@@ -88,7 +89,15 @@ class LoopClosurePipeline:
         self.sequences = (MapSequences(self.database, config.sequence)
                           if config.sequence_length > 1 and not self.sequences_off else None)
         # Places this run adds form one traverse of their own: sequences never run into a saved session.
-        self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}'
+        started = time.gmtime()
+        self._session = f'vpr session {time.strftime("%Y-%m-%dT%H:%M:%SZ", started)}'
+        #: This run's session, as a map saved in a session frame (odom) records it: later runs rename that frame.
+        self.session_tag = time.strftime('%Y%m%dT%H%M%SZ', started)
+        self._persistent_frames = parse_frames(config.persistent_frames)
+        #: The name this run gives the loaded map's positions (map_frames.served_frame): its recorded
+        #: frame, or ``<frame>@<session>`` for another session's odometry frame; None: it records none.
+        self.loaded_map_frame = served_frame(self.database.reference_frame, persistent=self._persistent_frames,
+                                      map_mode=config.map_mode, map_path=config.map_path)
         # A fixed (localize) map without features can verify nothing: no keyframe pays for extraction.
         self._verifiable = config.map_mode == 'slam' or self.database.places_with_features > 0
         #: The ingestion (one thread): ``add_image``/``add_events``/``add_pose`` inside ``ingesting``.
@@ -99,10 +108,15 @@ class LoopClosurePipeline:
         self._camera_intrinsics: CameraIntrinsics | None = None  # from set_intrinsics (CameraInfo)
         self._intrinsics_cache: tuple[tuple[object, int, int], CameraIntrinsics | None] | None = None
         self._camera_info: tuple[int, int, CameraIntrinsics | None] | None = None  # the last one applied
+        self._camera_info_problem = ''  # why the CameraInfo in effect has no usable calibration
+        self._reported_problems: set[str] = set()  # those reasons, each returned (logged) once
         # The frame of this run's published positions, once decided (positions_frame); written by the
         # worker only. _odometry_seen: the ingestion has noted an odometry frame (named or not).
         self._run_frame: str | None = None
         self._odometry_seen = False
+        #: A slam run's odometry names another frame than its positions' (the first such; '' none):
+        #: the places it adds mix two frames under one name (``/diagnostics`` warns).
+        self.frame_conflict = ''
         self._consistency = ConsistencyTracker(config.consistency_frames)  # the worker's alone
 
     @property
@@ -124,7 +138,14 @@ class LoopClosurePipeline:
         """A ``sensor_msgs/CameraInfo`` (rclpy or rosbags): the image size and the intrinsics.
 
         Returns what changed, as a log line, or ``''`` when nothing did (cameras repeat it
-        with every image). An uncalibrated one (``k`` all zero) still fixes the image size.
+        with every image). A CameraInfo whose calibration cannot be used (``k`` all zero, a
+        focal length that is not a positive finite number, a distortion model or coefficient
+        count the code cannot undo) still fixes the image size; verification then falls back
+        to the no-intrinsics path (fundamental matrix or homography: inliers, no relative pose)
+        and :attr:`intrinsics_problem` says why until a usable one arrives. Each such reason
+        is returned once per run (a bad camera repeats it with every image; the caller logs the
+        line as a warning while :attr:`intrinsics_problem` is set); the latest CameraInfo is
+        the one in effect, so a later good one is taken and a later bad one drops the calibration.
         """
         try:
             intrinsics, reason = CameraIntrinsics.from_camera_info(message), ''
@@ -139,14 +160,28 @@ class LoopClosurePipeline:
             except (AttributeError, TypeError, ValueError) as err:
                 msg = f'camera info: expected integer width, height and binning ({err})'
                 raise PipelineError(msg) from err
-        if self._camera_info == (width, height, intrinsics):
+        if self._camera_info == (width, height, intrinsics) and self._camera_info_problem == reason:
             return ''
         self.ingestion.set_camera_size(width, height)
         self.set_intrinsics(intrinsics)
         self._camera_info = (width, height, intrinsics)
+        self._camera_info_problem = reason
         if intrinsics is None:
-            return f'{width}x{height} images, no usable calibration ({reason}); verification counts inliers only'
+            if reason in self._reported_problems:  # reported once; /diagnostics keeps saying it
+                return ''
+            self._reported_problems.add(reason)
+            return (f'{width}x{height} images, no usable calibration ({reason}); verification falls back to a '
+                    'fundamental matrix or homography: inliers, no relative pose')
         return f'{width}x{height} images, fx {intrinsics.fx:.1f} fy {intrinsics.fy:.1f}'
+
+    @property
+    def intrinsics_problem(self) -> str:
+        """Why the CameraInfo in effect gives verification no calibration (``''``: none is wrong).
+
+        Empty too when the ``camera_fx``... settings are used (they win over any CameraInfo)
+        or no CameraInfo arrived yet (the start-up note says verification waits for one).
+        """
+        return '' if self._config.camera_fx > 0 else self._camera_info_problem
 
     @property
     def intrinsics_source(self) -> str:
@@ -192,28 +227,37 @@ class LoopClosurePipeline:
         """The frame of the live poses (odometry ``header.frame_id``): a slam map records the first one given.
 
         In slam mode place positions are those poses, so a map saved later names their frame; a
-        map that already names one (loaded, or noted before) keeps it. In localize mode the
+        map that already names one (loaded, or noted before) keeps it, and odometry in another
+        frame is a conflict (:attr:`frame_conflict`, the first one). In localize mode the
         positions are the map's, whatever the live odometry calls its own frame: nothing is noted.
         """
         self._odometry_seen = True
+        if self._config.map_mode != 'slam' or not frame_id:
+            return
+        named = self.database.reference_frame.get('frame_id') or self._run_frame
         # Recorded only while it can still be this run's frame: once results went out under
         # another name, the saved map must not claim their positions were in this one.
-        if (self._config.map_mode == 'slam' and frame_id and not self.database.reference_frame.get('frame_id')
-                and self._run_frame in (None, frame_id)):
+        if not self.database.reference_frame.get('frame_id') and self._run_frame in (None, frame_id):
             self.database.reference_frame['frame_id'] = frame_id
+            if frame_id not in self._persistent_frames:  # another session's odom is not this one's
+                self.database.reference_frame['session'] = self.session_tag
+        elif frame_id != named and not self.frame_conflict:
+            # The places added from here on carry these positions under the other name: said, not hidden.
+            self.frame_conflict = f'odometry in {frame_id!r} but the positions are named {named!r}'
 
     def positions_frame(self, default: str, *, odometry_expected: bool = False) -> str | None:
         """The ``frame_id`` of this run's published positions: decided once, then never changed.
 
-        Decided at the first call that can: the map's recorded frame (a loaded map's, or in slam
-        mode the first odometry frame noted); else ``default`` (the node's ``map_frame``). A slam
+        Decided at the first call that can: the map's recorded frame (a loaded map's, renamed when it
+        is another session's odometry frame, :attr:`loaded_map_frame`; or in slam mode the first odometry
+        frame noted); else ``default`` (the node's ``map_frame``). A slam
         run whose positions come from odometry (``odometry_expected``) waits for the first
         odometry message to name the frame: until then the answer is None (the node publishes
         nothing: at the start of a run every place is within ``exclude_recent_s`` anyway), so
         one run never labels its results with two frames.
         """
         if self._run_frame is None:
-            recorded = self.database.reference_frame.get('frame_id')
+            recorded = self.loaded_map_frame or self.database.reference_frame.get('frame_id')
             waiting = self._config.map_mode == 'slam' and odometry_expected and not self._odometry_seen
             if recorded or not waiting:
                 self._run_frame = recorded or default
