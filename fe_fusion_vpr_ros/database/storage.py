@@ -218,7 +218,11 @@ def bounded_index(data: Path | bytes, source: Path | str = '', *, allowance: int
     what FAISS derives at load (:func:`load_allocation_bytes`); ``source`` names bytes in errors.
     """
     source = source or data
-    size = data.stat().st_size if isinstance(data, Path) else len(data)
+    try:
+        size = data.stat().st_size if isinstance(data, Path) else len(data)
+    except OSError as err:  # e.g. a version retired by a concurrent save since its headers were read
+        msg = f'{source}: cannot read the index ({err})'
+        raise CorruptDatabaseError(msg) from err
     limit = max(size, allowance, 1)
     with _BOUNDED_READS:
         previous = faiss.get_deserialization_vector_byte_limit()
