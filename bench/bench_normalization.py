@@ -85,8 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
     args = parser.parse_args(argv)
     started = time.monotonic()
-    demo_args = argparse.Namespace(seed=args.seed, route_length=240.0, duration=None, spacing=4.0, radius=10.0,
-                                   optimization='auto', model=None)
+    demo_args = demo._parser().parse_args(['--seed', str(args.seed)])  # the demo's drives, spacing and radius
     seen = demo.simulate_drives(args.data / 'demo', demo_args)
     worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES)}
     for seed in (int(part) for part in args.unseen_world_seeds.split(',')):
