@@ -38,13 +38,13 @@ from _common import command_line, cpu_kind, machine_header, write_results
 from bench_verification import (
     WORLD_SEED,
     K,
-    _describe,
-    _event_descriptors,
-    _keyframes,
-    _top_k,
     add_world_arguments,
     build_map,
+    describe_keyframes,
+    event_descriptors,
     simulate_all,
+    top_k,
+    traverse_keyframes,
 )
 
 from fe_fusion_vpr_ros.pipeline import PipelineConfig, build_extractor
@@ -91,10 +91,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows, timings = [], []
     for name, *_ in streams[1:]:
         traverse = traverses[name]
-        keyframes = _keyframes(traverse)
-        found = database.search(_describe(extractor, keyframes), K)
+        keyframes = traverse_keyframes(traverse)
+        found = database.search(describe_keyframes(extractor, keyframes), K)
         sources = {'network': np.stack([f.ids for f in found]),
-                   'event image': _top_k(map_events, _event_descriptors(keyframes))[0]}
+                   'event image': top_k(map_events, event_descriptors(keyframes))[0]}
         queries = [extract_features(k.gray, k.event_frame.counts) for k in keyframes]
         same_world = not name.startswith('world ')
         distance = np.linalg.norm(traverse['xy'][:, None, :] - reference['xy'][None, :, :], axis=2)

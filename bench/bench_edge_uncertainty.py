@@ -40,7 +40,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from _common import command_line, cpu_kind, machine_header, write_results
-from bench_verification import WORLD_SEED, _keyframes, add_world_arguments, simulate_all
+from bench_verification import WORLD_SEED, add_world_arguments, simulate_all, traverse_keyframes
 
 from fe_fusion_vpr_ros.sim import CameraModel
 from fe_fusion_vpr_ros.verification import (
@@ -99,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     intrinsics = CameraIntrinsics.from_manifest({'camera': CameraModel().intrinsics()})
     mounting = CameraMounting()
     reference = traverses['map']
-    map_features = [extract_features(k.gray, k.event_frame.counts) for k in _keyframes(reference)]
+    map_features = [extract_features(k.gray, k.event_frame.counts) for k in traverse_keyframes(reference)]
 
     records: list[tuple] = []  # (queries, method, modality, inliers, roll, pitch, yaw, direction or nan)
     tried = {}
@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         traverse = traverses[name]
         distance = np.linalg.norm(traverse['xy'][:, None, :] - reference['xy'][None, :, :], axis=2)
         tried[name] = [0, 0]
-        for q, keyframe in enumerate(_keyframes(traverse)):
+        for q, keyframe in enumerate(traverse_keyframes(traverse)):
             query = extract_features(keyframe.gray, keyframe.event_frame.counts)
             for p in np.argsort(distance[q])[:args.pairs]:
                 if distance[q, p] > args.radius:

@@ -127,14 +127,14 @@ def simulate_all(traverses: Sequence[tuple], args: argparse.Namespace) -> dict[s
 
 def build_map(reference: dict[str, np.ndarray], extractor) -> tuple[PlaceDatabase, np.ndarray, list[PlaceFeatures]]:
     """The map of the ``map`` traverse: its exact database of network descriptors, event-image descriptors, features."""
-    map_keyframes = _keyframes(reference)
+    map_keyframes = traverse_keyframes(reference)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, 'exact')
-    database.add(_describe(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
+    database.add(describe_keyframes(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
     map_features = [extract_features(k.gray, k.event_frame.counts) for k in map_keyframes]
-    return database, _event_descriptors(map_keyframes), map_features
+    return database, event_descriptors(map_keyframes), map_features
 
 
-def _keyframes(traverse: dict[str, np.ndarray]) -> list[Keyframe]:
+def traverse_keyframes(traverse: dict[str, np.ndarray]) -> list[Keyframe]:
     out = []
     for gray, counts, stamp, start in zip(traverse['gray'], traverse['counts'], traverse['stamp'], traverse['start'],
                                           strict=True):
@@ -146,7 +146,7 @@ def _keyframes(traverse: dict[str, np.ndarray]) -> list[Keyframe]:
     return out
 
 
-def _event_descriptors(keyframes: list[Keyframe]) -> np.ndarray:
+def event_descriptors(keyframes: list[Keyframe]) -> np.ndarray:
     """The event-only matcher of bench_sim_failure_modes: sqrt counts at 32x24, zero-mean, unit-norm."""
     rows = []
     for keyframe in keyframes:
@@ -157,7 +157,7 @@ def _event_descriptors(keyframes: list[Keyframe]) -> np.ndarray:
     return np.asarray(rows, dtype=np.float32)
 
 
-def _top_k(map_descriptors: np.ndarray, query_descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def top_k(map_descriptors: np.ndarray, query_descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact inner-product top-K: (Q, K) ids and similarities."""
     similarity = query_descriptors @ map_descriptors.T
     ids = np.argsort(-similarity, axis=1, kind='stable')[:, :K]
@@ -167,7 +167,7 @@ def _top_k(map_descriptors: np.ndarray, query_descriptors: np.ndarray) -> tuple[
 NETWORK_SECONDS = [0.0]  # time spent in the network, for the report
 
 
-def _describe(extractor, keyframes: list[Keyframe]) -> np.ndarray:
+def describe_keyframes(extractor, keyframes: list[Keyframe]) -> np.ndarray:
     begin = time.perf_counter()
     rows = [extractor(frame, events).numpy() for _, frame, events in network_inputs(keyframes, extractor.config)]
     NETWORK_SECONDS[0] += time.perf_counter() - begin
@@ -281,12 +281,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     pose_rows: list[str] = []
     for name, condition, seed in TRAVERSES[1:]:
         traverse = traverses[name]
-        keyframes = _keyframes(traverse)
-        found = database.search(_describe(extractor, keyframes), K)
+        keyframes = traverse_keyframes(traverse)
+        found = database.search(describe_keyframes(extractor, keyframes), K)
         sources = {
             'network': (np.stack([f.ids for f in found]),
                         np.stack([f.similarities for f in found]).astype(np.float64)),
-            'event image': _top_k(map_events, _event_descriptors(keyframes)),
+            'event image': top_k(map_events, event_descriptors(keyframes)),
         }
         positives = positives_within(reference['xy'], traverse['xy'], args.radius)
         # Added latency per keyframe: the query's features, then its k candidates, as the pipeline would.
