@@ -40,8 +40,8 @@ from bench_verification import (
     K,
     add_world_arguments,
     build_map,
-    describe_keyframes,
     event_descriptors,
+    network_descriptors,
     simulate_all,
     top_k,
     traverse_keyframes,
@@ -92,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, *_ in streams[1:]:
         traverse = traverses[name]
         keyframes = traverse_keyframes(traverse)
-        found = database.search(describe_keyframes(extractor, keyframes), K)
+        found = database.search(network_descriptors(extractor, keyframes), K)
         sources = {'network': np.stack([f.ids for f in found]),
                    'event image': top_k(map_events, event_descriptors(keyframes))[0]}
         queries = [extract_features(k.gray, k.event_frame.counts) for k in keyframes]

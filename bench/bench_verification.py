@@ -129,7 +129,7 @@ def build_map(reference: dict[str, np.ndarray], extractor) -> tuple[PlaceDatabas
     """The map of the ``map`` traverse: its exact database of network descriptors, event-image descriptors, features."""
     map_keyframes = traverse_keyframes(reference)
     database = PlaceDatabase.create(extractor.descriptor_dim, extractor.fingerprint, 'exact')
-    database.add(describe_keyframes(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
+    database.add(network_descriptors(extractor, map_keyframes), [Place(stamp_ns=k.stamp_ns) for k in map_keyframes])
     map_features = [extract_features(k.gray, k.event_frame.counts) for k in map_keyframes]
     return database, event_descriptors(map_keyframes), map_features
 
@@ -167,7 +167,7 @@ def top_k(map_descriptors: np.ndarray, query_descriptors: np.ndarray) -> tuple[n
 NETWORK_SECONDS = [0.0]  # time spent in the network, for the report
 
 
-def describe_keyframes(extractor, keyframes: list[Keyframe]) -> np.ndarray:
+def network_descriptors(extractor, keyframes: list[Keyframe]) -> np.ndarray:
     begin = time.perf_counter()
     rows = [extractor(frame, events).numpy() for _, frame, events in network_inputs(keyframes, extractor.config)]
     NETWORK_SECONDS[0] += time.perf_counter() - begin
@@ -282,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, condition, seed in TRAVERSES[1:]:
         traverse = traverses[name]
         keyframes = traverse_keyframes(traverse)
-        found = database.search(describe_keyframes(extractor, keyframes), K)
+        found = database.search(network_descriptors(extractor, keyframes), K)
         sources = {
             'network': (np.stack([f.ids for f in found]),
                         np.stack([f.similarities for f in found]).astype(np.float64)),
