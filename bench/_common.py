@@ -61,8 +61,8 @@ def cpuinfo(field: str) -> str | None:
 
 
 def cpu_kind() -> str:
-    """The processor as the platform names it, else the architecture (``x86_64`` on Linux)."""
-    return platform.processor() or platform.machine()
+    """The CPU kind a figure holds for: its model and the ISA flags that decide int8 / bf16 speed."""
+    return f'{cpu_model()}, {isa_flags()}'
 
 
 def cpu_model() -> str:
