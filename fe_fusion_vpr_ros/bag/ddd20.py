@@ -130,6 +130,7 @@ class Ddd20Reader:
         self._damage: str | None = None  # where the last messages() found the recording damaged
         self._end_ns: int | None = None  # and the log time of its last readable DAVIS packet
         self._fixes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._signals: tuple[str, ...] = ()  # the vehicle signals, listed once at open
         self.connections: list[Connection] = []
 
     # -- opening -------------------------------------------------------------------------------
@@ -145,6 +146,8 @@ class Ddd20Reader:
             raise BagError(msg) from err
         try:
             self._check_layout()
+            self._signals = tuple(sorted(name for name, item in self._file.items()
+                                         if name != 'dvs' and _is_signal(item)))
             self.scan = self._scan()
             self._fixes = self._paired_fixes()
         except BaseException:
@@ -211,7 +214,7 @@ class Ddd20Reader:
     def signals(self) -> tuple[str, ...]:
         """The vehicle signals the recording holds (groups with a (time, value) ``data`` table)."""
         self._require_open()
-        return tuple(sorted(name for name, item in self._file.items() if name != 'dvs' and _is_signal(item)))
+        return self._signals
 
     def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(host stamps in ns, float64 values) of one vehicle signal, its unused rows dropped."""

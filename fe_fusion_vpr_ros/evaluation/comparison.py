@@ -13,7 +13,7 @@ PR curve is its negated (sequence) difference.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -79,9 +79,7 @@ def compare_matchers(differences: Mapping[str, np.ndarray], map_positions: np.nd
             if length == 1:
                 ids, best = rank_places(matrix, k)
             else:
-                matches = match_sequences(matrix, SequenceSettings(length=length, min_slope=settings.min_slope,
-                                                                   max_slope=settings.max_slope,
-                                                                   reverse=settings.reverse),
+                matches = match_sequences(matrix, replace(settings, length=length),
                                           map_traverses=map_traverses)
                 ids, best = matches.ranked(k)
                 shorter = int((matches.lengths < length).sum())

@@ -232,6 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     map_traverses = traverse_labels([(place.source_bag, place.sequence) for place in places])
     map_thumbnails = _map_thumbnails(database, args, config, reference) if args.baseline else None
     map_descriptors = _map_descriptors(database, args) if max(lengths) > 1 else None
+    positions = map_positions(database)
     evaluations: dict[str, dict[float, RetrievalEvaluation]] = {}
     comparison: dict[str, list[MatcherScores]] = {}
     exposure: dict[str, str] = {}
@@ -246,19 +247,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise RecordingError(msg)
         described = recording.described
         predictions, similarities = rank_database(database, described.descriptors, max(ns))
-        evaluations[bag.name] = {radius: score_rankings(predictions, similarities, map_positions(database),
+        evaluations[bag.name] = {radius: score_rankings(predictions, similarities, positions,
                                                         described.positions, radius_m=radius, ns=ns)
                                  for radius in radii}
         exposure[bag.name] = _training_exposure(extractor.metadata, bag)
         rows = []
         if map_descriptors is not None:
             rows += compare_matchers({'fe_fusion': descriptor_differences(described.descriptors, map_descriptors)},
-                                     map_positions(database), described.positions,
+                                     positions, described.positions,
                                      sequence_lengths=[n for n in lengths if n > 1], map_traverses=map_traverses,
                                      radius_m=radii, ns=ns)
         if map_thumbnails is not None:
             rows += compare_matchers({'sad': sad_differences(described.thumbnails, map_thumbnails)},
-                                     map_positions(database), described.positions, sequence_lengths=lengths,
+                                     positions, described.positions, sequence_lengths=lengths,
                                      map_traverses=map_traverses, radius_m=radii, ns=ns)
         comparison[bag.name] = rows
     args.out.mkdir(parents=True, exist_ok=True)
