@@ -4,9 +4,10 @@ A benchmark runs as ``.venv/bin/python bench/bench_NAME.py`` from the repository
 Python puts ``bench/`` first on the module path and it imports this module as ``_common``;
 test data generators come from :mod:`fe_fusion_vpr_ros.testing`, as the tests import them.
 
-- The machine: :func:`cpu_kind` (the architecture, what most results quote), :func:`cpu_model`,
-  :func:`isa_flags` (the vector and matrix extensions that decide which inference path is
-  fast) and :func:`machine_header`, the ``Machine: ...`` line every results file opens with.
+- The machine: :func:`cpu_kind` (the model and its flags: the CPU kind a figure holds for),
+  :func:`cpu_model`, :func:`isa_flags` (the vector and matrix extensions that decide which
+  inference path is fast) and :func:`machine_header`, the ``Machine: ...`` line of every
+  results file.
 - The command and the results file: :func:`command_line` (what to type to rerun the
   benchmark, quoted at the top of its results) and :func:`write_results` (printed, then
   written atomically under ``bench/results/``, keeping the hand-written notes below

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -118,7 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = [line for line in sections if line.startswith('|')]
     text = '\n'.join([
         '# Recognition beside the SAD baseline, alone and with sequence matching', '',
-        machine_header(cpu_model(), isa_flags(), '2 vCPUs'), '', f'Command: `{command_line(__file__, argv)}`', '',
+        machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
+        f'Command: `{command_line(__file__, argv)}`', '',
         f'Daytime map, sunset and night queries, one place per {demo_args.spacing:g} m, correct within '
         f'{demo_args.radius:g} m; L = sequence length (1 = single keyframes); the live node row has one entry, at '
         f'L = {args.live_length}. Networks: the demo\'s untrained and trained checkpoints '

@@ -22,6 +22,7 @@ Example (what produced the committed results)::
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -112,7 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     header = '| matcher | L | ' + ' | '.join(names) + ' |'
     text = '\n'.join([
         '# Input normalization and generalisation (untrained network, k-means centroids per variant)', '',
-        machine_header(cpu_model(), isa_flags(), '2 vCPUs'), '', f'Command: `{command_line(__file__, argv)}`', '',
+        machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
+        f'Command: `{command_line(__file__, argv)}`', '',
         'Recall@1, daytime map, one place per 4 m, correct within 10 m; L = sequence length. Random weights '
         f'(seed {args.seed}) and k-means centroids from world {args.seed}\'s training daytime drive under each '
         'variant; no triplet training. Conditions: sunset and night are the demo\'s training conditions, sunrise '

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -127,7 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     grid = (f'yaw {", ".join(f"{v:g}" for v in args.yaws)} deg x lateral {", ".join(f"{v:g}" for v in args.laterals)}'
             f' m x forward {", ".join(f"{v:g}" for v in args.forwards)} m, {args.seeds} seeds per cell, '
             f'{args.noise_px:g} px noise, 400 points at 5-40 m, 346x260 px, f = 243 px')
-    lines = ['# Relative pose on synthetic two-camera scenes', '', machine_header(cpu_model(), '2 vCPUs'), '',
+    lines = ['# Relative pose on synthetic two-camera scenes', '',
+             machine_header(cpu_model(), f'{os.cpu_count()} vCPUs'), '',
              f'Command: `{command_line(__file__, argv)}`', '', f'Grid: {grid}; `verify_matches` with '
              f'min_inliers={MIN_INLIERS}, ransac_threshold_px=1, confidence=0.999.', '',
              '| method | scenes | rotation error median / p90 / max (deg) | | | '

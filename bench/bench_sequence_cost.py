@@ -18,6 +18,7 @@ Example (what produced the committed results)::
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -97,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = [measure(int(size), args) for size in args.sizes.split(',')]
     lines = [f'# Live sequence matching: cost per keyframe (length {args.length}, {args.dimension}-d, '
-             f'top-{args.k} band)', '', machine_header(cpu_model(), isa_flags(), '2 vCPUs'), '',
+             f'top-{args.k} band)', '', machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
              f'Command: `{command_line(__file__, argv)}`', '',
              '| places | index | search p50 / p95 ms (baseline) | banded p50 / p95 ms | banded / search | '
              'places scored | every place as end p50 / p95 ms | banded top-1 = exhaustive |',

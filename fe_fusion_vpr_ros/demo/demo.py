@@ -30,15 +30,15 @@ live node's own ingestion). The radii are scaled to the 240 m loop: positives wi
 from __future__ import annotations
 
 import argparse
+import io
 import json
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 
-from fe_fusion_vpr_ros.atomic import atomic_write_text
+from fe_fusion_vpr_ros.atomic import atomic_write_bytes, atomic_write_text
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.evaluation import (
     PrecisionRecall,
@@ -129,8 +129,10 @@ def _simulate(out: Path, world_seed: int, traverses: dict[int, tuple[str, str]],
     settings = {'world_seed': world_seed, 'route_length_m': args.route_length,
                 'duration_limit_s': args.duration}
     index = out / 'simulation.json'
-    reusable = index.is_file() and all(bag.exists() for bag in bags.values()) and (
-        {key: json.loads(index.read_text()).get(key) for key in settings} == settings)
+    reusable = index.is_file() and all(bag.exists() for bag in bags.values())
+    if reusable:
+        recorded = json.loads(index.read_text())
+        reusable = {key: recorded.get(key) for key in settings} == settings
     if reusable:
         print(f'{step} reusing simulated bags in {out}')
         return bags
@@ -264,10 +266,10 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
     axes.title.set_fontsize('small')
     axes.legend(loc='center left', bbox_to_anchor=(1.02, 0.5), fontsize='small')  # beside: curves stay visible
     figure.tight_layout()
-    temporary = path.with_name(f'.{path.name}.tmp.png')
-    figure.savefig(temporary, dpi=120)
+    image = io.BytesIO()
+    figure.savefig(image, format='png', dpi=120)
     plt.close(figure)
-    os.replace(temporary, path)
+    atomic_write_bytes(path, image.getvalue())
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -21,6 +21,7 @@ reported per query.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
@@ -53,7 +54,7 @@ class SequenceSettings:
             msg = f'min_slope ({self.min_slope:g}) must not exceed max_slope ({self.max_slope:g})'
             raise ConfigError(msg)
 
-    @property
+    @functools.cached_property  # read per keyframe; the settings never change
     def slopes(self) -> np.ndarray:
         """The slopes tried: spaced so neighbouring lines part by at most one place at the far end."""
         count = max(1, math.ceil((self.max_slope - self.min_slope) * max(self.length - 1, 0)) + 1)

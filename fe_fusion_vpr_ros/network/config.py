@@ -142,7 +142,7 @@ class Normalization:
         """Normalize a grayscale frame in [0, 1] (any leading shape, frames in the last two axes), as float32."""
         gray = np.asarray(gray, dtype=np.float32)
         if self.frame_mode == 'fixed':
-            return ((gray - self.frame_mean) / self.frame_std).astype(np.float32)
+            return (gray - self.frame_mean) / np.float32(self.frame_std)
         if gray.ndim < 2:
             msg = f'normalization.frame_mode {self.frame_mode!r} needs frames of 2 or more axes, got shape {gray.shape}'
             raise ModelConfigError(msg)
@@ -176,7 +176,7 @@ class Normalization:
             mean_count = np.where(active > 0, per_frame.sum(axis=1) / np.maximum(active, 1), 1.0)
             counts = counts / mean_count.reshape(*counts.shape[:-3], 1, 1, 1).astype(np.float32)
         clipped = np.minimum(counts, self.event_count_clip)
-        return (clipped / np.float32(self.event_count_clip)).astype(np.float32)
+        return clipped / np.float32(self.event_count_clip)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 
@@ -47,7 +48,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def on_cloud(cloud: PointCloud2) -> None:
         received[0] += 1
-        for line in candidate_lines(cloud):
+        try:
+            lines = candidate_lines(cloud)
+        except Exception as err:  # a malformed cloud is reported and skipped; listening goes on
+            print(f'skipped a cloud on {args.topic}: {type(err).__name__}: {err}', file=sys.stderr, flush=True)
+            return
+        for line in lines:
             print(line, flush=True)
 
     node.create_subscription(PointCloud2, args.topic, on_cloud, QoSProfile(depth=100))
