@@ -333,13 +333,9 @@ class VprNode(Node):
     def _on_camera_info(self, msg: CameraInfo) -> None:
         def add() -> list[Keyframe]:
             change = self.pipeline.apply_camera_info(msg)
-            line = f'CameraInfo on {self.settings.camera_info_topic}: {change}'
-            # Each unusable calibration once, as a warning (/diagnostics keeps saying it). Two call
-            # sites: rclpy refuses one call site that logs at two severities.
-            if change and self.pipeline.intrinsics_problem:
-                self.get_logger().warning(line)
-            elif change:
-                self.get_logger().info(line)
+            if change:  # each unusable calibration once, as a warning (/diagnostics keeps saying it)
+                level = logging.WARNING if self.pipeline.intrinsics_problem else logging.INFO
+                self._log_notes([(level, f'CameraInfo on {self.settings.camera_info_topic}: {change}')])
             return []
         self._ingest('camera_info', self.settings.camera_info_topic, add)
 
