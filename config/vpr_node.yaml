@@ -42,6 +42,7 @@
     min_similarity: 0.0
     exclude_recent_s: 30.0
     sequence_length: 10                  # rank by sequence matching over the last N keyframes (1 = single)
+    sequence_max_gap_s: 10.0             # keyframes further apart in time (or stepping back) start a new sequence
     sequence_band_k: 10                  # sequence line ends come from each recent keyframe's top this-many
     # geometric verification of the top k (ORB + RANSAC)
     verify: true

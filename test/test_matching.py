@@ -204,3 +204,32 @@ def test_live_sequences_return_only_eligible_places() -> None:
         assert eligible[result.ids].all()
     matcher.reset()
     assert matcher.history_length == 0
+
+
+def test_a_gap_in_time_or_a_stamp_stepping_back_ends_a_traverse() -> None:
+    second = 1_000_000_000
+    stamps = np.array([0, 1, 2, 14, 15, 3, 4]) * second  # 12 s gap, then a bag played again
+    labels = traverse_labels(['bag'] * 7, stamps, 10 * second)
+    assert labels.tolist() == [0, 0, 0, 1, 1, 2, 2]
+    assert traverse_labels(['bag'] * 7).tolist() == [0] * 7  # without stamps: sources only
+    assert traverse_labels(['a', 'a', 'b'], [0, 11 * second, 12 * second], 10 * second).tolist() == [0, 1, 2]
+    with pytest.raises(FeFusionVprError, match='2 stamps for 3 items'):
+        traverse_labels(['a'] * 3, [0, 1], 10)
+
+
+def test_live_sequences_restart_after_a_gap_and_match_the_offline_traverses() -> None:
+    rng = np.random.default_rng(9)
+    reference, queries = _noisy_descriptors(30, 12, rng)
+    settings = SequenceSettings(length=5, max_gap_s=10.0)
+    stamps = np.concatenate([np.arange(6), 40 + np.arange(6)]) * 1_000_000_000  # a 35 s pause after query 5
+    query_traverses = traverse_labels(['query'] * 12, stamps, settings.max_gap_ns)
+    offline = match_sequences(1 - queries @ reference.T, settings, query_traverses=query_traverses)
+    matcher = LiveSequenceMatcher(settings)
+    ids, differences = offline.ranked(5)
+    for index, (query, stamp) in enumerate(zip(queries, stamps, strict=True)):
+        live = matcher.match(query, np.arange(30), vectors=lambda wanted: reference[wanted],
+                             map_traverses=np.zeros(30, dtype=np.int64), mean_descriptor=reference.mean(axis=0),
+                             k=5, stamp_ns=int(stamp))
+        assert live.length == min(5, index % 6 + 1)  # the pause starts the sequence again
+        np.testing.assert_array_equal(live.ids, ids[index])
+        np.testing.assert_allclose(live.differences, differences[index], rtol=1e-5, atol=1e-6)

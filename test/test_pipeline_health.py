@@ -27,6 +27,7 @@ from fe_fusion_vpr_ros.pipeline import (
     HealthMonitor,
     LoopClosurePipeline,
     LoopClosureResult,
+    LostMessages,
     PipelineConfig,
     PipelineError,
     PipelineStats,
@@ -350,3 +351,15 @@ def test_a_map_built_from_bags_records_their_pose_frame_and_for_a_session_frame_
         built_frame({}, {'/b/one.mcap': 'map', '/b/two': 'odom'}, persistent=persistent)
     with pytest.raises(PipelineError, match=r"\(two: 'odom'; the map appended to: 'map'\)"):
         built_frame({'frame_id': 'map'}, {'/b/two': 'odom'}, persistent=persistent)
+
+
+def test_a_message_lost_report_no_subscription_could_have_lost_is_counted_apart() -> None:
+    lost = LostMessages(('images', 'events'))
+    lost.report('events', 3)
+    lost.report('events', 2**31 + 17)  # what Fast DDS reported once in the DDS test (about 20 real losses)
+    lost.report('images', -1)
+    lost.report('images', 1)
+    assert lost.lost == {'images': 1, 'events': 3} and lost.ignored_reports == 2
+    health = _assess(PipelineStats(), CallerCounters(dds_lost=lost.lost, dds_lost_reports_ignored=lost.ignored_reports),
+                     ages_s={})
+    assert '4 messages lost in DDS' in health.message and health.values['dds_lost_reports_ignored'] == '2'

@@ -26,9 +26,11 @@ from std_srvs.srv import Trigger  # noqa: E402
 from test_pipeline_loop_closure import TINY_MODEL, events_msg, image_msg, odometry_msg  # noqa: E402
 
 from fe_fusion_vpr_ros.database import PlaceDatabase  # noqa: E402
-from fe_fusion_vpr_ros.network import build_model, save_checkpoint  # noqa: E402
+from fe_fusion_vpr_ros.network import build_model, initialize_netvlad, save_checkpoint  # noqa: E402
 from fe_fusion_vpr_ros.node.processes import ChildProcess, node_command  # noqa: E402
 from fe_fusion_vpr_ros.sim import SimulationConfig, TraverseSimulation  # noqa: E402
+from fe_fusion_vpr_ros.sim.dvs import DvsConfig  # noqa: E402
+from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch  # noqa: E402
 from msg_adapters import decode_candidate_pointcloud  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,18 +54,26 @@ def _spin(executor: rclpy.executors.Executor, seconds: float) -> None:
 @pytest.mark.slow
 def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_domain: int) -> None:
     checkpoint = tmp_path / 'tiny.pt'
-    # The node's path is under test, not recognition: a tiny random network without k-means
-    # centroids matches this same-condition pass reliably only on the first input contract
-    # (with local contrast it found 4-6 of 11 revisits).
-    fingerprint = save_checkpoint(checkpoint, build_model({**TINY_MODEL, 'normalization': {'frame_mode': 'fixed'}},
-                                                          seed=0))
-    frames = list(TraverseSimulation(3, 'daytime', 1, route_length=60.0,
-                                     config=SimulationConfig(frame_rate_hz=5.0, duration_s=6.0)))
+    # The node's path is under test, not recognition, but a random network whose NetVLAD
+    # centroids sit nowhere near its features gives every frame nearly the same descriptor
+    # (cosine 0.998 between any two), so arrival-time noise picked the match: k-means
+    # centroids from textured inputs spread the descriptors apart.
+    model = build_model(TINY_MODEL, seed=0)
+    initialize_netvlad(model, [textured_batch(list(range(16)), 64, 64, model.config.normalization)], per_image=64)
+    fingerprint = save_checkpoint(checkpoint, model)
+    # A DVS threshold of 0.5 (not 0.2) keeps an event message near 0.4 MB: at 1.3 MB best-effort
+    # DDS on one host lost about a fifth of them, and a revisit whose events were lost on one
+    # pass is another input to the network.
+    frames = list(TraverseSimulation(3, 'daytime', 1, route_length=60.0, config=SimulationConfig(
+        frame_rate_hz=5.0, duration_s=6.0, dvs=DvsConfig(threshold_mean=0.5))))
     map_path = tmp_path / 'map'
     node = NodeProcess({'checkpoint': checkpoint, 'optimization': 'eager', 'torch_threads': 1,
                         'image_topic': '/test/image', 'event_topic': '/test/events', 'odom_topic': '/test/odom',
                         'keyframe_interval_s': 0.5, 'exclude_recent_s': 5.0, 'k': 3,
-                        'diagnostics_period_s': 0.5, 'save_map_path': map_path})
+                        'diagnostics_period_s': 0.5, 'save_map_path': map_path,
+                        # The next frame's events (80 ms later) close a window: its own
+                        # events, up to 1.3 MB over DDS, must never count as late.
+                        'max_latency_s': 0.5})
     context = rclpy.Context()
     rclpy.init(context=context)
     candidates: list[PointCloud2] = []
@@ -116,6 +126,7 @@ def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_d
     assert future.done() and future.result().success, node.output
     assert len(candidates) >= 10 and len(poses) >= 10, node.output
     second_pass = matched = 0
+    second_pass_lengths = []
     positions = {frame.stamp_ns: (frame.x, frame.y) for frame in frames}
     for msg in candidates:
         stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
@@ -125,11 +136,15 @@ def test_node_answers_keyframes_over_dds_and_saves_its_map(tmp_path: Path, ros_d
         assert (np.abs(rows['stamp_ns'] - stamp) > 5 * _NS).all()  # the exclusion window
         if stamp - frames[0].stamp_ns >= PASS_OFFSET_NS:
             second_pass += 1
+            second_pass_lengths += rows['sequence_length'][:1].tolist()
             # Which first-pass frames became keyframes depends on DDS timing (the worker
             # drops older keyframes when busy), so judge the match by place, not by stamp.
             where = positions[stamp - PASS_OFFSET_NS]
             matched += bool(len(rows)) and np.hypot(rows['x'][0] - where[0], rows['y'][0] - where[1]) <= 5.0
     assert second_pass >= 5 and matched >= 0.7 * second_pass, f'{matched} of {second_pass} revisits found'
+    # 14 s without images lie between the passes (sequence_max_gap_s 10): the second pass's
+    # sequences start again rather than run on from the first pass's last keyframes.
+    assert second_pass_lengths[:3] == [1, 2, 3], second_pass_lengths
     # The README's numpy-only consumer reads the same rows the adapter decodes.
     spec = importlib.util.spec_from_file_location('consumer', REPO / 'examples' / 'loop_closure_consumer.py')
     consumer = importlib.util.module_from_spec(spec)

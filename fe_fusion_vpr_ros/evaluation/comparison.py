@@ -55,13 +55,15 @@ def descriptor_differences(query_descriptors: np.ndarray, map_descriptors: np.nd
 
 def compare_matchers(differences: Mapping[str, np.ndarray], map_positions: np.ndarray, query_positions: np.ndarray,
                      *, sequence_lengths: Sequence[int] = (1,), map_traverses: np.ndarray | None = None,
-                     radius_m: float | Sequence[float] = 75.0, ns: tuple[int, ...] = (1, 5, 10, 20),
+                     query_traverses: np.ndarray | None = None, radius_m: float | Sequence[float] = 75.0,
+                     ns: tuple[int, ...] = (1, 5, 10, 20),
                      sequence: SequenceSettings | None = None) -> list[MatcherScores]:
     """Score each matcher's difference matrix alone and as sequences of each length, row by row.
 
     Several radii give one row per radius for each ranking, which is computed once.
-    ``map_traverses`` labels the places' traverses (sequences never cross them); the
-    queries are one traverse in travel order. ``sequence`` gives the slopes (its length is
+    ``map_traverses`` and ``query_traverses`` label the places' and the queries'
+    traverses (sequences never cross them; by default each side is one traverse); the
+    queries are in travel order. ``sequence`` gives the slopes (its length is
     replaced by each of ``sequence_lengths``).
     """
     settings = sequence or SequenceSettings()
@@ -80,7 +82,7 @@ def compare_matchers(differences: Mapping[str, np.ndarray], map_positions: np.nd
                 ids, best = rank_places(matrix, k)
             else:
                 matches = match_sequences(matrix, replace(settings, length=length),
-                                          map_traverses=map_traverses)
+                                          map_traverses=map_traverses, query_traverses=query_traverses)
                 ids, best = matches.ranked(k)
                 shorter = int((matches.lengths < length).sum())
             for radius in radii:

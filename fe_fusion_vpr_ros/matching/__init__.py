@@ -23,9 +23,10 @@ from fe_fusion_vpr_ros.matching.sequence import (
     best_lines,
     match_sequences,
     rank_places,
+    starts_traverse,
     traverse_labels,
 )
 
 __all__ = ['LiveSequenceMatcher', 'SAD_PATCH', 'SAD_SIZE', 'SequenceCandidates', 'SequenceMatches', 'SequenceSettings',
            'THUMBNAIL_DIM', 'best_lines', 'match_sequences', 'rank_places', 'sad_differences', 'sad_thumbnail',
-           'sad_thumbnails', 'traverse_labels']
+           'sad_thumbnails', 'starts_traverse', 'traverse_labels']

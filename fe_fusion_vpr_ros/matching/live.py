@@ -12,6 +12,9 @@ top-k missed the true place still finds it). The lines are scored exactly as off
 candidates, the live answer equals the offline one. The work per keyframe is one read of
 the places those lines touch and one small matrix product, whatever the map's size.
 
+A keyframe stamped before the previous one, or more than ``settings.max_gap_s`` after it,
+starts a new sequence: the earlier keyframes are forgotten, as offline at a traverse's start.
+
 A term outside the candidate's traverse counts as the query's mean difference to the map,
 ``1 - q . mean(map descriptors)`` for L2-normalised descriptors: the same value offline.
 """
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fe_fusion_vpr_ros.errors import FeFusionVprError
-from fe_fusion_vpr_ros.matching.sequence import SequenceSettings, best_lines
+from fe_fusion_vpr_ros.matching.sequence import SequenceSettings, best_lines, starts_traverse
 
 __all__ = ['LiveSequenceMatcher', 'SequenceCandidates']
 
@@ -48,10 +51,12 @@ class LiveSequenceMatcher:
     def __init__(self, settings: SequenceSettings) -> None:
         self.settings = settings
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(settings.length - 1, 0))
+        self._last_stamp_ns: int | None = None
 
     def reset(self) -> None:
         """Forget the earlier keyframes (a new session, or a replaced map)."""
         self._history.clear()
+        self._last_stamp_ns = None
 
     @property
     def history_length(self) -> int:
@@ -60,14 +65,20 @@ class LiveSequenceMatcher:
 
     def match(self, descriptor: np.ndarray, top_ids: np.ndarray, *, vectors: Callable[[np.ndarray], np.ndarray],
               map_traverses: np.ndarray, mean_descriptor: np.ndarray, k: int,
-              eligible: np.ndarray | None = None) -> SequenceCandidates:
+              eligible: np.ndarray | None = None, stamp_ns: int | None = None) -> SequenceCandidates:
         """Score this keyframe's lines, then remember it for the next keyframes.
 
         ``top_ids``: its single-frame top-k (eligible places only); ``vectors(ids)`` reads
         map descriptors; ``map_traverses`` labels every place's traverse; ``eligible``
         (a mask over the places, e.g. the temporal exclusion) limits which places may be a
-        line's end, i.e. be returned.
+        line's end, i.e. be returned; ``stamp_ns``, the keyframe's stamp, ends the sequence
+        at a gap (without it every keyframe continues the one before).
         """
+        if stamp_ns is not None:
+            if self._last_stamp_ns is not None and starts_traverse(self._last_stamp_ns, stamp_ns,
+                                                                   self.settings.max_gap_ns):
+                self._history.clear()
+            self._last_stamp_ns = stamp_ns
         query = np.asarray(descriptor, dtype=np.float32).reshape(-1)
         places = len(map_traverses)
         history = [(query, np.asarray(top_ids, dtype=np.int64).reshape(-1)), *reversed(self._history)]

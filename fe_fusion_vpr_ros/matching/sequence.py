@@ -12,7 +12,10 @@ a stop adds no keyframes), so 0.8-1.25 covers spacing jitter; with keyframes by 
 slope is the ratio of the two speeds and the range must cover it.
 
 Lines live inside one traverse of the map: places are ordered by id, and a map built from
-several traverses (bags, sessions) is cut where ``Place.source_bag`` / ``sequence`` change.
+several traverses (bags, sessions) is cut where ``Place.source_bag`` / ``sequence`` change,
+and where consecutive stamps step back or lie more than ``max_gap_s`` apart (the stream
+stopped, a bag was played again: what follows need not continue what went before). The
+query keyframes are cut the same way.
 A term of a line that would leave the candidate's traverse counts as the query's mean
 difference to the map (it carries no evidence either way). The first queries of a traverse
 have fewer predecessors: their lines are as long as the history, and the length used is
@@ -31,7 +34,8 @@ import numpy as np
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
 from fe_fusion_vpr_ros.settings import check_ranges, setting
 
-__all__ = ['SequenceMatches', 'SequenceSettings', 'best_lines', 'match_sequences', 'rank_places', 'traverse_labels']
+__all__ = ['SequenceMatches', 'SequenceSettings', 'best_lines', 'match_sequences', 'rank_places', 'starts_traverse',
+           'traverse_labels']
 
 #: lookup(steps_back, place_ids) -> single-frame differences of query ``i - steps_back`` to those places.
 DifferenceLookup = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -45,6 +49,9 @@ class SequenceSettings:
     min_slope: float = setting(0.8, 'smallest slope, in map places per query keyframe', bounds=(0.01, 100.0))
     max_slope: float = setting(1.25, 'largest slope, in map places per query keyframe', bounds=(0.01, 100.0))
     reverse: bool = setting(True, 'also match the map route driven backwards (negative slopes)')
+    max_gap_s: float = setting(
+        10.0, 'consecutive keyframes or places further apart in time (or stepping back) start a new traverse',
+        bounds=(1e-3, 1e9))
 
     def __post_init__(self) -> None:
         if isinstance(self.length, bool) or not isinstance(self.length, int):
@@ -53,6 +60,11 @@ class SequenceSettings:
         if self.min_slope > self.max_slope:
             msg = f'min_slope ({self.min_slope:g}) must not exceed max_slope ({self.max_slope:g})'
             raise ConfigError(msg)
+
+    @property
+    def max_gap_ns(self) -> int:
+        """``max_gap_s`` in nanoseconds, the unit of every stamp."""
+        return round(self.max_gap_s * 1e9)
 
     @functools.cached_property  # read per keyframe; the settings never change
     def slopes(self) -> np.ndarray:
@@ -83,12 +95,28 @@ def rank_places(differences: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray
     return order, np.take_along_axis(matrix, order, axis=1)
 
 
-def traverse_labels(sources: Sequence[Hashable]) -> np.ndarray:
-    """One integer per item, new at each change of ``sources`` (consecutive runs are traverses)."""
+def traverse_labels(sources: Sequence[Hashable], stamps_ns: Sequence[int] | np.ndarray | None = None,
+                    max_gap_ns: int | None = None) -> np.ndarray:
+    """One integer per item, new at each change of ``sources`` (consecutive runs are traverses).
+
+    With ``stamps_ns`` and ``max_gap_ns`` a traverse also ends where the next stamp steps
+    back or lies more than ``max_gap_ns`` later (:func:`starts_traverse`).
+    """
     labels = np.zeros(len(sources), dtype=np.int64)
+    split = stamps_ns is not None and max_gap_ns is not None
+    if split and len(stamps_ns) != len(sources):
+        msg = f'traverse_labels: {len(stamps_ns)} stamps for {len(sources)} items'
+        raise FeFusionVprError(msg)
     for index in range(1, len(sources)):
-        labels[index] = labels[index - 1] + (sources[index] != sources[index - 1])
+        new = sources[index] != sources[index - 1] or (
+            split and starts_traverse(int(stamps_ns[index - 1]), int(stamps_ns[index]), max_gap_ns))
+        labels[index] = labels[index - 1] + new
     return labels
+
+
+def starts_traverse(previous_ns: int, stamp_ns: int, max_gap_ns: int) -> bool:
+    """Whether a keyframe or place stamped ``stamp_ns`` cannot continue the one before it."""
+    return stamp_ns < previous_ns or stamp_ns - previous_ns > max_gap_ns
 
 
 def best_lines(lookup: DifferenceLookup, fill: np.ndarray, ends: np.ndarray, length: int, slopes: np.ndarray,

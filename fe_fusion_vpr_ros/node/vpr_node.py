@@ -60,6 +60,7 @@ from fe_fusion_vpr_ros.pipeline import (
     Keyframe,
     LoopClosurePipeline,
     LoopClosureResult,
+    LostMessages,
     NewestKeyframeWorker,
     Note,
     PipelineConfig,
@@ -185,7 +186,7 @@ class VprNode(Node):
         overrides = QoSOverridingOptions.with_default_policies()
         # Messages DDS reports lost (a lossy link). A full keep-last queue overwrites its oldest
         # message without a report (see bench/results/bench_executor.md): those are not counted here.
-        self.dds_lost = {'images': 0, 'events': 0}
+        self.dds_lost = LostMessages(('images', 'events'))
         # The input subscriptions, each with what handles one of its messages: _drain takes from them all.
         self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
         self._inputs.append((self.create_subscription(
@@ -238,7 +239,7 @@ class VprNode(Node):
 
     def _lost_counter(self, role: str) -> SubscriptionEventCallbacks:
         def count(info: Any) -> None:
-            self.dds_lost[role] += int(info.total_count_change)
+            self.dds_lost.report(role, info.total_count_change)
         return SubscriptionEventCallbacks(message_lost=count)
 
     def _start_worker(self) -> NewestKeyframeWorker:
@@ -416,8 +417,10 @@ class VprNode(Node):
             worker_restarted = True
         settings = self.settings
         counters = CallerCounters(dropped_keyframes=self._worker.dropped, internal_errors=self.internal_errors,
-                                  dds_lost=dict(self.dds_lost), worker_restarts=self.worker_restarts,
-                                  worker_restarted=worker_restarted, results_before_frame=self.results_before_frame)
+                                  dds_lost=dict(self.dds_lost.lost),
+                                  dds_lost_reports_ignored=self.dds_lost.ignored_reports,
+                                  worker_restarts=self.worker_restarts, worker_restarted=worker_restarted,
+                                  results_before_frame=self.results_before_frame)
         clock_problems, time_source = self._clock_problems()
         health = self._health.check(self.pipeline, counters, problems=clock_problems, context={
             'image_topic': settings.image_topic, 'event_topic': settings.event_topic,

@@ -26,7 +26,14 @@ from fe_fusion_vpr_ros.pipeline.config import MAP_MODES, VERIFY_FAILED, Pipeline
 from fe_fusion_vpr_ros.pipeline.consistency import ClosureEnd, ConsistencyTracker
 from fe_fusion_vpr_ros.pipeline.describer import KeyframeDescriber, NetworkInputs, network_inputs
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
-from fe_fusion_vpr_ros.pipeline.health import CallerCounters, Health, HealthLevel, HealthMonitor, assess_health
+from fe_fusion_vpr_ros.pipeline.health import (
+    CallerCounters,
+    Health,
+    HealthLevel,
+    HealthMonitor,
+    LostMessages,
+    assess_health,
+)
 from fe_fusion_vpr_ros.pipeline.ingestion import KeyframeIngestion
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate, IngestionStats, Keyframe, LoopClosureResult, PipelineStats
 from fe_fusion_vpr_ros.pipeline.localization import PoseEstimate, estimate_pose
@@ -50,6 +57,7 @@ __all__ = [
     'KeyframeIngestion',
     'LoopClosurePipeline',
     'LoopClosureResult',
+    'LostMessages',
     'NetworkInputs',
     'NewestKeyframeWorker',
     'Note',

@@ -76,6 +76,9 @@ class PipelineConfig:
     sequence_length: int = setting(
         10, 'rank candidates by sequence matching over the last this many keyframes (SeqSLAM lines through the '
         "map's place order, within one traverse); 1 = single keyframes", bounds=(1, 100))
+    sequence_max_gap_s: float = setting(
+        10.0, 'sequence matching: keyframes (and map places) further apart in time than this, or stepping back, '
+        'start a new sequence', bounds=(1e-3, 1e6))
     sequence_band_k: int = setting(
         10, 'sequence matching: line ends come from this many single-frame matches of each recent keyframe',
         bounds=(1, 1000))
@@ -199,7 +202,8 @@ class PipelineConfig:
         two drives' speeds: 0.5-2 (a stop, slope 0, breaks the sequence).
         """
         slopes = (0.8, 1.25) if self.min_travel_m > 0 else (0.5, 2.0)
-        return SequenceSettings(length=self.sequence_length, min_slope=slopes[0], max_slope=slopes[1])
+        return SequenceSettings(length=self.sequence_length, min_slope=slopes[0], max_slope=slopes[1],
+                                max_gap_s=self.sequence_max_gap_s)
 
     @classmethod
     def distance_keyframes(cls, spacing_m: float, **overrides: Any) -> PipelineConfig:

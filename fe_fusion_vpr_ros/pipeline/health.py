@@ -3,8 +3,8 @@
 ``vpr_node`` publishes it as its ``/diagnostics`` status; the offline tools and tests get
 the same checks without DDS. :func:`assess_health` decides from plain data: the
 pipeline's stats and stream counters, and what the caller counts itself
-(:class:`CallerCounters`: keyframes its worker dropped, internal errors, DDS losses,
-worker restarts). :class:`HealthMonitor` keeps what a check needs from the previous one
+(:class:`CallerCounters`: keyframes its worker dropped, internal errors, DDS losses
+(:class:`LostMessages`), worker restarts). :class:`HealthMonitor` keeps what a check needs from the previous one
 (when each input last arrived, the input counts of the last check for the rates).
 
 Levels (:class:`HealthLevel`): ERROR when the keyframe worker died (and was restarted);
@@ -26,7 +26,11 @@ from dataclasses import dataclass, field
 from fe_fusion_vpr_ros.pipeline.keyframes import PipelineStats
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
 
-__all__ = ['CallerCounters', 'Health', 'HealthLevel', 'HealthMonitor', 'assess_health']
+__all__ = ['CallerCounters', 'Health', 'HealthLevel', 'HealthMonitor', 'LostMessages', 'assess_health']
+
+#: No subscription loses this many messages between two message-lost events; Fast DDS now and
+#: then reports a change near 2**31 (a sequence-number gap misread), which is no loss at all.
+IMPLAUSIBLE_LOSS = 1 << 24
 
 
 class HealthLevel(enum.IntEnum):
@@ -37,6 +41,22 @@ class HealthLevel(enum.IntEnum):
     ERROR = 2
 
 
+class LostMessages:
+    """Messages DDS reported lost, per input role; impossible reports are counted apart, not added."""
+
+    def __init__(self, roles: Iterable[str]) -> None:
+        self.lost = dict.fromkeys(roles, 0)
+        self.ignored_reports = 0
+
+    def report(self, role: str, total_count_change: int) -> None:
+        """One message-lost event's ``total_count_change`` for ``role``'s subscription."""
+        change = int(total_count_change)
+        if change < 0 or change >= IMPLAUSIBLE_LOSS:
+            self.ignored_reports += 1
+            return
+        self.lost[role] += change
+
+
 @dataclass(frozen=True)
 class CallerCounters:
     """What the caller of the pipeline counts itself, as plain numbers."""
@@ -44,6 +64,7 @@ class CallerCounters:
     dropped_keyframes: int = 0  # replaced while waiting for the worker (NewestKeyframeWorker.dropped)
     internal_errors: int = 0  # exceptions that are not the package's (bugs), survived
     dds_lost: Mapping[str, int] = field(default_factory=dict)  # input role -> messages DDS reported lost
+    dds_lost_reports_ignored: int = 0  # message-lost reports too large to be a loss (LostMessages)
     worker_restarts: int = 0
     worker_restarted: bool = False  # the worker died since the last check (and was restarted)
     results_before_frame: int = 0  # slam results not published: no odometry had named the frame yet
@@ -77,6 +98,7 @@ def assess_health(stats: PipelineStats, stream_counters: Mapping[str, int], coun
     values = {**dataclasses.asdict(stats), **stream_counters,
               'dropped_keyframes': counters.dropped_keyframes, 'internal_errors': counters.internal_errors,
               **{f'dds_lost_{role}': count for role, count in counters.dds_lost.items()},
+              'dds_lost_reports_ignored': counters.dds_lost_reports_ignored,
               'worker_restarts': counters.worker_restarts, 'results_before_frame': counters.results_before_frame,
               **{f'{role}_age_s': f'{age:.2f}' for role, age in ages_s.items()},
               **{name: f'{rate:.1f}' for name, rate in rates_hz.items()},

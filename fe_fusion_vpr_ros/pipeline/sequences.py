@@ -2,8 +2,9 @@
 
 :class:`MapSequences` holds what :class:`~fe_fusion_vpr_ros.matching.LiveSequenceMatcher`
 needs of the map beside its index: each place's traverse (consecutive places with one
-``Place.source_bag`` / ``sequence``; a slam session's places carry the session's name, so
-a line never runs from a saved session into this one) and the sum of the descriptors (a
+``Place.source_bag`` / ``sequence``, cut where stamps step back or leave a gap longer than
+``SequenceSettings.max_gap_s``; a slam session's places carry the session's name, so a
+line never runs from a saved session into this one) and the sum of the descriptors (a
 line's term outside its traverse counts as the query's mean difference to the map). Both
 grow with the slam map, one place at a time. Line ends may only be places the temporal
 exclusion allows, as for the single-frame search.
@@ -15,7 +16,13 @@ import numpy as np
 
 from fe_fusion_vpr_ros.database import Place, PlaceDatabase, TemporalExclusion
 from fe_fusion_vpr_ros.database.exclusion import eligible_mask
-from fe_fusion_vpr_ros.matching import LiveSequenceMatcher, SequenceCandidates, SequenceSettings, traverse_labels
+from fe_fusion_vpr_ros.matching import (
+    LiveSequenceMatcher,
+    SequenceCandidates,
+    SequenceSettings,
+    starts_traverse,
+    traverse_labels,
+)
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
 
 __all__ = ['MapSequences']
@@ -35,7 +42,8 @@ class MapSequences:
         count = len(database)
         places = database.places(np.arange(count)) if count else []
         self._keys = [(place.source_bag, place.sequence) for place in places]
-        self._labels = list(traverse_labels(self._keys))
+        self._stamps = [place.stamp_ns for place in places]
+        self._labels = list(traverse_labels(self._keys, self._stamps, settings.max_gap_ns))
         self._sum = np.zeros(database.dimension, dtype=np.float64)
         for start in range(0, count, _SUM_CHUNK):
             chunk = np.arange(start, min(count, start + _SUM_CHUNK))
@@ -51,7 +59,10 @@ class MapSequences:
                 'build it with --index exact or hnsw (without pca_dim)')
 
     def retune(self, settings: SequenceSettings) -> None:
-        """New slopes (the keyframe rule changed); the length and the recent keyframes stay."""
+        """New slopes (the keyframe rule changed); the length, the gap and the recent keyframes stay."""
+        if (settings.length, settings.max_gap_s) != (self.matcher.settings.length, self.matcher.settings.max_gap_s):
+            msg = 'retune changes only the slopes: sequence length and gap are fixed for the pipeline\'s life'
+            raise PipelineError(msg)
         self.matcher.settings = settings
 
     def rank(self, descriptor: np.ndarray, band_ids: np.ndarray, stamp_ns: int, exclusion: TemporalExclusion,
@@ -62,11 +73,14 @@ class MapSequences:
         mean = (self._sum / count).astype(np.float32) if count else self._sum.astype(np.float32)
         return self.matcher.match(descriptor, band_ids, vectors=self.database.descriptors,
                                   map_traverses=np.asarray(self._labels, dtype=np.int64), mean_descriptor=mean, k=k,
-                                  eligible=eligible)
+                                  eligible=eligible, stamp_ns=stamp_ns)
 
     def added(self, descriptor: np.ndarray, place: Place) -> None:
         """A place the slam map just took (after this keyframe's query)."""
         key = (place.source_bag, place.sequence)
-        self._labels.append(0 if not self._labels else self._labels[-1] + (key != self._keys[-1]))
+        new = not self._labels or key != self._keys[-1] or starts_traverse(
+            self._stamps[-1], place.stamp_ns, self.matcher.settings.max_gap_ns)
+        self._labels.append(0 if not self._labels else self._labels[-1] + new)
         self._keys.append(key)
+        self._stamps.append(place.stamp_ns)
         self._sum += np.asarray(descriptor, dtype=np.float64).reshape(-1)

@@ -19,8 +19,9 @@ computed on the very same query keyframes, against the map's thumbnails (``build
 (``--map-bags``, replayed with the same keyframe settings). ``--sequence-length 10``
 (comma-separated lengths) adds sequence matching of each matcher
 (:mod:`fe_fusion_vpr_ros.matching.sequence`); its lines stay within one traverse of the
-map. Every row has Recall@N, F1-max and recall at 100% precision, and the report says what
-the network was trained on and whether the query bag was among it.
+map and of the query bag (a traverse ends where stamps step back or leave a gap longer than
+the pipeline's ``sequence_max_gap_s``, as live). Every row has Recall@N, F1-max and recall
+at 100% precision, and the report says what the network was trained on and whether the query bag was among it.
 """
 
 from __future__ import annotations
@@ -229,7 +230,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise RecordingError(msg)
     reference = GeoReference.of_map(database.reference_frame)
     places = database.places(np.arange(len(database)))
-    map_traverses = traverse_labels([(place.source_bag, place.sequence) for place in places])
+    max_gap_ns = config.sequence.max_gap_ns
+    map_traverses = traverse_labels([(place.source_bag, place.sequence) for place in places],
+                                    [place.stamp_ns for place in places], max_gap_ns)
     map_thumbnails = _map_thumbnails(database, args, config, reference) if args.baseline else None
     map_descriptors = _map_descriptors(database, args) if max(lengths) > 1 else None
     positions = map_positions(database)
@@ -252,15 +255,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  for radius in radii}
         exposure[bag.name] = _training_exposure(extractor.metadata, bag)
         rows = []
+        query_traverses = traverse_labels([bag] * len(described.stamps_ns), described.stamps_ns, max_gap_ns)
         if map_descriptors is not None:
             rows += compare_matchers({'fe_fusion': descriptor_differences(described.descriptors, map_descriptors)},
                                      positions, described.positions,
                                      sequence_lengths=[n for n in lengths if n > 1], map_traverses=map_traverses,
-                                     radius_m=radii, ns=ns)
+                                     query_traverses=query_traverses, radius_m=radii, ns=ns)
         if map_thumbnails is not None:
             rows += compare_matchers({'sad': sad_differences(described.thumbnails, map_thumbnails)},
                                      positions, described.positions, sequence_lengths=lengths,
-                                     map_traverses=map_traverses, radius_m=radii, ns=ns)
+                                     map_traverses=map_traverses, query_traverses=query_traverses,
+                                     radius_m=radii, ns=ns)
         comparison[bag.name] = rows
     args.out.mkdir(parents=True, exist_ok=True)
     scores = {name: by_radius[radii[0]] for name, by_radius in evaluations.items()}
