@@ -30,7 +30,7 @@ QUICK = ['--set', 'epochs=1', '--set', 'trainable=aggregation', '--set', 'pca_di
 def setup(tiny_model: str, simulated_drive: SimulatedDrives) -> dict:
     bags = {name: simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
             for name, condition, seed in (('ref', 'daytime', 1), ('query', 'sunset', 2), ('vref', 'daytime', 3),
-                                          ('vquery', 'night', 4))}
+                                          ('vquery', 'night', 4), ('ref2', 'sunset', 5))}
     return {'model': tiny_model, **bags}
 
 
@@ -80,6 +80,28 @@ def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pyte
     assert main(['train', '--train', str(setup['ref']), str(setup['query']), '--validate', str(setup['vref']),
                  str(setup['vquery']), *base, '--gps', 'nowhere']) == 2
     assert 'expected BAG=FILE' in capsys.readouterr().err
+    assert main(['train', '--train', str(setup['ref']), str(setup['query']), '--train-database-bags', '2',
+                 '--validate', str(setup['vref']), str(setup['vquery']), *base]) == 2
+    assert 'give 2 database bag(s) and at least one query traverse (3 bags or more), got 2' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_first_n_training_bags_form_one_database(setup: dict, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    def summary(out: Path, *train: str, database_bags: int) -> dict:
+        with pytest.warns(NotTrainedWarning):  # this tiny set's k-means start is not beaten in one epoch
+            assert main(['train', '--train', *train, '--train-database-bags', str(database_bags), '--validate',
+                         str(setup['vref']), str(setup['vquery']), '--out', str(out), '--model', setup['model'],
+                         *QUICK]) == 0
+        return load_checkpoint(out / 'model.pt').metadata['samples']['train']
+
+    alone = summary(tmp_path / 'alone', str(setup['ref']), str(setup['query']), database_bags=1)
+    both = summary(tmp_path / 'both', str(setup['ref']), str(setup['ref2']), str(setup['query']), database_bags=2)
+    name = f'00-{setup["ref"].name}+{setup["ref2"].name}'
+    assert both['traverses'] == [name, f'01-{setup["query"].name}'] and both['database_traverse'] == name
+    # One database of both drives (the second drive's samples join the first's), the same queries.
+    assert both['database_samples'] > alone['database_samples'] and both['query_samples'] == alone['query_samples']
+    assert both['samples'] == both['database_samples'] + both['query_samples']
 
 
 @pytest.mark.slow

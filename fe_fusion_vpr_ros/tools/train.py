@@ -1,7 +1,8 @@
 """``fe-fusion-vpr train --train REF QUERY... --validate REF QUERY... --out DIR``: train on your recordings.
 
 The paper's weakly supervised triplet training (:mod:`fe_fusion_vpr_ros.training`): the
-first bag of ``--train`` is the database traverse and the others are queries (likewise
+first bag of ``--train`` is the database traverse (the first N with ``--train-database-bags
+N``: one database of several drives) and the others are queries (likewise
 ``--validate``, a held-out drive: a validation query that is also a training bag is refused,
 a validation database that is one is warned about); positions from ``--gps BAG=FILE``
 (NMEA 0183 or CSV) or a position topic, a GPS logger's clock offset with ``--gps-offset-s
@@ -75,11 +76,20 @@ def _gps(pairs: Sequence[str]) -> dict[Path, tuple[str, ...]]:
     return {bag: tuple(names) for bag, names in files.items()}
 
 
-def _traverses(bags: Sequence[Path], gps: dict[Path, tuple[str, ...]], what: str) -> list[Traverse]:
-    if len(bags) < 2:
-        raise ConfigError(f'{what}: give a database traverse and at least one query traverse (two bags or more)')
-    # Names keep the given order (the set's first traverse, by name, is its database).
-    return [Traverse(bag, gps.get(bag.resolve(), ()), f'{index:02d}-{bag.name}') for index, bag in enumerate(bags)]
+def _traverses(bags: Sequence[Path], gps: dict[Path, tuple[str, ...]], what: str,
+               database_bags: int = 1) -> list[Traverse]:
+    """The set's traverses: its first ``database_bags`` bags share one name, the database's."""
+    if database_bags < 1:
+        raise ConfigError(f'{what}: the database needs at least one bag, got {database_bags}')
+    if len(bags) < database_bags + 1:
+        raise ConfigError(f'{what}: give {database_bags} database bag(s) and at least one query traverse '
+                          f'({database_bags + 1} bags or more), got {len(bags)}')
+    # Names keep the given order (the set's first traverse, by name, is its database); the
+    # database bags share that name, so their samples are one database (the paper's Table I
+    # joins two drives), positives and negatives mined from both.
+    database_name = '00-' + '+'.join(bag.name for bag in bags[:database_bags])
+    return [Traverse(bag, gps.get(bag.resolve(), ()), database_name if index < database_bags
+                     else f'{index - database_bags + 1:02d}-{bag.name}') for index, bag in enumerate(bags)]
 
 
 def _check_held_out(train_bags: Sequence[Path], validation_bags: Sequence[Path]) -> None:
@@ -104,6 +114,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Train; returns 0, 130 when interrupted (state saved), or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr train', description=__doc__.split('\n\n')[0])
     parser.add_argument('--train', nargs='+', type=Path, required=True, help='database bag, then query bags')
+    parser.add_argument('--train-database-bags', type=int, default=1, metavar='N',
+                        help='the first N bags of --train together form the training database (default 1)')
     parser.add_argument('--validate', nargs='+', type=Path, required=True,
                         help='held-out database bag, then query bags')
     parser.add_argument('--out', type=Path, required=True, help='output directory (checkpoints, logs, cache)')
@@ -119,7 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(list(argv or []))
     settings = training_config(args.config, args.overrides)
     gps = _gps(args.gps)
-    sets = {'train': _traverses(args.train, gps, '--train'), 'validation': _traverses(args.validate, gps, '--validate')}
+    sets = {'train': _traverses(args.train, gps, '--train', args.train_database_bags),
+            'validation': _traverses(args.validate, gps, '--validate')}
     _check_held_out(args.train, args.validate)
     # --gps names each bag's files: given per traverse.
     options = recording_options(args, bags=[*args.train, *args.validate], gps_files=())
