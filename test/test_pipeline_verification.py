@@ -13,6 +13,7 @@ default ``min_inliers``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -231,6 +232,26 @@ def test_the_pose_comes_from_the_verified_match_with_most_inliers_with_a_documen
     ranked = [_candidate(place_id=3, inliers=40), _candidate(place_id=4, inliers=90),
               _candidate(place_id=5, inliers=90)]
     assert estimate_pose(ranked, min_inliers=30, sigma_m=5.0, sigma_rad=0.1).place_id == 4
+
+
+def test_the_pose_orientation_covariance_is_the_edge_variances_turned_into_the_map_axes() -> None:
+    heading = math.radians(90.0)  # the query base faces the map's +y: its x axis is the map's y
+    edge = (1.0, 1.0, 1.0, 0.04, 0.0001, 0.0009)  # var x, y, z, roll, pitch, yaw (base frame)
+    candidate = _candidate(orientation=(0.0, 0.0, math.sin(heading / 2), math.cos(heading / 2)),
+                           base_rotation=(0.0, 0.0, 0.0, 1.0), variances=edge)
+    covariance = np.array(estimate_pose([candidate], min_inliers=30, sigma_m=5.0, sigma_rad=0.1).covariance)
+    covariance = covariance.reshape(6, 6)
+    # Roll (about the base x, the map's y) becomes rotation about the map's y; pitch about the map's x.
+    np.testing.assert_allclose(np.diag(covariance)[3:], [0.0001, 0.04, 0.0009], atol=1e-12)
+    np.testing.assert_allclose(covariance[:3, :3], np.eye(3) * 25 * 30 / 120)  # position: unchanged
+    assert np.allclose(covariance, covariance.T) and np.count_nonzero(np.abs(covariance[:3, 3:]) > 0) == 0
+    # Facing the map's diagonal, roll and pitch mix: an off-diagonal term of (roll - pitch) / 2.
+    diagonal = math.radians(45.0)
+    turned = estimate_pose([dataclasses.replace(candidate, orientation=(0.0, 0.0, math.sin(diagonal / 2),
+                                                                        math.cos(diagonal / 2)))],
+                           min_inliers=30, sigma_m=5.0, sigma_rad=0.1)
+    block = np.array(turned.covariance).reshape(6, 6)[3:5, 3:5]
+    np.testing.assert_allclose(block, [[0.02005, 0.01995], [0.01995, 0.02005]], atol=1e-9)
 
 
 def test_camera_info_sets_the_size_and_the_intrinsics_once_and_an_uncalibrated_one_only_the_size(checkpoint) -> None:

@@ -118,7 +118,8 @@ class PipelineConfig:
         5.0, 'localize ~/pose: position standard deviation at min_inliers inliers (shrinks as 1/sqrt(inliers))',
         dynamic=True, bounds=(1e-3, 1e4))
     pose_sigma_rad: float = setting(
-        0.1, 'localize ~/pose: orientation standard deviation at min_inliers inliers', dynamic=True,
+        0.1, 'localize ~/pose: orientation standard deviation at min_inliers inliers, for a verified edge '
+        'without its own variances', dynamic=True,
         bounds=(1e-4, 10.0))
     window_mode: str = setting(
         'interval', 'event window: interval = since the previous image, fixed = fixed_window_s before it')

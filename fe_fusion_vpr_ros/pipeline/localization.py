@@ -18,10 +18,16 @@ Covariance (row-major 6x6, x, y, z, rotation about x, y, z, as in
 - position: ``(sigma_m * scale)**2`` on x, y and z;
 - orientation, when the place's orientation and the relative rotation in the base frame
   (:attr:`Candidate.base_rotation`, through the ``camera_to_base`` mounting) are both
-  known: ``(sigma_rad * scale)**2`` on all three axes. The orientation is the place's
-  turned back by the verified rotation of the place's base in the query's base frame
-  (q_query = q_place * conj(R_b)), so a camera mounted at any angle gives the base's
-  orientation, not the camera's;
+  known. The orientation is the place's turned back by the verified rotation of the place's
+  base in the query's base frame (q_query = q_place * conj(R_b)), so a camera mounted at any
+  angle gives the base's orientation, not the camera's. Its covariance is that edge's own
+  roll, pitch and yaw variances (:attr:`Candidate.variances`, calibrated per verification
+  method, modality and inlier count by ``bench/bench_edge_uncertainty.py``), a small
+  rotation error in the query's base frame, turned into the map frame's axes as
+  ``geometry_msgs`` wants them (R_wq diag(var) R_wq^T: the 3x3 block is no longer diagonal
+  once roll and pitch variances differ and the robot is turned). The map place's own
+  orientation is taken as exact. A candidate without per-edge variances gets
+  ``(sigma_rad * scale)**2`` on all three axes;
 - orientation otherwise: the place's orientation (identity when unknown) with variance
   :data:`UNKNOWN_VARIANCE` on the three rotation axes, i.e. "do not fuse the orientation".
 """
@@ -32,8 +38,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from fe_fusion_vpr_ros.pipeline.keyframes import Candidate
 from fe_fusion_vpr_ros.verification import UNKNOWN_VARIANCE
+from fe_fusion_vpr_ros.verification.geometry import quaternion_to_rotation
 
 __all__ = ['UNKNOWN_VARIANCE', 'PoseEstimate', 'estimate_pose']
 
@@ -75,11 +84,15 @@ def estimate_pose(candidates: Sequence[Candidate], *, min_inliers: int, sigma_m:
         # R_b is the place base in the query base frame (R_wq^T R_wp): R_wq = R_wp R_b^T.
         x, y, z, w = best.base_rotation
         orientation = _multiply(orientation, (-x, -y, -z, w))
-    position_variance = (sigma_m * scale) ** 2
-    rotation_variance = (sigma_rad * scale) ** 2 if orientation_known else UNKNOWN_VARIANCE
-    diagonal = (position_variance,) * 3 + (rotation_variance,) * 3
-    covariance = tuple(diagonal[row] if row == column else 0.0 for row in range(6) for column in range(6))
+    covariance = np.zeros((6, 6))
+    covariance[:3, :3] = np.eye(3) * (sigma_m * scale) ** 2
+    if orientation_known and best.variances is not None:
+        to_map = quaternion_to_rotation(orientation)  # the query base's axes in the map frame
+        covariance[3:, 3:] = to_map @ np.diag(best.variances[3:]) @ to_map.T
+    else:
+        covariance[3:, 3:] = np.eye(3) * ((sigma_rad * scale) ** 2 if orientation_known else UNKNOWN_VARIANCE)
     return PoseEstimate(place_id=best.place_id, place_stamp_ns=best.stamp_ns, inliers=best.inliers,
                         position=tuple(float(v) for v in best.position),
-                        orientation=tuple(float(v) for v in orientation), covariance=covariance,
+                        orientation=tuple(float(v) for v in orientation),
+                        covariance=tuple(float(v) for v in covariance.reshape(-1)),
                         orientation_known=orientation_known)
