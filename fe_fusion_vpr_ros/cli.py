@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'demo': ('fe_fusion_vpr_ros.demo.demo:main', 'run the end-to-end demo on built-in data'),
     'evaluate': ('fe_fusion_vpr_ros.tools.evaluate:main', 'Recall@N, PR curve and F1-max of query bags on a map'),
     'events-info': ('fe_fusion_vpr_ros.tools.events_info:main', 'decode the event topics of a bag and summarize them'),
+    'gps-offset': ('fe_fusion_vpr_ros.tools.gps_offset:main',
+                   "estimate a GPS logger's clock offset from a recording's event activity"),
     'listen': ('fe_fusion_vpr_ros.node.listen:main', "print vpr_node's loop-closure candidates as they arrive"),
     'live-demo': ('fe_fusion_vpr_ros.demo.live_demo:main',
                   'vpr_node live on the simulated drives (play -> node -> listen), judged against ground truth'),

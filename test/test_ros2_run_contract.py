@@ -85,7 +85,8 @@ def test_ros2_run_starts_the_node_and_it_stops_on_sigint(colcon_install: Path, e
                                text=True)
     lines: list[str] = []
     try:
-        deadline = time.monotonic() + 60
+        # The full network's warm-up: seconds on an idle machine, over a minute on a loaded one.
+        deadline = time.monotonic() + 180
         while time.monotonic() < deadline:
             line = process.stdout.readline()
             if not line:

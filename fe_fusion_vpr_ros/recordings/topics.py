@@ -15,7 +15,7 @@ from fe_fusion_vpr_ros.recordings.errors import RecordingError
 from msg_adapters import POSITION_MESSAGE_TYPES
 from msg_adapters.events import EVENT_MESSAGE_FORMATS
 
-__all__ = ['IMAGE_MESSAGE_TYPES', 'RecordingTopics', 'find_topics']
+__all__ = ['IMAGE_MESSAGE_TYPES', 'RecordingTopics', 'find_topics', 'pick_topic']
 
 IMAGE_MESSAGE_TYPES: tuple[str, ...] = ('sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/Image')
 _ROLES = {  # role -> (accepted types, flag)
@@ -37,7 +37,9 @@ class RecordingTopics:
     position_type: str | None = None
 
 
-def _pick(bag: Path, available: Mapping[str, str], role: str, wanted: str | None, *, required: bool) -> str | None:
+def pick_topic(bag: Path, available: Mapping[str, str], role: str, wanted: str | None, *,
+               required: bool) -> str | None:
+    """The topic of one role (``image``, ``events``, ``position``): ``wanted`` checked, or the one of a fitting type."""
     types, flag = _ROLES[role]
     listing = ', '.join(f'{name} ({kind})' for name, kind in sorted(available.items())) or 'none'
     if wanted is not None:
@@ -61,9 +63,9 @@ def _pick(bag: Path, available: Mapping[str, str], role: str, wanted: str | None
 def find_topics(bag: Path, available: Mapping[str, str], *, image: str | None = None, events: str | None = None,
                 position: str | None = None, use_position_topic: bool = True) -> RecordingTopics:
     """The roles of ``available`` (topic -> type); ``use_position_topic`` False ignores position topics."""
-    image_topic = _pick(bag, available, 'image', image, required=True)
-    event_topic = _pick(bag, available, 'events', events, required=True)
-    position_topic = (_pick(bag, available, 'position', position, required=False)
+    image_topic = pick_topic(bag, available, 'image', image, required=True)
+    event_topic = pick_topic(bag, available, 'events', events, required=True)
+    position_topic = (pick_topic(bag, available, 'position', position, required=False)
                       if use_position_topic or position else None)
     return RecordingTopics(image_topic, available[image_topic], event_topic, available[event_topic],
                            position_topic, available[position_topic] if position_topic else None)
