@@ -43,7 +43,8 @@ class MapSequences:
         places = database.places(np.arange(count)) if count else []
         self._keys = [(place.source_bag, place.sequence) for place in places]
         self._stamps = [place.stamp_ns for place in places]
-        self._labels = list(traverse_labels(self._keys, self._stamps, settings.max_gap_ns))
+        self._labels = traverse_labels(self._keys, self._stamps, settings.max_gap_ns)  # grown by doubling
+        self._count = count
         self._sum = np.zeros(database.dimension, dtype=np.float64)
         for start in range(0, count, _SUM_CHUNK):
             chunk = np.arange(start, min(count, start + _SUM_CHUNK))
@@ -68,19 +69,23 @@ class MapSequences:
     def rank(self, descriptor: np.ndarray, band_ids: np.ndarray, stamp_ns: int, exclusion: TemporalExclusion,
              k: int) -> SequenceCandidates:
         """The ``k`` best sequence matches of this keyframe (``band_ids``: its single-frame top matches)."""
-        count = len(self._labels)
+        count = self._count
         eligible = eligible_mask(self.database.stamps_ns[:count], exclusion, stamp_ns)
         mean = (self._sum / count).astype(np.float32) if count else self._sum.astype(np.float32)
         return self.matcher.match(descriptor, band_ids, vectors=self.database.descriptors,
-                                  map_traverses=np.asarray(self._labels, dtype=np.int64), mean_descriptor=mean, k=k,
+                                  map_traverses=self._labels[:count], mean_descriptor=mean, k=k,
                                   eligible=eligible, stamp_ns=stamp_ns)
 
     def added(self, descriptor: np.ndarray, place: Place) -> None:
         """A place the slam map just took (after this keyframe's query)."""
         key = (place.source_bag, place.sequence)
-        new = not self._labels or key != self._keys[-1] or starts_traverse(
-            self._stamps[-1], place.stamp_ns, self.matcher.settings.max_gap_ns)
-        self._labels.append(0 if not self._labels else self._labels[-1] + new)
+        count = self._count
+        if count == len(self._labels):
+            self._labels = np.concatenate([self._labels, np.zeros(max(count, 16), dtype=np.int64)])
+        new = count and (key != self._keys[-1] or starts_traverse(self._stamps[-1], place.stamp_ns,
+                                                                 self.matcher.settings.max_gap_ns))
+        self._labels[count] = self._labels[count - 1] + bool(new) if count else 0
+        self._count = count + 1
         self._keys.append(key)
         self._stamps.append(place.stamp_ns)
         self._sum += np.asarray(descriptor, dtype=np.float64).reshape(-1)
