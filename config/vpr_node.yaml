@@ -62,6 +62,7 @@
     camera_to_base_qy: 0.5
     camera_to_base_qz: -0.5
     camera_to_base_qw: 0.5
+    base_frame: ''                       # with tf2_ros (a system ROS install): mounting from tf, base_frame <- image frame
     pose_sigma_m: 5.0                    # localize ~/pose position std. dev. at min_inliers inliers
     pose_sigma_rad: 0.1                  # ... and orientation std. dev.
     # event frames

@@ -58,6 +58,7 @@ from msg_adapters.positions import (
     StampedPose,
     navsatfix_to_fix,
     pose_message_to_pose,
+    transform_message_to_rigid,
 )
 from msg_adapters.stamp import MAX_STAMP_NS, NS_PER_S, checked_stamp_ns, stamp_to_ns
 
@@ -112,4 +113,5 @@ __all__ = [
     'pose_message_to_pose',
     'stamp_to_ns',
     'to_gray_float',
+    'transform_message_to_rigid',
 ]

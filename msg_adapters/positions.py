@@ -15,7 +15,8 @@ from typing import Any
 from msg_adapters.errors import MessageAdapterError
 from msg_adapters.stamp import stamp_to_ns
 
-__all__ = ['GeoFix', 'POSITION_MESSAGE_TYPES', 'StampedPose', 'navsatfix_to_fix', 'pose_message_to_pose']
+__all__ = ['GeoFix', 'POSITION_MESSAGE_TYPES', 'StampedPose', 'navsatfix_to_fix', 'pose_message_to_pose',
+           'transform_message_to_rigid']
 
 #: Supported position message types -> ``'geo'`` (NavSatFix) or ``'metric'`` (a pose).
 POSITION_MESSAGE_TYPES: dict[str, str] = {
@@ -104,3 +105,14 @@ def pose_message_to_pose(msg: Any) -> StampedPose:
     orientation = tuple(_finite(msg, f'{prefix}.orientation.{axis}') for axis in 'xyzw')
     return StampedPose(stamp_to_ns(_field(msg, 'header.stamp')), position, orientation,
                        str(_field(msg, 'header.frame_id')))
+
+
+def transform_message_to_rigid(msg: Any) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Translation and rotation (x, y, z, w) of a ``geometry_msgs/TransformStamped`` (``transform``).
+
+    Every number must be finite; the quaternion is passed through as received (the
+    consumer checks that it is a rotation).
+    """
+    translation = tuple(_finite(msg, f'transform.translation.{axis}') for axis in 'xyz')
+    rotation = tuple(_finite(msg, f'transform.rotation.{axis}') for axis in 'xyzw')
+    return translation, rotation

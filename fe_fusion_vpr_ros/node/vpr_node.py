@@ -53,6 +53,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from fe_fusion_vpr_ros.errors import ConfigError, FeFusionVprError
 from fe_fusion_vpr_ros.node.parameters import apply_parameter_changes, declare_config
 from fe_fusion_vpr_ros.node.qos import sensor_qos
+from fe_fusion_vpr_ros.node.tf_mounting import TfMounting, tf2_buffer
 from fe_fusion_vpr_ros.pipeline import (
     CallerCounters,
     HealthLevel,
@@ -135,6 +136,9 @@ class NodeConfig:
                                      bounds=(1, 10000))
     event_queue_depth: int = setting(1000, 'event subscription depth: 1 s of 1 kHz packets',
                                      bounds=(1, 100000))
+    base_frame: str = setting(
+        '', 'robot base frame: with tf2_ros importable (a system ROS install) the camera mounting is looked up '
+        'from tf (base_frame <- the images\' frame_id) and replaces camera_to_base_*; empty = the parameters')
 
     def __post_init__(self) -> None:
         if not self.image_topic or not self.event_topic:
@@ -157,6 +161,13 @@ class VprNode(Node):
                                             live_poses=bool(self.settings.odom_topic))
         self._log_notes([*startup_notes(self.pipeline, odometry=bool(self.settings.odom_topic)),
                          mounting_note(self.pipeline.config)])
+        tf = tf2_buffer(self) if self.settings.base_frame else None
+        self._tf_listener = tf[1] if tf else None  # kept: it fills the buffer while it lives
+        self._tf_mounting = TfMounting(self.pipeline, self.settings.base_frame, tf[0] if tf else None,
+                                       latest=rclpy.time.Time)
+        note = self._tf_mounting.startup_note()
+        if note:
+            self._log_notes([note])
         self.pipeline.extractor.warm_up()
         self.add_on_set_parameters_callback(functools.partial(apply_parameter_changes, self.pipeline))
         self._candidates = self.create_publisher(PointCloud2, '~/candidates', 10)
@@ -315,6 +326,10 @@ class VprNode(Node):
     def _add_image(self, msg: Any) -> None:
         def add() -> list[Keyframe]:
             stamp_ns = stamp_to_ns(msg.header.stamp, f'{self.settings.image_topic} header.stamp')  # before decoding
+            if not self._tf_mounting.resolved:
+                note = self._tf_mounting.image_frame(msg.header.frame_id)
+                if note:
+                    self._log_notes([note])
             gray = message_to_gray(msg, max_pixels=self.pipeline.config.max_image_pixels)
             return self.pipeline.ingestion.add_image(gray, stamp_ns, now_ns=self._now_ns())
         self._ingest('images', self.settings.image_topic, add)
@@ -424,7 +439,8 @@ class VprNode(Node):
         clock_problems, time_source = self._clock_problems()
         health = self._health.check(self.pipeline, counters, problems=clock_problems, context={
             'image_topic': settings.image_topic, 'event_topic': settings.event_topic,
-            'odom_topic': settings.odom_topic, 'time_source': time_source})
+            'odom_topic': settings.odom_topic, 'time_source': time_source,
+            'camera_to_base_source': self._tf_mounting.state})
         status = DiagnosticStatus(level=_DIAGNOSTIC_LEVELS[health.level],
                                   name=f'{self.get_fully_qualified_name()}: loop closure',
                                   message=health.message, hardware_id=settings.image_topic,

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -221,6 +222,21 @@ class LoopClosurePipeline:
         self.ingestion.reconfigure(self._config)
         if self.sequences is not None:
             self.sequences.retune(self._config.sequence)
+        return self._config
+
+    def set_camera_to_base(self, translation: Sequence[float], rotation: Sequence[float]) -> PipelineConfig:
+        """A new camera mounting (the optical frame in the base frame), e.g. from tf2; validated like the settings.
+
+        The ``camera_to_base_*`` settings are read-only to parameter changes (a mounting does
+        not move while the robot runs); the node calls this once it has looked the mounting
+        up. Later queries use it; a rotation that is not a unit quaternion raises ConfigError.
+        """
+        names = [f'camera_to_base_{axis}' for axis in ('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw')]
+        values = [float(v) for v in (*translation, *rotation)]
+        if len(values) != len(names):
+            msg = f'camera_to_base: expected 3 translation and 4 rotation numbers, got {len(values)}'
+            raise ConfigError(msg)
+        self._config = dataclasses.replace(self._config, **dict(zip(names, values, strict=True)))
         return self._config
 
     def note_positions_frame(self, frame_id: str) -> None:

@@ -97,14 +97,15 @@ def mounting_note(config: PipelineConfig) -> Note:
     """The ``camera_to_base`` mounting the base-frame poses (rows' ``bq*``/``bt*``, ``~/pose``) assume.
 
     Stated at start-up because the default is an assumption about the robot: a mounting
-    that is wrong bends every edge without any error. tf2 is not read (the package runs
-    from PyPI wheels, where ``tf2_ros`` does not exist): the parameters are the one source.
+    that is wrong bends every edge without any error. These are the parameters; the node
+    replaces them with tf's mounting when ``base_frame`` is set and ``tf2_ros`` can be
+    imported (:mod:`fe_fusion_vpr_ros.node.tf_mounting`, which says so itself).
     """
     mounting = config.camera_to_base
     if mounting.is_default:
         return (logging.INFO, 'camera_to_base: the default, a forward-looking camera at the base origin (optical z '
                               'forward = base x, REP 103); set camera_to_base_x.._qw for another mounting '
-                              '(tf2 is not read)')
+                              '(or base_frame with tf2_ros)')
     translation = ', '.join(f'{v:g}' for v in mounting.translation)
     rotation = ', '.join(f'{v:.4g}' for v in mounting.rotation)
     return (logging.INFO, f'camera_to_base: camera optical frame at ({translation}) m in the base frame, '
