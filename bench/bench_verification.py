@@ -41,6 +41,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from unittest import mock
 
 import cv2
 import numpy as np
@@ -58,6 +59,7 @@ from fe_fusion_vpr_ros.verification import (
     PlaceFeatures,
     Verification,
     extract_features,
+    geometry,
     verify,
 )
 
@@ -253,6 +255,11 @@ def _curves(ids: np.ndarray, sims: np.ndarray, inliers: np.ndarray, positives: l
     }
 
 
+def _opencv_two_nearest(query: np.ndarray, place: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The latency baseline: the two nearest place descriptors by ``cv2.batchDistance`` (the matcher before FAISS)."""
+    return cv2.batchDistance(query, place, dtype=cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     add_world_arguments(parser)
@@ -289,22 +296,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             'event image': top_k(map_events, event_descriptors(keyframes)),
         }
         positives = positives_within(reference['xy'], traverse['xy'], args.radius)
-        # Added latency per keyframe: the query's features, then its k candidates, as the pipeline would.
-        latencies, queries = [], []
-        for keyframe, row in zip(keyframes, sources['network'][0], strict=True):
-            repeats = []
-            for _ in range(REPEATS):
-                begin = time.perf_counter()
-                query = extract_features(keyframe.gray, keyframe.event_frame.counts)
-                for place in row:
-                    verify(query, map_features[place], intrinsics=intrinsics, min_inliers=args.min_inliers)
-                repeats.append(time.perf_counter() - begin)
-            latencies.append(repeats)
-            queries.append(query)
-        first, best = np.asarray(latencies)[:, 0] * 1e3, np.asarray(latencies).min(axis=1) * 1e3
+        # Added latency per keyframe: the query's features, then its k candidates, as the pipeline would;
+        # the baseline in the same run: the same with OpenCV's batchDistance for the descriptor matching.
+        timed = {}
+        for matcher, two_nearest in (('faiss', geometry._two_nearest), ('opencv', _opencv_two_nearest)):
+            latencies, queries = [], []
+            with mock.patch.object(geometry, '_two_nearest', two_nearest):
+                for keyframe, row in zip(keyframes, sources['network'][0], strict=True):
+                    repeats = []
+                    for _ in range(REPEATS):
+                        begin = time.perf_counter()
+                        query = extract_features(keyframe.gray, keyframe.event_frame.counts)
+                        for place in row:
+                            verify(query, map_features[place], intrinsics=intrinsics, min_inliers=args.min_inliers)
+                        repeats.append(time.perf_counter() - begin)
+                    latencies.append(repeats)
+                    queries.append(query)
+            timed[matcher] = np.asarray(latencies)[:, 0] * 1e3, np.asarray(latencies).min(axis=1) * 1e3
+        (first, best), baseline = timed['faiss'], timed['opencv'][1]
         latency_rows.append(f'| {name} | {len(first)} | {np.percentile(first, 50):.1f} | '
                             f'{np.percentile(first, 90):.1f} | {first.max():.1f} | {np.percentile(best, 50):.1f} | '
-                            f'{np.percentile(best, 90):.1f} | {best.max():.1f} | '
+                            f'{np.percentile(best, 90):.1f} | {best.max():.1f} | {np.percentile(baseline, 50):.1f} | '
+                            f'{np.percentile(best, 50) / np.percentile(baseline, 50):.2f} | '
                             f'{np.mean([q.intensity_dark for q in queries]):.2f} |')
         for source, (ids, sims) in sources.items():
             calibrated, results = _verify_all(queries, map_features, ids, intrinsics, args.min_inliers)
@@ -383,8 +396,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'## Added latency per keyframe (features + k = {K} verifications, serial, OpenCV {args.threads} threads)',
         '', f'First run of each keyframe, and the fastest of {REPEATS} runs (what it costs when no other process '
         'holds the cores).', '',
+        'Descriptor matching by FAISS (the package\'s); baseline in the same run: OpenCV batchDistance, the '
+        'matcher before it (same matches).', '',
         '| queries | keyframes | p50 ms | p90 ms | max ms | fastest: p50 ms | p90 ms | max ms | '
-        'share of dark frames (event features) |', '|---|---|---|---|---|---|---|---|---|',
+        'baseline fastest p50 ms | ratio | share of dark frames (event features) |',
+        '|---|---|---|---|---|---|---|---|---|---|---|',
         *latency_rows, '',
         '## Reading the tables', '',
         '- R0 is small because the top-1 ranking of either descriptor is wrong early on: the untrained network '

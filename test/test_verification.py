@@ -410,3 +410,34 @@ def test_distorted_keypoints_are_undistorted_to_the_ideal_pinhole() -> None:
     pinhole = CameraIntrinsics(243.0, 243.0, 172.5, 129.5, 346, 260)
     points = ideal.astype(np.float32)
     assert pinhole.undistort(points) is points
+
+
+def test_descriptor_matching_equals_opencv_knn_with_the_ratio_test_and_one_to_one() -> None:
+    from fe_fusion_vpr_ros.verification.features import FeatureSet
+    from fe_fusion_vpr_ros.verification.geometry import _match
+
+    rng = np.random.default_rng(11)
+    place_descriptors = rng.integers(0, 256, (400, 32), dtype=np.uint8)
+    # Queries: noisy copies of place descriptors (true matches), exact duplicates (ties of the two
+    # nearest when a place descriptor is repeated) and random ones.
+    place_descriptors[50:60] = place_descriptors[40:50]
+    flips = rng.random((300, 256)) < 0.05
+    noisy = np.packbits(np.unpackbits(place_descriptors[:300], axis=1) ^ flips, axis=1)
+    query_descriptors = np.concatenate([noisy, place_descriptors[40:60], rng.integers(0, 256, (80, 32), np.uint8)])
+
+    def features(descriptors: np.ndarray) -> FeatureSet:
+        keypoints = np.zeros((len(descriptors), 6), np.float32)
+        keypoints[:, 0] = np.arange(len(descriptors))  # x = row, so points say which descriptor matched
+        return FeatureSet(keypoints, descriptors)
+
+    query_points, place_points = _match(features(query_descriptors), features(place_descriptors), 0.8)
+    expected = {}
+    for pair in cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query_descriptors, place_descriptors, k=2):
+        best, second = pair
+        if best.distance < 0.8 * second.distance:
+            kept = expected.get(best.trainIdx)
+            if kept is None or best.distance < kept[1]:
+                expected[best.trainIdx] = (best.queryIdx, best.distance)
+    got = sorted(zip(query_points[:, 0].astype(int).tolist(), place_points[:, 0].astype(int).tolist(), strict=True))
+    assert got == sorted((query, place) for place, (query, _) in expected.items())
+    assert len(got) > 250  # the noisy copies match; duplicates and random ones do not

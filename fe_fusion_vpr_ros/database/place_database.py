@@ -12,12 +12,9 @@ readers-writer lock (:mod:`.locking`); FAISS searches run in parallel with the G
 released, an add waits for running searches and blocks new ones while it runs. ``save``
 is a reader, so queries go on while a map is written.
 
-OpenMP: FAISS parallelizes a search over its queries, so one query gains nothing from a
-thread team, but still pays for starting one; on a loaded robot computer, where a team
-member waits for a core, that costs tens of milliseconds (measured: 40 ms instead of
-1.8 ms for one exact query over 10k x 512-d on 2 busy cores). Batches of fewer than
-``_TEAM_MIN_QUERIES`` queries therefore run on the calling thread alone
-(``omp_set_num_threads`` is per calling thread, so other threads are unaffected).
+OpenMP: batches of fewer than ``_TEAM_MIN_QUERIES`` queries run on the calling thread alone
+(:func:`fe_fusion_vpr_ros.openmp.calling_thread_only`: a thread team costs a small search
+tens of milliseconds on a loaded machine).
 
 Writers of one map (optimistic concurrency): a database remembers, for each map directory
 it was loaded from or saved to, the version it saw there. ``save`` compares that with the
@@ -88,6 +85,7 @@ from fe_fusion_vpr_ros.database.storage import bounded_index, read_version, reso
 from fe_fusion_vpr_ros.database.validation import as_descriptors
 from fe_fusion_vpr_ros.errors import AtomicWriteError
 from fe_fusion_vpr_ros.matching import THUMBNAIL_DIM
+from fe_fusion_vpr_ros.openmp import calling_thread_only
 from fe_fusion_vpr_ros.verification import PlaceFeatures
 
 __all__ = ['PlaceDatabase', 'SearchResult']
@@ -109,12 +107,8 @@ def _openmp_threads_for(queries: int) -> Iterator[None]:
     if queries >= _TEAM_MIN_QUERIES:
         yield
         return
-    previous = faiss.omp_get_max_threads()
-    faiss.omp_set_num_threads(1)
-    try:
+    with calling_thread_only():
         yield
-    finally:
-        faiss.omp_set_num_threads(previous)
 
 
 @dataclass(frozen=True)

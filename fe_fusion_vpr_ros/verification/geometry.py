@@ -58,8 +58,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
+import faiss
 import numpy as np
 
+from fe_fusion_vpr_ros.openmp import calling_thread_only
 from fe_fusion_vpr_ros.verification.errors import VerificationError
 from fe_fusion_vpr_ros.verification.features import FeatureSet, PlaceFeatures
 from fe_fusion_vpr_ros.verification.intrinsics import CameraIntrinsics
@@ -166,14 +168,25 @@ def quaternion_to_rotation(q: tuple[float, float, float, float]) -> np.ndarray:
     ])
 
 
+def _two_nearest(query: np.ndarray, place: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hamming distances (Q, 2) and rows (Q, 2) of the two nearest ``place`` descriptors of each ``query`` one.
+
+    What OpenCV's knnMatch computes, by FAISS's popcount search on the calling thread: half
+    the time of ``cv2.batchDistance`` for 500 x 500 ORB descriptors
+    (bench/results/bench_verification.md). A tie between the two nearest fails the ratio
+    test, so which of them comes first never changes a match.
+    """
+    index = faiss.IndexBinaryFlat(place.shape[1] * 8)
+    index.add(np.ascontiguousarray(place))
+    with calling_thread_only():
+        return index.search(np.ascontiguousarray(query), 2)
+
+
 def _match(query: FeatureSet, place: FeatureSet, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Pixel coordinates (M, 2) of ratio-test, one-to-one matches: query side, place side."""
     if len(query) < 2 or len(place) < 2:
         return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    # The two nearest place descriptors of every query descriptor (what knnMatch computes,
-    # as arrays instead of a Python object per match).
-    distances, nearest = cv2.batchDistance(query.descriptors, place.descriptors, dtype=cv2.CV_32S,
-                                           normType=cv2.NORM_HAMMING, K=2)
+    distances, nearest = _two_nearest(query.descriptors, place.descriptors)
     keep = distances[:, 0] < ratio * distances[:, 1]
     q_index = np.flatnonzero(keep)
     p_index, best = nearest[keep, 0], distances[keep, 0]
