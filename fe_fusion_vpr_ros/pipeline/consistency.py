@@ -9,7 +9,8 @@ keyframe is processed, so only earlier keyframes can vouch for it).
 
 A verified candidate of query keyframe k is *adjacent* to a verified candidate of the
 keyframe processed before it (k - 1) when both places are of one traverse of the map
-(``Place.sequence``: a bag, or one node session) and the place moved as the query did:
+(``Place.source_bag`` and ``Place.sequence``: a bag, or one node session) and the place
+moved as the query did:
 
 - in time: |place stamp difference| <= ``max_slope`` x the query stamp difference +
   ``slack_s`` (the map's drive may be up to ``max_slope`` times faster; the slack is
@@ -29,7 +30,7 @@ it is *consistent* when its chain spans ``frames`` keyframes (``consistency_fram
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
 from fe_fusion_vpr_ros.pipeline.errors import PipelineError
@@ -42,7 +43,7 @@ __all__ = ['ClosureEnd', 'ConsistencyTracker']
 class ClosureEnd:
     """What consistency needs of one verified candidate: its place's traverse, stamp and position."""
 
-    traverse: str | None
+    traverse: Hashable  # the place's (Place.source_bag, Place.sequence): one drive of the map
     stamp_ns: int
     position: tuple[float, float, float] | None
 

@@ -378,7 +378,8 @@ class LoopClosurePipeline:
     def _consistent(self, keyframe: Keyframe, candidates: tuple[Candidate, ...]) -> tuple[Candidate, ...]:
         """The candidates with their ``consistent`` flag (a keyframe without verified ones breaks every chain)."""
         verified = [c.place_id for c in candidates if c.verified]
-        traverses = {place_id: place.sequence for place_id, place in
+        # One traverse = one (bag, sequence), as for sequence matching (pipeline.sequences).
+        traverses = {place_id: (place.source_bag, place.sequence) for place_id, place in
                      zip(verified, self.database.places(verified) if verified else [], strict=True)}
         ends = [ClosureEnd(traverses[c.place_id], c.stamp_ns, c.position) if c.verified else None
                 for c in candidates]
