@@ -6,11 +6,14 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
+from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
 
@@ -54,3 +57,27 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     for by_condition in unseen['results'].values():
         assert set(by_condition) == {'sunset', 'night', 'sunrise'}
         assert all(metrics['queries'] > 0 for metrics in by_condition.values())
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings('ignore::fe_fusion_vpr_ros.training.NotTrainedWarning')  # a tiny set: R@5 1.0 at the start
+def test_train_network_seeds_each_run_and_shares_the_sample_cache_it_is_given(
+        tmp_path: Path, tiny_model: str, simulated_drive: SimulatedDrives) -> None:
+    # Two of test_tools_train's drives (rendered once a session) in the demo's training and validation roles.
+    daytime, sunset = (simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
+                       for condition, seed in (('daytime', 1), ('sunset', 2)))
+    bags = {('train', 'daytime'): daytime, ('train', 'sunset'): sunset, ('train', 'night'): sunset,
+            ('validation', 'night'): sunset}
+    args = demo._parser().parse_args(['--model', tiny_model, '--spacing', '1', '--radius', '2',
+                                      '--train-seconds', '1'])
+    cache = tmp_path / 'cache'
+    _, first, _ = demo.train_network(bags, args, tmp_path / 'seed0', seed=0, cache=cache)
+    written = {path: path.stat().st_mtime_ns for path in cache.rglob('*') if path.is_file()}
+    _, second, summary = demo.train_network(bags, args, tmp_path / 'seed1', seed=1, cache=cache)
+    assert summary['epochs'] >= 1 and not (tmp_path / 'seed0' / 'cache').exists()
+    # The second run read the caches the first one wrote.
+    assert written and {path: path.stat().st_mtime_ns for path in written} == written
+    starts = [load_checkpoint(path) for path in (first, second)]
+    assert [s.metadata['training_config']['seed'] for s in starts] == [0, 1]
+    weights = [s.model.state_dict() for s in starts]
+    assert any(not torch.equal(weights[0][name], weights[1][name]) for name in weights[0])

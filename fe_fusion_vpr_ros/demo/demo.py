@@ -72,7 +72,7 @@ from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 __all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
            'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives', 'simulate_unseen_world',
-           'untrained_network']
+           'train_network', 'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -165,22 +165,33 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> 
     return DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
 
 
-def _trained(bags: dict[tuple[str, str], Path], args: argparse.Namespace,
-             out: Path) -> tuple[Path, Path, dict]:
-    """Train on the training drives; returns the trained checkpoint, the run's k-means start and a summary."""
+def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path, *,
+                  seed: int | None = None, cache: Path | None = None) -> tuple[Path, Path, dict]:
+    """Step 2: train ``args.model`` on the training drives of :func:`simulate_drives` into ``out / 'training'``.
+
+    Triplets against the training daytime drive, validation on the validation night drive,
+    NetVLAD + DRW-Net only (``trainable: aggregation``, Adam 1e-3), ``args.train_seconds``
+    of epochs. ``seed`` seeds the weights and the training (default ``args.seed``, the
+    world's seed, as the demo does); ``cache`` is the folder of the sample caches (default
+    ``out / 'cache'``), which runs of models with one input contract may share (a cache is
+    rebuilt when its contract changes). Returns the trained checkpoint, the run's k-means
+    start (``start.pt``: the untrained baseline of the very same run) and a summary.
+    """
+    seed = args.seed if seed is None else seed
     spacing = PipelineConfig.distance_keyframes(args.spacing)
     daytime = Traverse(bags[('train', 'daytime')], name='0-daytime')
     sets = {'train': [daytime, *(Traverse(bags[('train', c)], name=f'1-{c}') for c in QUERIES)],
             'validation': [daytime, Traverse(bags[('validation', 'night')], name='1-night')]}
-    model = build_model(args.model, seed=args.seed)
+    model = build_model(args.model, seed=seed)
     reference = GeoReference()  # the simulator's ground truth is metric already
-    samples = {name: traverse_samples(out / 'cache' / name, traverses, model.config, spacing, GROUND_TRUTH,
+    caches = out / 'cache' if cache is None else cache
+    samples = {name: traverse_samples(caches / name, traverses, model.config, spacing, GROUND_TRUTH,
                                       reference) for name, traverses in sets.items()}
     config = TrainingConfig(optimizer='adam', lr=1e-3, weight_decay=0.0, epochs=50, patience=50,
                             trainable='aggregation', positive_radius_m=args.radius,
                             negative_radius_m=2.5 * args.radius, recall_radius_m=args.radius,
                             candidate_negatives=200, negatives_per_query=10, queries_per_step=4, pca_dim=0,
-                            seed=args.seed, time_budget_s=args.train_seconds)
+                            seed=seed, time_budget_s=args.train_seconds)
     run = out / 'training'
     if run.exists():  # a finished earlier run: train again from scratch
         for child in run.iterdir():
@@ -283,7 +294,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     bags = simulate_drives(out / 'bags', args)
     print(f'[2/5] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
     train_started = time.monotonic()
-    checkpoint, start, training = _trained(bags, args, out)
+    checkpoint, start, training = train_network(bags, args, out)
     training['seconds'] = round(time.monotonic() - train_started, 1)
     trained = DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
     recall = training['validation_recall']
