@@ -20,7 +20,8 @@ keyframes. The held-out drives are decoded once into sample caches (the training
 :func:`~fe_fusion_vpr_ros.training.traverse_samples`, one per input contract, shared by
 every variant and seed) and described from there through each checkpoint's inference path;
 the SAD thumbnails come from the same keyframes (matched by stamp). The drives are
-simulated once into ``DATA`` and reused.
+simulated once into ``DATA`` and reused; so are the finished runs
+(``DATA/bench_ablation.json``): a benchmark cut short goes on where it stopped.
 
 Example (what produced the committed results)::
 
@@ -40,6 +41,7 @@ import numpy as np
 import torch
 from _common import command_line, cpu_model, isa_flags, machine_header, write_results
 
+from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.evaluation import compare_matchers, descriptor_differences
 from fe_fusion_vpr_ros.matching import sad_differences
@@ -119,6 +121,18 @@ def score_world(differences: Mapping[str, np.ndarray], samples: Samples, conditi
     return {row.matcher: {name: float(metric(row.evaluation)) for name, metric in METRICS.items()} for row in rows}
 
 
+def load_record(path: Path) -> tuple[dict[str, dict], dict[str, dict[int, dict]]]:
+    """SAD figures and finished runs (variant -> seed -> run) of an earlier invocation; empty without one.
+
+    The record is rewritten after every run, so a benchmark cut short goes on where it stopped.
+    """
+    if not path.exists():
+        return {}, {}
+    saved = json.loads(path.read_text())
+    return saved['sad'], {variant: {int(seed): run for seed, run in by_seed.items()}
+                          for variant, by_seed in saved['runs'].items()}
+
+
 def _cell(values: Sequence[float]) -> str:
     if len(values) == 1:
         return f'{values[0]:.2f}'
@@ -182,7 +196,7 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
         f'Command: `{command_line(__file__, argv)}`', '',
         f'Status: {status}. Seeds {", ".join(map(str, seeds))} (weights and training); '
-        f'{elapsed_s:.0f} s in all.', '',
+        f'{elapsed_s:.0f} s of runs in all.', '',
         f'Training set: world {args.world_seed}\'s training drives (daytime database, sunset and night queries; '
         'validation: another night drive), the demo\'s training: NetVLAD + DRW-Net only (`trainable: aggregation`: '
         'on a CPU the frame and event encoders stay at their random weights, so this measures what the '
@@ -218,7 +232,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--train-seconds', type=float, default=60.0, help='time budget of each run\'s epochs')
     parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
     args = parser.parse_args(argv)
-    started = time.monotonic()
     variants = args.variants.split(',')
     seeds = [int(part) for part in args.seeds.split(',')]
     demo_args = demo._parser().parse_args(['--seed', str(args.world_seed), '--train-seconds', str(args.train_seconds)])
@@ -228,10 +241,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                              demo.UNSEEN_QUERIES)}
     columns = [f'{world} {condition}' for world, (_, queries) in worlds.items() for condition in queries]
     training_bags = worlds[f'w{args.world_seed}'][0]
-    sad: dict[str, dict] = {}
-    runs: dict[str, dict[int, dict]] = {}
+    record = args.data / 'bench_ablation.json'
+    sad, runs = load_record(record)
     for seed in seeds:  # seed by seed: a run cut short still has every variant's first seeds
         for variant in variants:
+            if seed in runs.get(variant, {}):
+                continue  # done by an earlier invocation on the same DATA
             contract = '+'.join(load_model_config(variant).modalities)  # the sample caches' input contract
             caches = args.data / 'cache' / contract
             samples = {world: world_samples(caches / world, bags, ('daytime', *queries), variant, demo_args.spacing)
@@ -262,9 +277,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'{variant} seed {seed}: best epoch {training["best_epoch"]}, ' + ', '.join(
                 f'{c} R@1 {scores["untrained"][c]["R@1"]:.2f} -> {scores["trained"][c]["R@1"]:.2f}' for c in columns),
                 flush=True)
-            (args.data / 'bench_ablation.json').write_text(json.dumps({'sad': sad, 'runs': runs}, indent=1) + '\n')
-            write_results(args.output, _report(args, argv, runs, sad, columns, variants, seeds,
-                                               time.monotonic() - started), keep_notes=True)
+            atomic_write_text(record, json.dumps({'sad': sad, 'runs': runs}, indent=1) + '\n')
+            elapsed_s = sum(run['training']['total_seconds'] for by_seed in runs.values() for run in by_seed.values())
+            write_results(args.output, _report(args, argv, runs, sad, columns, variants, seeds, elapsed_s),
+                          keep_notes=True)
     return 0
 
 
