@@ -1,7 +1,9 @@
 """The FE-Fusion-VPR network: model, variants, checkpoints and inference.
 
 ``build_model(config)`` makes a network from a variant name in ``models/``, a YAML path or
-a dict; ``initialize_netvlad`` fits its NetVLAD centroids to its own features;
+a dict; ``initialize_encoders`` sets its ResNet convolutions from sample images
+(data-dependent init, instead of random); ``initialize_netvlad`` fits its NetVLAD centroids
+to its own features;
 ``save_checkpoint``/``load_checkpoint`` persist it with its input contract, optional
 PCA-whitening and a fingerprint; ``DescriptorExtractor`` runs it (CUDA when available,
 else an optimized CPU path) on single frames or batches.
@@ -24,6 +26,7 @@ from fe_fusion_vpr_ros.network.config import (
     load_model_config,
     model_variants,
 )
+from fe_fusion_vpr_ros.network.data_init import RANDOM_ENCODERS, EncoderInitReport, initialize_encoders
 from fe_fusion_vpr_ros.network.errors import CheckpointError, ModelConfigError, NetworkError
 from fe_fusion_vpr_ros.network.inference import OPTIMIZATIONS, DescriptorExtractor, select_device
 from fe_fusion_vpr_ros.network.model import FEFusionNet, build_model
@@ -32,8 +35,10 @@ from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
 __all__ = [
     'DEFAULT_MODEL',
     'OPTIMIZATIONS',
+    'RANDOM_ENCODERS',
     'CheckpointError',
     'DescriptorExtractor',
+    'EncoderInitReport',
     'FEFusionNet',
     'InputSize',
     'LoadedCheckpoint',
@@ -44,6 +49,7 @@ __all__ = [
     'PCAWhitening',
     'build_model',
     'fit_pca_whitening',
+    'initialize_encoders',
     'initialize_netvlad',
     'load_checkpoint',
     'load_model_config',
