@@ -33,8 +33,9 @@ import argparse
 import io
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -51,8 +52,10 @@ from fe_fusion_vpr_ros.matching import sad_differences
 from fe_fusion_vpr_ros.network import (
     DEFAULT_MODEL,
     OPTIMIZATIONS,
+    RANDOM_ENCODERS,
     DescriptorExtractor,
     build_model,
+    initialize_encoders,
     initialize_netvlad,
     save_checkpoint,
 )
@@ -147,11 +150,15 @@ def _simulate(out: Path, world_seed: int, traverses: dict[int, tuple[str, str]],
     return bags
 
 
-def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> DescriptorExtractor:
+def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path, *,
+                      encoders: Mapping[str, Any] | None = None) -> DescriptorExtractor:
     """Random weights with NetVLAD centroids by k-means on ``bag``'s frames, saved to ``checkpoint``.
 
     A network without a training run (the live demo, bench_normalization); the demo's own
     untrained row is its training run's start instead, for a like-for-like comparison.
+    ``encoders``: keyword arguments of :func:`~fe_fusion_vpr_ros.network.initialize_encoders`
+    to set the encoders from the same frames first (data-dependent init; bench_encoder_init);
+    ``None`` keeps them random. The checkpoint's ``encoder_init`` metadata says which.
     """
     torch.manual_seed(args.seed)
     model = build_model(args.model)
@@ -160,8 +167,12 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path) -> 
     keyframes = replay_bag(bag, ingestion, topics, reference=GeoReference())
     inputs = [(torch.as_tensor(frame)[None], torch.as_tensor(events)[None])
               for _, frame, events in network_inputs(keyframes, model.config)]
+    encoder_init = RANDOM_ENCODERS
+    if encoders is not None:
+        encoder_init = initialize_encoders(model, inputs, **{'seed': args.seed, **encoders}).metadata()
     initialize_netvlad(model, inputs, seed=args.seed)
-    save_checkpoint(checkpoint, model, metadata={'trained': False, 'note': 'demo: k-means init only'})
+    save_checkpoint(checkpoint, model, metadata={'trained': False, 'note': 'demo: k-means init only',
+                                                 'encoder_init': encoder_init})
     return DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
 
 
