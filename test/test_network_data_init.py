@@ -10,6 +10,7 @@ from fe_fusion_vpr_ros.network import NetworkError, build_model, initialize_enco
 from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 from fe_fusion_vpr_ros.testing.training_inputs import SIZE, TINY
 
+
 def _batches(places: int = 4) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Two batches of textured places (64 x 64)."""
     frames, events = textured_batch(list(range(places)), SIZE, SIZE)

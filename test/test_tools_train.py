@@ -47,16 +47,21 @@ def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: di
     out = tmp_path / 'run'
     argv = ['train', '--train', str(setup['ref']), str(setup['query']), '--validate', str(setup['vref']),
             str(setup['vquery']), '--out', str(out), '--model', setup['model'], *QUICK,
-            '--set', 'pca_max_recall_loss=1.0']  # keep the PCA whatever it costs on this tiny set
+            '--set', 'pca_max_recall_loss=1.0',  # keep the PCA whatever it costs on this tiny set
+            '--init-encoders', 'data']
     with pytest.warns(NotTrainedWarning, match='marked trained: false'):
         assert main(argv) == 0
     checkpoint = load_checkpoint(out / 'model.pt')
     metadata = checkpoint.metadata
+    encoder_init = metadata['data']['encoder_init']
+    assert encoder_init['encoders'] == 'data' and encoder_init['method'] == 'pca' and encoder_init['layers'] == 14
+    printed = capsys.readouterr().out
+    assert 'data-dependent encoder init: 14 convolutions' in printed
     # Validation R@5 is already 1.0 at the k-means start of this tiny set, so no epoch can beat
     # it: the checkpoint holds the initial weights and must not be called trained.
     assert metadata['epoch'] == 0 and metadata['trained'] is False
     assert 'best epoch 0' in metadata['untrained_reason']
-    assert 'best epoch 0 (the k-means start: the checkpoint is marked trained: false)' in capsys.readouterr().out
+    assert 'best epoch 0 (the k-means start: the checkpoint is marked trained: false)' in printed
     assert checkpoint.pca is not None and checkpoint.descriptor_dim == 4
     assert (out / 'log.jsonl').stat().st_size > 0 and (out / 'curves.png').stat().st_size > 1000
     caches = sorted(p.name for p in (out / 'cache').iterdir())
@@ -66,6 +71,8 @@ def test_train_writes_a_trained_checkpoint_and_reuses_its_sample_cache(setup: di
     assert main([*argv, '--set', 'epochs=2', '--resume']) == 0
     assert (out / 'cache' / 'train' / 'meta.json').stat().st_mtime_ns == stamp  # not rebuilt
     assert '2 epochs' in capsys.readouterr().out
+    # Not computed again (the state holds the weights); the metadata still says how they began.
+    assert load_checkpoint(out / 'model.pt').metadata['data']['encoder_init'] == encoder_init
 
 
 @pytest.mark.slow
@@ -92,6 +99,7 @@ def test_a_time_budget_ends_training_after_the_epoch_that_used_it_up(setup: dict
     assert capsys.readouterr().out.startswith('1 epochs')  # the first epoch always runs, no second one
     checkpoint = load_checkpoint(tmp_path / 'run' / 'model.pt')
     assert checkpoint.metadata['trained'] is (checkpoint.metadata['epoch'] > 0)
+    assert checkpoint.metadata['data']['encoder_init'] == {'encoders': 'random'}
     # PCA is kept only when it costs at most 0.01 of validation Recall@1 (the default tolerance).
     full, whitened = checkpoint.metadata['validation']['recall@1'], checkpoint.metadata['validation_pca']['recall@1']
     assert (checkpoint.pca is not None) == (full - whitened <= 0.01), checkpoint.metadata['pca']

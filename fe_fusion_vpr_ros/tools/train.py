@@ -11,7 +11,10 @@ are decoded once into a sample cache under ``DIR/cache``. Settings come from
 model config, go into the checkpoint ``DIR/model.pt`` (best validation Recall@5,
 PCA-whitened). Ctrl-C or SIGTERM saves the state and exits 130 (Ctrl-C not when started
 with SIGINT ignored, as under nohup); ``--resume`` continues exactly. Under ``torchrun`` it
-trains data-parallel.
+trains data-parallel. ``--init-encoders data`` sets the encoder convolutions from the training
+frames (:func:`~fe_fusion_vpr_ros.network.initialize_encoders`) before the k-means start;
+the checkpoints' ``data.encoder_init`` says how the encoders began (random, resnet34, data;
+a resumed run copies it from its ``start.pt``).
 """
 
 from __future__ import annotations
@@ -23,19 +26,29 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from fe_fusion_vpr_ros.errors import ConfigError
-from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model
+from fe_fusion_vpr_ros.network import (
+    DEFAULT_MODEL,
+    RANDOM_ENCODERS,
+    FEFusionNet,
+    build_model,
+    initialize_encoders,
+    load_checkpoint,
+)
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.tools.recording_args import add_gps_offset_option, add_topic_options, recording_options
-from fe_fusion_vpr_ros.training import TrainingConfig, init_distributed, init_from_resnet34, train
+from fe_fusion_vpr_ros.training import Samples, TrainingConfig, init_distributed, init_from_resnet34, train
 from fe_fusion_vpr_ros.training.recordings import Traverse, shared_reference, traverse_samples
+from fe_fusion_vpr_ros.training.state import START_FILE
 
 __all__ = ['main', 'training_config']
 
 _INTERRUPTED = 130  # the shell's code for a run ended by SIGINT
+_ENCODER_INIT_IMAGES = 64  # training frames that --init-encoders data samples patches from
 
 
 def training_config(path: str | Path | None, overrides: Sequence[str]) -> TrainingConfig:
@@ -100,6 +113,28 @@ def _check_held_out(train_bags: Sequence[Path], validation_bags: Sequence[Path])
                       'then queries held-out drives against places seen in training', stacklevel=2)
 
 
+def _encoders_begun(out: Path, fallback: dict[str, Any]) -> dict[str, Any]:
+    """The ``encoder_init`` metadata of the run's ``start.pt`` (``fallback`` when it has none)."""
+    start = out / START_FILE
+    if not start.is_file():
+        return fallback
+    return load_checkpoint(start).metadata.get('data', {}).get('encoder_init', fallback)
+
+
+def _data_encoders(model: FEFusionNet, samples: Samples, settings: TrainingConfig) -> dict[str, Any]:
+    """``--init-encoders data``: PCA encoders from up to ``_ENCODER_INIT_IMAGES`` training frames.
+
+    Every rank computes the same weights (deterministic for the seed).
+    """
+    rows = np.unique(np.linspace(0, len(samples) - 1, min(_ENCODER_INIT_IMAGES, len(samples))).round().astype(int))
+    batches = [samples.inputs(rows[i:i + settings.descriptor_batch])
+               for i in range(0, len(rows), settings.descriptor_batch)]
+    report = initialize_encoders(model, batches, seed=settings.seed)
+    print(f'data-dependent encoder init: {len(report.layers)} convolutions from {report.images} training frames '
+          f'({report.method}, {report.cpu_seconds:.0f} CPU s)')
+    return report.metadata()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Train; returns 0, 130 when interrupted (state saved), or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr train', description=__doc__.split('\n\n')[0])
@@ -112,7 +147,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_topic_options(parser)
     parser.add_argument('--spacing-m', type=float, default=5.0, help='one sample per this many metres')
     parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant in models/ or a YAML path')
-    parser.add_argument('--init-resnet34', help='torchvision resnet34 state dict for the ResNet stages')
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument('--init-resnet34', help='torchvision resnet34 state dict for the ResNet stages')
+    start.add_argument('--init-encoders', choices=('random', 'data'), default='random',
+                       help='encoder convolutions: random (default) or data (PCA filters of the training frames, '
+                            'layer by layer; see bench/results/bench_encoder_init.md)')
     parser.add_argument('--config', help='training settings YAML (default: config/training.yaml)')
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE')
     parser.add_argument('--resume', action='store_true', help='continue the interrupted run in --out')
@@ -125,9 +164,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     options = recording_options(args, bags=[*args.train, *args.validate], gps_files=())
     ingestion = PipelineConfig.distance_keyframes(args.spacing_m)
     model = build_model(args.model, seed=settings.seed)
+    encoder_init: dict[str, Any] = dict(RANDOM_ENCODERS)
     if args.init_resnet34:
         report = init_from_resnet34(model, args.init_resnet34)
         print(f'ResNet-34 initialization: {report}')
+        encoder_init = {'encoders': 'resnet34', 'file': str(args.init_resnet34), 'loaded': len(report.loaded)}
     context = init_distributed()
     reference = shared_reference([*sets['train'], *sets['validation']], options)
 
@@ -140,8 +181,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     context.barrier()
     if not context.is_main:
         samples = load_samples()  # opens them
+    if args.resume:  # the state restores the weights: say how the run began, as its start.pt does
+        encoder_init = _encoders_begun(args.out, encoder_init)
+    elif args.init_encoders == 'data':
+        encoder_init = _data_encoders(model, samples['train'], settings)
     data = {name: {'traverses': [t.name for t in traverses], 'samples': len(samples[name])}
             for name, traverses in sets.items()}
+    data['encoder_init'] = encoder_init
     data['spacing_m'] = args.spacing_m
     data['enu_origin'] = reference.frame.to_dict() if reference.frame else None
     result = train(model, samples['train'], samples['validation'], settings, args.out, resume=args.resume, data=data)
