@@ -127,3 +127,19 @@ def test_bad_inputs_are_refused_with_the_reason() -> None:
         initialize_encoders(model, _batches(), method='ica')
     with pytest.raises(NetworkError, match=r'unknown scope .*valid: backbone, encoders'):
         initialize_encoders(model, _batches(), scope='all')
+
+
+def test_without_whitening_the_layer_keeps_unit_variance_and_its_channels_the_patch_spectrum() -> None:
+    model = build_model(TINY, seed=0)
+    batches = _batches(2)
+    initialize_encoders(model, batches, whiten=False, patches_per_image=None, seed=0)
+    conv, norm, _ = model.tsfe.encoders['event'].conv1
+    events = torch.cat([e for _, e in batches])
+    with torch.no_grad():
+        responses = conv(events)
+        variance = responses.var(dim=(0, 2, 3), unbiased=False)
+        normalized = norm.eval()(responses).var(dim=(0, 2, 3), unbiased=False)
+    assert float(normalized.mean()) == pytest.approx(1.0, abs=1e-3)
+    # The PCA filters' responses fall off with the eigenvalues; one shared scale keeps that order.
+    assert bool((variance[:-1] >= variance[1:] * (1 - 1e-4)).all())
+    torch.testing.assert_close(normalized / normalized[0], variance / variance[0], rtol=1e-3, atol=1e-6)

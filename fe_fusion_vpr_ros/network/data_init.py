@@ -17,11 +17,16 @@ filters become
   (eigenvalues regularized by a tenth of their mean), mapped back to pixel space, as in
   Coates and Ng's single-layer networks.
 
-BatchNorm is set from the same batch (running mean and variance of the channel it follows,
-weight 1, bias 0), so every channel starts zero-mean with unit variance on the sample
-images; the network is used in eval mode, where these running statistics are what it
-applies. Residual blocks: the first convolution and the projection shortcut are set from
-data; the last convolution of the branch too, but its BatchNorm weight is set so that the
+BatchNorm is set from the same batch (weight 1, bias 0; the network is used in eval mode,
+where its running statistics are what it applies): with ``whiten`` (the default) each
+channel's own mean and variance, so every channel starts zero-mean with unit variance on the
+sample images and the PCA filters whiten their patches; without, each channel's mean but
+one variance for the layer (the mean of its channels'), so the layer keeps unit variance on
+average while its channels keep the patches' spectrum (leading directions stronger, as a
+random filter's response to natural images is).
+
+Residual blocks: the first convolution and the projection shortcut are set from data; the
+last convolution of the branch too, but its BatchNorm weight is set so that the
 branch's output has ``residual_scale`` times the per-channel standard deviation of the
 shortcut's, so a block starts near the identity (0: exactly the identity, as in Goyal et
 al.'s zero-initialized residual). The encoders' output BatchNorm is set to normalize its
@@ -81,6 +86,7 @@ class EncoderInitReport:
 
     method: str
     scope: str
+    whiten: bool
     seed: int
     images: int
     residual_scale: float
@@ -163,7 +169,7 @@ def _principal_directions(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @torch.no_grad()
 def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = 'pca', scope: str = 'encoders',
-                        residual_scale: float = 0.25, patches_per_image: int | None = 256,
+                        residual_scale: float = 0.25, whiten: bool = True, patches_per_image: int | None = 256,
                         seed: int = 0) -> EncoderInitReport:
     """Set the ResNet convolutions and BatchNorms of ``model`` from ``batches`` (see the module docstring).
 
@@ -190,7 +196,7 @@ def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = '
     started = time.process_time()
     device = next(model.parameters()).device
     inputs = [(frame.to(device), events.to(device)) for frame, events in inputs]
-    fitter = _Fitter(INIT_METHODS[method], patches_per_image, torch.Generator().manual_seed(seed), seed)
+    fitter = _Fitter(INIT_METHODS[method], patches_per_image, torch.Generator().manual_seed(seed), seed, whiten)
     was_training = model.training
     model.eval()  # BatchNorm applies the running statistics this sets, as in inference
     threads = faiss.omp_get_max_threads()
@@ -202,7 +208,7 @@ def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = '
     finally:
         faiss.omp_set_num_threads(threads)
         model.train(was_training)
-    return EncoderInitReport(method, scope, seed, sum(len(frame) for frame, _ in inputs), residual_scale,
+    return EncoderInitReport(method, scope, whiten, seed, sum(len(frame) for frame, _ in inputs), residual_scale,
                              patches_per_image or 0, tuple(fitter.layers), time.process_time() - started)
 
 
@@ -251,8 +257,9 @@ class _Fitter:
     """Sets one convolution from its input patches and records it."""
 
     def __init__(self, fit: Callable[[np.ndarray, int, int], tuple[np.ndarray, float]],
-                 patches_per_image: int | None, generator: torch.Generator, seed: int) -> None:
+                 patches_per_image: int | None, generator: torch.Generator, seed: int, whiten: bool) -> None:
         self.fit, self.patches_per_image, self.generator, self.seed = fit, patches_per_image, generator, seed
+        self.whiten = whiten
         self.layers: list[LayerInit] = []
 
     def __call__(self, name: str, conv: nn.Conv2d, x: torch.Tensor) -> None:
@@ -283,27 +290,28 @@ def _initialize_unit(name: str, module: nn.Module, x: torch.Tensor, fitter: _Fit
     if convs:  # conv (+ upsampling) + BN + ReLU: a stem or a lateral branch
         fitter(f'{name}.conv', convs[0], x)
         x = convs[0](x)  # nearest upsampling keeps every channel's mean and variance
-    _normalize_on(norm, x)
+    _normalize_on(norm, x, fitter.whiten)
 
 
 def _initialize_block(name: str, block: BasicBlock, x: torch.Tensor, fitter: _Fitter, residual_scale: float) -> None:
     fitter(f'{name}.conv1', block.conv1, x)
     hidden = block.conv1(x)
-    _normalize_on(block.bn1, hidden)
+    _normalize_on(block.bn1, hidden, fitter.whiten)
     hidden = block.relu(block.bn1(hidden))
     if isinstance(block.shortcut, nn.Sequential):
         projection, norm = block.shortcut[0], block.shortcut[1]
         fitter(f'{name}.shortcut', projection, x)
-        _normalize_on(norm, projection(x))
+        _normalize_on(norm, projection(x), fitter.whiten)
     shortcut = block.shortcut(x)
     fitter(f'{name}.conv2', block.conv2, hidden)
-    _normalize_on(block.bn2, block.conv2(hidden))
+    _normalize_on(block.bn2, block.conv2(hidden), fitter.whiten)
     block.bn2.weight.copy_(residual_scale * shortcut.std(dim=(0, 2, 3)))
 
 
-def _normalize_on(norm: nn.BatchNorm2d, x: torch.Tensor) -> None:
-    """BatchNorm that maps each channel of ``x`` to zero mean and unit variance."""
+def _normalize_on(norm: nn.BatchNorm2d, x: torch.Tensor, per_channel: bool) -> None:
+    """BatchNorm that centers each channel of ``x`` and gives it unit variance (``per_channel``) or the layer."""
     norm.running_mean.copy_(x.mean(dim=(0, 2, 3)))
-    norm.running_var.copy_(x.var(dim=(0, 2, 3), unbiased=False))
+    variance = x.var(dim=(0, 2, 3), unbiased=False)
+    norm.running_var.copy_(variance if per_channel else variance.mean().expand_as(variance))
     norm.weight.fill_(1.0)
     norm.bias.zero_()
