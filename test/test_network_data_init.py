@@ -36,6 +36,7 @@ def _cosines_of_principal_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.svd(qa.T @ qb, compute_uv=False)
 
 
+@pytest.mark.slow  # 3 s or more on 2 shared cores
 def test_stem_filters_span_the_top_principal_directions_of_its_input_patches() -> None:
     model = build_model(TINY, seed=0)
     batches = _batches(2)
@@ -56,6 +57,7 @@ def test_stem_filters_span_the_top_principal_directions_of_its_input_patches() -
     assert report.layers[0].explained_variance == pytest.approx(1.0, abs=1e-3)  # 49 directions span 49-d patches
 
 
+@pytest.mark.slow  # 3 s or more on 2 shared cores
 def test_every_batchnorm_normalizes_its_channels_on_the_sample_batch() -> None:
     model = build_model(TINY, seed=0)
     batches = _batches()
@@ -100,6 +102,7 @@ def test_residual_scale_zero_makes_every_block_the_identity() -> None:
         torch.testing.assert_close(encoder.conv2_x(before), before)
 
 
+@pytest.mark.slow  # 3 s or more on 2 shared cores
 def test_init_is_deterministic_for_a_seed_and_leaves_the_global_rng_alone() -> None:
     def initialized(seed: int) -> dict[str, torch.Tensor]:
         model = build_model(TINY, seed=0)
@@ -129,6 +132,7 @@ def test_bad_inputs_are_refused_with_the_reason() -> None:
         initialize_encoders(model, _batches(), scope='all')
 
 
+@pytest.mark.slow  # 3 s or more on 2 shared cores
 def test_without_whitening_the_layer_keeps_unit_variance_and_its_channels_the_patch_spectrum() -> None:
     model = build_model(TINY, seed=0)
     batches = _batches(2)
@@ -143,3 +147,22 @@ def test_without_whitening_the_layer_keeps_unit_variance_and_its_channels_the_pa
     # The PCA filters' responses fall off with the eigenvalues; one shared scale keeps that order.
     assert bool((variance[:-1] >= variance[1:] * (1 - 1e-4)).all())
     torch.testing.assert_close(normalized / normalized[0], variance / variance[0], rtol=1e-3, atol=1e-6)
+
+
+def test_neutral_attention_gates_every_cbam_at_one_half_and_random_keeps_its_weights() -> None:
+    batches = _batches(2)
+    frame = batches[0][0]
+    kept = build_model(TINY, seed=0)
+    before = {key: value.clone() for key, value in kept.state_dict().items() if '.attn' in key}
+    initialize_encoders(kept, batches, attention='random', patches_per_image=40, seed=0)
+    assert all(torch.equal(value, kept.state_dict()[key]) for key, value in before.items())
+
+    model = build_model(TINY, seed=0)
+    report = initialize_encoders(model, batches, patches_per_image=40, seed=0)
+    assert report.attention == 'neutral' and report.metadata()['attention'] == 'neutral'
+    encoder = model.tsfe.encoders['frame'].eval()
+    with torch.no_grad():
+        x = encoder.conv1(frame)
+        torch.testing.assert_close(encoder.attn1(x), 0.25 * x)  # channel gate 0.5, then spatial gate 0.5
+    with pytest.raises(NetworkError, match=r'unknown attention .*valid: neutral, random'):
+        initialize_encoders(model, batches, attention='off')

@@ -30,8 +30,16 @@ last convolution of the branch too, but its BatchNorm weight is set so that the
 branch's output has ``residual_scale`` times the per-channel standard deviation of the
 shortcut's, so a block starts near the identity (0: exactly the identity, as in Goyal et
 al.'s zero-initialized residual). The encoders' output BatchNorm is set to normalize its
-input on the batch. CBAM attention blocks keep their random weights: they rescale, and
-have no BatchNorm to calibrate.
+input on the batch.
+
+CBAM attention (``attention``): random attention weights gate next to nothing while the
+activations are as small as Kaiming-random encoders make them (every gate near 0.5, spread
+0.005-0.05 on the demo's frames), but once the activations have unit variance they swing the
+gates over 0-1 (channel gates' spread 0.4-0.5), so random, image-dependent masks would decide
+which channels and pixels pass. ``neutral`` (the default) zeroes the last layer of each
+block's channel MLP and its spatial convolution, so every gate starts at exactly 0.5 (a
+constant scale, trainable from there), the attention analogue of a residual block starting
+at the identity; ``random`` keeps their weights.
 
 ``scope``: ``encoders`` sets the two TSFE-Net stems (conv1 and conv2_x of each modality);
 ``backbone`` also MSF-Net's conv4_x, conv5_x and lateral branches. NetVLAD is not touched:
@@ -52,11 +60,13 @@ import torch
 from torch import nn
 from torch.nn.functional import unfold
 
+from fe_fusion_vpr_ros.network.attention import CBAM
 from fe_fusion_vpr_ros.network.errors import NetworkError
 from fe_fusion_vpr_ros.network.model import FEFusionNet
 from fe_fusion_vpr_ros.network.resnet_blocks import BasicBlock
 
-__all__ = ['INIT_METHODS', 'INIT_SCOPES', 'RANDOM_ENCODERS', 'EncoderInitReport', 'LayerInit', 'initialize_encoders']
+__all__ = ['INIT_ATTENTION', 'INIT_METHODS', 'INIT_SCOPES', 'RANDOM_ENCODERS', 'EncoderInitReport', 'LayerInit',
+           'initialize_encoders']
 
 #: The ``encoder_init`` metadata of a network whose encoders kept their random initialization.
 RANDOM_ENCODERS: dict[str, Any] = {'encoders': 'random'}
@@ -87,6 +97,7 @@ class EncoderInitReport:
     method: str
     scope: str
     whiten: bool
+    attention: str
     seed: int
     images: int
     residual_scale: float
@@ -150,6 +161,8 @@ INIT_METHODS: dict[str, Callable[[np.ndarray, int, int], tuple[np.ndarray, float
 }
 #: ``scope`` -> whether MSF-Net is initialized too.
 INIT_SCOPES: dict[str, bool] = {'encoders': False, 'backbone': True}
+#: ``attention``: what happens to the CBAM blocks in the scope.
+INIT_ATTENTION = ('neutral', 'random')
 
 
 def _principal_directions(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -169,8 +182,8 @@ def _principal_directions(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @torch.no_grad()
 def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = 'pca', scope: str = 'encoders',
-                        residual_scale: float = 0.25, whiten: bool = True, patches_per_image: int | None = 256,
-                        seed: int = 0) -> EncoderInitReport:
+                        residual_scale: float = 0.25, whiten: bool = True, attention: str = 'neutral',
+                        patches_per_image: int | None = 256, seed: int = 0) -> EncoderInitReport:
     """Set the ResNet convolutions and BatchNorms of ``model`` from ``batches`` (see the module docstring).
 
     ``batches``: (frame (B, 1, H, W), events (B, 2, H, W)) pairs, normalized as the model's
@@ -185,6 +198,8 @@ def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = '
         raise NetworkError(f'encoder init: unknown method {method!r}; valid: {", ".join(sorted(INIT_METHODS))}')
     if scope not in INIT_SCOPES:
         raise NetworkError(f'encoder init: unknown scope {scope!r}; valid: {", ".join(sorted(INIT_SCOPES))}')
+    if attention not in INIT_ATTENTION:
+        raise NetworkError(f'encoder init: unknown attention {attention!r}; valid: {", ".join(INIT_ATTENTION)}')
     if residual_scale < 0:
         raise NetworkError(f'encoder init: residual_scale must be >= 0, got {residual_scale}')
     if patches_per_image is not None and patches_per_image < 1:
@@ -202,14 +217,17 @@ def initialize_encoders(model: FEFusionNet, batches: Batches, *, method: str = '
     threads = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)  # per calling thread: see _PCA_THREADS
     try:
+        if attention == 'neutral':
+            _neutral_attention(model, INIT_SCOPES[scope])
         for name, module in _units(model, INIT_SCOPES[scope]):
             captured = _input_of(model, module, inputs)
             _initialize_unit(name, module, captured, fitter, residual_scale)
     finally:
         faiss.omp_set_num_threads(threads)
         model.train(was_training)
-    return EncoderInitReport(method, scope, whiten, seed, sum(len(frame) for frame, _ in inputs), residual_scale,
-                             patches_per_image or 0, tuple(fitter.layers), time.process_time() - started)
+    images = sum(len(frame) for frame, _ in inputs)
+    return EncoderInitReport(method, scope, whiten, attention, seed, images, residual_scale, patches_per_image or 0,
+                             tuple(fitter.layers), time.process_time() - started)
 
 
 def _units(model: FEFusionNet, with_msf: bool) -> Iterator[tuple[str, nn.Module]]:
@@ -231,6 +249,19 @@ def _units(model: FEFusionNet, with_msf: bool) -> Iterator[tuple[str, nn.Module]
         branch = getattr(msf, lateral)
         if branch is not None:
             yield f'msf.{lateral}', branch
+
+
+def _neutral_attention(model: FEFusionNet, with_msf: bool) -> None:
+    """Every CBAM gate in the scope at sigmoid(0) = 0.5: zero last MLP layer and spatial convolution."""
+    owners: list[nn.Module] = list(model.tsfe.encoders.values()) + ([model.msf] if with_msf else [])
+    for owner in owners:
+        for block in (owner.attn1, owner.attn2):
+            if isinstance(block, CBAM):
+                last = block.channel.mlp[-1]
+                last.weight.zero_()
+                if last.bias is not None:
+                    last.bias.zero_()
+                block.spatial.conv.weight.zero_()
 
 
 def _input_of(model: FEFusionNet, module: nn.Module, inputs: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
