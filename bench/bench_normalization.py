@@ -25,7 +25,7 @@ import argparse
 import os
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,41 +76,73 @@ def evaluate_world(extractor: Any, bags: dict, queries: Sequence[str], spacing: 
     return results
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+#: World label -> (bags by (role, condition), query conditions).
+Worlds = dict[str, tuple[dict, Sequence[str]]]
+
+
+def generalisation_parser(doc: str, variants: Iterable[str], results: Path) -> argparse.ArgumentParser:
+    """The options every generalisation benchmark shares: data folder, world seeds, variants, output."""
+    parser = argparse.ArgumentParser(description=doc.split('\n\n')[0])
     parser.add_argument('data', type=Path, help='directory for the simulated drives (reused when there)')
     parser.add_argument('--seed', type=int, default=7, help='demo world seed (and the weights seed)')
     parser.add_argument('--unseen-world-seeds', default='11,13',
                         help='world seeds never trained on, comma separated (the last one: kept out of choosing)')
-    parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated names from VARIANTS')
-    parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
-    args = parser.parse_args(argv)
-    started = time.monotonic()
+    parser.add_argument('--variants', default=','.join(variants), help='comma-separated names from VARIANTS')
+    parser.add_argument('--output', type=Path, default=results, help='results file (Markdown)')
+    return parser
+
+
+def simulate_worlds(args: argparse.Namespace) -> tuple[argparse.Namespace, Worlds]:
+    """The demo's settings for ``args.seed`` and its worlds: the demo world's drives, then each unseen world's."""
     demo_args = demo._parser().parse_args(['--seed', str(args.seed)])  # the demo's drives, spacing and radius
     seen = demo.simulate_drives(args.data / 'demo', demo_args)
-    worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES)}
+    worlds: Worlds = {f'world {args.seed} (k-means world, held-out drives)': (seen, demo.QUERIES)}
     for seed in (int(part) for part in args.unseen_world_seeds.split(',')):
         bags = demo.simulate_unseen_world(args.data / f'world{seed}', seed, demo_args)
         worlds[f'world {seed} (unseen places)'] = (bags, UNSEEN_QUERIES)
-    columns = [(world, condition) for world, (_, queries) in worlds.items() for condition in queries]
+    return demo_args, worlds
+
+
+def table_columns(worlds: Worlds) -> list[tuple[str, str]]:
+    """(world, condition) of every column, in the worlds' order."""
+    return [(world, condition) for world, (_, queries) in worlds.items() for condition in queries]
+
+
+def evaluate_rows(extractor: Any, worlds: Worlds, demo_args: argparse.Namespace, label: str, *,
+                  with_sad: bool) -> list[str]:
+    """Markdown rows (single frames, then sequences) of ``extractor`` on every world; SAD's first with ``with_sad``."""
+    results = {world: evaluate_world(extractor, bags, queries, demo_args.spacing, demo_args.radius, with_sad)
+               for world, (bags, queries) in worlds.items()}
+    rows = []
+    for matcher in ('sad', 'network') if with_sad else ('network',):
+        name = 'SAD baseline' if matcher == 'sad' else label
+        for length in (1, SEQUENCE):
+            cells = ' | '.join(f'{results[world][(condition, matcher, length)]:.2f}'
+                               for world, condition in table_columns(worlds))
+            rows.append(f'| {name} | {length} | {cells} |')
+    print('\n'.join(rows), flush=True)
+    return rows
+
+
+def results_table(worlds: Worlds, rows: Sequence[str]) -> list[str]:
+    """The world list, the header and ``rows``, as Markdown lines."""
+    columns = table_columns(worlds)
+    names = [f'{world.split(" (")[0]} {condition}' for world, condition in columns]
+    return [*[f'- {world}' for world in worlds], '',
+            '| matcher | L | ' + ' | '.join(names) + ' |', '|' + ' --- |' * (2 + len(columns)), *rows]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = generalisation_parser(__doc__, VARIANTS, RESULTS).parse_args(argv)
+    started = time.monotonic()
+    demo_args, worlds = simulate_worlds(args)
+    seen = next(iter(worlds.values()))[0]
     rows: list[str] = []
     with tempfile.TemporaryDirectory(prefix='bench_normalization-') as scratch:
         for number, name in enumerate(args.variants.split(',')):
             demo_args.model = variant_model(DEFAULT_MODEL, VARIANTS[name])
             extractor = demo.untrained_network(seen[('train', 'daytime')], demo_args, Path(scratch) / f'{number}.pt')
-            results = {world: evaluate_world(extractor, bags, queries, demo_args.spacing, demo_args.radius,
-                                             with_sad=number == 0)
-                       for world, (bags, queries) in worlds.items()}
-            matchers = ('sad', 'network') if number == 0 else ('network',)
-            for matcher in matchers:
-                label = 'SAD baseline' if matcher == 'sad' else f'untrained, {name}'
-                for length in (1, SEQUENCE):
-                    cells = ' | '.join(f'{results[world][(condition, matcher, length)]:.2f}'
-                                       for world, condition in columns)
-                    rows.append(f'| {label} | {length} | {cells} |')
-            print('\n'.join(rows[-2:]), flush=True)
-    names = [f'{world.split(" (")[0]} {condition}' for world, condition in columns]
-    header = '| matcher | L | ' + ' | '.join(names) + ' |'
+            rows += evaluate_rows(extractor, worlds, demo_args, f'untrained, {name}', with_sad=number == 0)
     text = '\n'.join([
         '# Input normalization and generalisation (untrained network, k-means centroids per variant)', '',
         machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
@@ -119,8 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'(seed {args.seed}) and k-means centroids from world {args.seed}\'s training daytime drive under each '
         'variant; no triplet training. Conditions: sunset and night are the demo\'s training conditions, sunrise '
         'is in no training set.', '',
-        *[f'- {world}' for world in worlds], '',
-        header, '|' + ' --- |' * (2 + len(columns)), *rows, '',
+        *results_table(worlds, rows), '',
         f'{time.monotonic() - started:.0f} s in all.']) + '\n'
     write_results(args.output, text, keep_notes=True)
     return 0
