@@ -21,7 +21,7 @@ keyframes. The held-out drives are decoded once into sample caches (the training
 every variant and seed) and described from there through each checkpoint's inference path;
 the SAD thumbnails come from the same keyframes (matched by stamp). The drives are
 simulated once into ``DATA`` and reused; so are the finished runs
-(``DATA/bench_ablation.json``): a benchmark cut short goes on where it stopped.
+(``DATA/<output stem>.json``): a benchmark cut short goes on where it stopped.
 
 Example (what produced the committed results)::
 
@@ -202,6 +202,8 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         'on a CPU the frame and event encoders stay at their random weights, so this measures what the '
         'architecture makes of random features plus a trained head; the paper trained the whole network, which '
         'a GPU would do here), Adam 1e-3, '
+        + (f'{args.augment_copies} photometric and event-augmented copies of every training keyframe as extra '
+           'queries (`augment_copies`), ' if args.augment_copies else 'no augmentation, ') +
         f'a budget of {args.train_seconds:g} s of epochs per run on this shared 2-core machine, best epoch by '
         'validation Recall@5. "untrained" is the same run\'s k-means start (epoch 0: random weights, NetVLAD '
         'centroids by k-means on the training frames), so the two rows differ by the training alone.', '',
@@ -230,7 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--seeds', default='0,1,2', help='weight and training seeds, comma separated')
     parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated model names from models/')
     parser.add_argument('--train-seconds', type=float, default=60.0, help='time budget of each run\'s epochs')
-    parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
+    parser.add_argument('--augment-copies', type=int, default=0,
+                        help='photometric and event-augmented copies of each training keyframe (training.augment)')
+    parser.add_argument('--output', type=Path, default=RESULTS,
+                        help='results file (Markdown); its finished runs are kept in DATA/<its stem>.json')
     args = parser.parse_args(argv)
     variants = args.variants.split(',')
     seeds = [int(part) for part in args.seeds.split(',')]
@@ -241,7 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                              demo.UNSEEN_QUERIES)}
     columns = [f'{world} {condition}' for world, (_, queries) in worlds.items() for condition in queries]
     training_bags = worlds[f'w{args.world_seed}'][0]
-    record = args.data / 'bench_ablation.json'
+    record = args.data / f'{args.output.stem}.json'
     sad, runs = load_record(record)
     for seed in seeds:  # seed by seed: a run cut short still has every variant's first seeds
         for variant in variants:
@@ -253,9 +258,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                        for world, (bags, queries) in worlds.items()}
             demo_args.model = variant
             run_started = time.monotonic()
-            checkpoint, start, training = demo.train_network(training_bags, demo_args,
-                                                             args.data / 'runs' / variant / f'seed{seed}',
-                                                             seed=seed, cache=caches / 'training')
+            run_folder = args.data / 'runs' / args.output.stem / variant / f'seed{seed}'
+            checkpoint, start, training = demo.train_network(training_bags, demo_args, run_folder,
+                                                             seed=seed, cache=caches / 'training',
+                                                             augment_copies=args.augment_copies)
             training['seconds'] = time.monotonic() - run_started
             descriptors = run_descriptors({'untrained': start, 'trained': checkpoint}, samples,
                                           demo_args.optimization, same_weights=training['best_epoch'] == 0)

@@ -25,4 +25,5 @@ database_traverse: null     # null: the first traverse of each set (--train / --
 descriptor_batch: 16
 kmeans_images: 500          # NetVLAD centroid initialization
 kmeans_per_image: 100
+augment_copies: 0           # photometric/event-augmented copies of each training keyframe (extra queries)
 time_budget_s: 0.0          # > 0: no epoch is started that would end past this many seconds of epochs

@@ -95,11 +95,11 @@ def test_bad_training_inputs_are_named(setup: dict, tmp_path: Path, capsys: pyte
 @pytest.mark.slow
 def test_the_first_n_training_bags_form_one_database(setup: dict, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    def summary(out: Path, *train: str, database_bags: int) -> dict:
+    def summary(out: Path, *train: str, database_bags: int, settings: tuple[str, ...] = ()) -> dict:
         with pytest.warns(NotTrainedWarning):  # this tiny set's k-means start is not beaten in one epoch
             assert main(['train', '--train', *train, '--train-database-bags', str(database_bags), '--validate',
                          str(setup['vref']), str(setup['vquery']), '--out', str(out), '--model', setup['model'],
-                         *QUICK]) == 0
+                         *QUICK, *settings]) == 0
         return load_checkpoint(out / 'model.pt').metadata['samples']['train']
 
     alone = summary(tmp_path / 'alone', str(setup['ref']), str(setup['query']), database_bags=1)
@@ -109,6 +109,16 @@ def test_the_first_n_training_bags_form_one_database(setup: dict, tmp_path: Path
     # One database of both drives (the second drive's samples join the first's), the same queries.
     assert both['database_samples'] > alone['database_samples'] and both['query_samples'] == alone['query_samples']
     assert both['samples'] == both['database_samples'] + both['query_samples']
+    # augment_copies: one perturbed copy of every training keyframe, each a query of its own
+    # (the database's copies too), the validation set as recorded.
+    augmented = summary(tmp_path / 'augmented', str(setup['ref']), str(setup['query']), database_bags=1,
+                        settings=('--set', 'augment_copies=1'))
+    assert augmented['database_samples'] == alone['database_samples']
+    assert augmented['query_samples'] == alone['query_samples'] + alone['samples']
+    metadata = load_checkpoint(tmp_path / 'augmented' / 'model.pt').metadata
+    assert metadata['data']['augmentation']['copies'] == 1
+    assert metadata['samples']['validation'] == load_checkpoint(tmp_path / 'alone' / 'model.pt').metadata[
+        'samples']['validation']
 
 
 @pytest.mark.slow

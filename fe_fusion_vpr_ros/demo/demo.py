@@ -71,6 +71,7 @@ from fe_fusion_vpr_ros.recordings import (
 from fe_fusion_vpr_ros.sim.writer import bag_name
 from fe_fusion_vpr_ros.tools.simulate import main as simulate_main
 from fe_fusion_vpr_ros.training import TrainingConfig, train
+from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 __all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
@@ -177,7 +178,8 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path, *,
 
 
 def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path, *,
-                  seed: int | None = None, cache: Path | None = None) -> tuple[Path, Path, dict]:
+                  seed: int | None = None, cache: Path | None = None,
+                  augment_copies: int = 0) -> tuple[Path, Path, dict]:
     """Step 2: train ``args.model`` on the training drives of :func:`simulate_drives` into ``out / 'training'``.
 
     Triplets against the training daytime drive, validation on the validation night drive,
@@ -185,7 +187,9 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
     of epochs. ``seed`` seeds the weights and the training (default ``args.seed``, the
     world's seed, as the demo does); ``cache`` is the folder of the sample caches (default
     ``out / 'cache'``), which runs of models with one input contract may share (a cache is
-    rebuilt when its contract changes). Returns the trained checkpoint, the run's k-means
+    rebuilt when its contract changes). ``augment_copies``: perturbed copies of each training
+    keyframe as extra queries (:mod:`fe_fusion_vpr_ros.training.augment`, seeded by ``seed``;
+    their cache is ``train-aug<N>``). Returns the trained checkpoint, the run's k-means
     start (``start.pt``: the untrained baseline of the very same run) and a summary.
     """
     seed = args.seed if seed is None else seed
@@ -196,13 +200,15 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
     model = build_model(args.model, seed=seed)
     reference = GeoReference()  # the simulator's ground truth is metric already
     caches = out / 'cache' if cache is None else cache
-    samples = {name: traverse_samples(caches / name, traverses, model.config, spacing, GROUND_TRUTH,
-                                      reference) for name, traverses in sets.items()}
+    augmentation = {'train': Augmentation(copies=augment_copies, seed=seed), 'validation': None}
+    folders = {'train': f'train-aug{augment_copies}' if augment_copies else 'train', 'validation': 'validation'}
+    samples = {name: traverse_samples(caches / folders[name], traverses, model.config, spacing, GROUND_TRUTH,
+                                      reference, augmentation=augmentation[name]) for name, traverses in sets.items()}
     config = TrainingConfig(optimizer='adam', lr=1e-3, weight_decay=0.0, epochs=50, patience=50,
                             trainable='aggregation', positive_radius_m=args.radius,
                             negative_radius_m=2.5 * args.radius, recall_radius_m=args.radius,
                             candidate_negatives=200, negatives_per_query=10, queries_per_step=4, pca_dim=0,
-                            seed=seed, time_budget_s=args.train_seconds)
+                            seed=seed, time_budget_s=args.train_seconds, augment_copies=augment_copies)
     run = out / 'training'
     if run.exists():  # a finished earlier run: train again from scratch
         for child in run.iterdir():

@@ -43,6 +43,7 @@ from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.tools.recording_args import add_gps_offset_option, add_topic_options, recording_options
 from fe_fusion_vpr_ros.training import Samples, TrainingConfig, init_distributed, init_from_resnet34, train
+from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.recordings import Traverse, shared_reference, traverse_samples
 from fe_fusion_vpr_ros.training.state import START_FILE
 
@@ -185,9 +186,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     context = init_distributed()
     reference = shared_reference([*sets['train'], *sets['validation']], options)
 
+    # Augmented copies of the training keyframes only: validation measures the recordings as they are.
+    augmentation = {'train': Augmentation(copies=settings.augment_copies, seed=settings.seed), 'validation': None}
+
     def load_samples() -> dict:
         return {name: traverse_samples(args.out / 'cache' / name, traverses, model.config, ingestion, options,
-                                       reference) for name, traverses in sets.items()}
+                                       reference, augmentation=augmentation[name])
+                for name, traverses in sets.items()}
 
     if context.is_main:
         samples = load_samples()  # builds the caches once
@@ -201,6 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     data = {name: {'traverses': [t.name for t in traverses], 'samples': len(samples[name])}
             for name, traverses in sets.items()}
     data['encoder_init'] = encoder_init
+    if settings.augment_copies:
+        data['augmentation'] = augmentation['train'].to_dict()
     data['spacing_m'] = args.spacing_m
     data['enu_origin'] = reference.frame.to_dict() if reference.frame else None
     result = train(model, samples['train'], samples['validation'], settings, args.out, resume=args.resume, data=data)

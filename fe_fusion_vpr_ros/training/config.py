@@ -80,6 +80,9 @@ class TrainingConfig:
     kmeans_images: int = setting(
         500, 'images sampled for the NetVLAD k-means initialization', bounds=_AT_LEAST_ONE)
     kmeans_per_image: int = setting(100, 'local features per image and scale for it', bounds=_AT_LEAST_ONE)
+    augment_copies: int = setting(
+        0, 'photometric and event-augmented copies of every training keyframe, as extra query traverses '
+        '(fe_fusion_vpr_ros.training.augment); 0 = none', bounds=_AT_LEAST_ZERO)
     time_budget_s: float = setting(
         0.0, '> 0: start no epoch that would end past this many seconds of epochs (this process)',
         bounds=_NON_NEGATIVE)

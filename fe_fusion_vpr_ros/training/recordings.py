@@ -24,7 +24,7 @@ import numpy as np
 
 from fe_fusion_vpr_ros.bag import BagReader
 from fe_fusion_vpr_ros.network import ModelConfig
-from fe_fusion_vpr_ros.pipeline import PipelineConfig, network_inputs
+from fe_fusion_vpr_ros.pipeline import NetworkInputs, PipelineConfig
 from fe_fusion_vpr_ros.recordings import (
     GeoReference,
     RecordingOptions,
@@ -35,6 +35,7 @@ from fe_fusion_vpr_ros.recordings import (
     open_recording,
     replay_bag,
 )
+from fe_fusion_vpr_ros.training.augment import Augmentation, augmented_name
 from fe_fusion_vpr_ros.training.cache import Samples, ensure_sample_cache
 from fe_fusion_vpr_ros.training.errors import TrainingError
 from msg_adapters import POSITION_MESSAGE_TYPES, navsatfix_to_fix
@@ -60,18 +61,23 @@ def _file_identity(path: str | os.PathLike[str]) -> list[Any]:
 
 
 def _samples(traverses: Sequence[Traverse], model: ModelConfig, config: PipelineConfig, options: RecordingOptions,
-             reference: GeoReference) -> Iterator[tuple[np.ndarray, np.ndarray, int, Any, str]]:
+             reference: GeoReference, augmentation: Augmentation | None,
+             ) -> Iterator[tuple[np.ndarray, np.ndarray, int, Any, str]]:
+    inputs = NetworkInputs(model)
     for traverse in traverses:
         recording_options = dataclasses.replace(options, gps_files=traverse.gps)
         topics, ingestion = open_recording(traverse.bag, recording_options, config, reference)
         report = ReplayReport(traverse.bag)
-        keyframes = replay_bag(traverse.bag, ingestion, topics, reference=reference, report=report)
+        name = traverse.name or traverse.bag.name
         kept = 0
-        for keyframe, frame, events in network_inputs(keyframes, model):
+        for keyframe in replay_bag(traverse.bag, ingestion, topics, reference=reference, report=report):
             if keyframe.position is None:
                 continue  # counted in the ingestion stats; training needs positions
             kept += 1
-            yield frame, events, keyframe.stamp_ns, keyframe.position, traverse.name or traverse.bag.name
+            yield *inputs(keyframe), keyframe.stamp_ns, keyframe.position, name
+            for number, copy in enumerate(augmentation.copies_of(keyframe) if augmentation else (), start=1):
+                # Right after their original, so a traverse's copies appear after it (it stays a set's first).
+                yield *inputs(copy), keyframe.stamp_ns, keyframe.position, augmented_name(name, number)
         # GPS that misses every image (a wrong --gps-offset-s, say) is named before "no positions".
         check_overlap(ingestion.track, report, traverse.gps, offset_ns=ingestion.gps_offset_ns)
         if kept == 0:
@@ -101,11 +107,16 @@ def shared_reference(traverses: Sequence[Traverse], options: RecordingOptions) -
 
 
 def traverse_samples(cache: str | os.PathLike[str], traverses: Sequence[Traverse], model: ModelConfig,
-                     config: PipelineConfig, options: RecordingOptions, reference: GeoReference) -> Samples:
+                     config: PipelineConfig, options: RecordingOptions, reference: GeoReference, *,
+                     augmentation: Augmentation | None = None) -> Samples:
     """The samples of ``traverses`` from the cache at ``cache``, built first when absent or stale.
 
     ``reference`` must be fixed before (:func:`shared_reference`): it is part of the cache key.
+    ``augmentation`` with copies adds each traverse's perturbed copies as traverses of their
+    own (:mod:`fe_fusion_vpr_ros.training.augment`), each copy right after its original.
     """
+    if augmentation is not None and augmentation.copies == 0:
+        augmentation = None  # no copies: the very samples (and cache key) of no augmentation
     if not traverses:
         raise TrainingError('no traverses given')
     description = {
@@ -120,4 +131,7 @@ def traverse_samples(cache: str | os.PathLike[str], traverses: Sequence[Traverse
         'model_input': {'input': dataclasses.asdict(model.input),
                         'normalization': model.normalization.to_dict(), 'modalities': list(model.modalities)},
     }
-    return ensure_sample_cache(cache, description, _samples(traverses, model, config, options, reference))
+    if augmentation is not None:
+        description['augmentation'] = augmentation.to_dict()
+    return ensure_sample_cache(cache, description, _samples(traverses, model, config, options, reference,
+                                                            augmentation))
