@@ -5,12 +5,14 @@ traverses; ``TripletMiner`` finds positives and hard negatives from positions (N
 supervision); ``triplet_ranking_loss`` is the loss; ``train`` (the loop, in ``trainer``) runs
 a resumable training with validation, checkpoints and PCA-whitening, set up by a
 ``TrainingConfig`` (``config``), saving and resuming through ``state`` and logging through
-``report``; ``init_from_resnet34`` starts the ResNet stages from torchvision ResNet34
+``report``; ``Augmentation`` (``augment``) adds perturbed copies of the training keyframes to
+a sample cache as extra query traverses; ``init_from_resnet34`` starts the ResNet stages from torchvision ResNet34
 weights; ``init_distributed`` joins a ``torchrun`` process group for data-parallel training.
 """
 
 from __future__ import annotations
 
+from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.cache import (
     Samples,
     build_sample_cache,
@@ -27,6 +29,7 @@ from fe_fusion_vpr_ros.training.resnet_init import ResNetInitReport, init_from_r
 from fe_fusion_vpr_ros.training.trainer import StepReport, TrainingResult, train
 
 __all__ = [
+    'Augmentation',
     'DistributedContext',
     'MinedTriplets',
     'NotTrainedWarning',
