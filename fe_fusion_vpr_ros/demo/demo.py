@@ -168,7 +168,7 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path, *,
     keyframes = replay_bag(bag, ingestion, topics, reference=GeoReference())
     inputs = [(torch.as_tensor(frame)[None], torch.as_tensor(events)[None])
               for _, frame, events in network_inputs(keyframes, model.config)]
-    encoder_init = RANDOM_ENCODERS
+    encoder_init = dict(RANDOM_ENCODERS)
     if encoders is not None:
         encoder_init = initialize_encoders(model, inputs, **{'seed': args.seed, **encoders}).metadata()
     initialize_netvlad(model, inputs, seed=args.seed)

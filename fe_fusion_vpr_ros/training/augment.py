@@ -33,6 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from fe_fusion_vpr_ros.events import EventFrame
 from fe_fusion_vpr_ros.pipeline import Keyframe
 from fe_fusion_vpr_ros.training.errors import TrainingError
 
@@ -93,7 +94,7 @@ class Augmentation:
         frame = frame + rng.normal(0.0, rng.uniform(0.0, self.noise_std), frame.shape).astype(np.float32)
         return np.clip(frame, 0.0, 1.0).astype(np.float32)
 
-    def _events(self, event_frame: Any, rng: np.random.Generator) -> Any:
+    def _events(self, event_frame: EventFrame, rng: np.random.Generator) -> EventFrame:
         counts = rng.binomial(np.asarray(event_frame.counts, dtype=np.int64), rng.uniform(*self.event_keep))
         counts += rng.poisson(rng.uniform(0.0, self.noise_events_per_pixel), counts.shape)
         hot = int(rng.integers(0, self.hot_pixels + 1))
@@ -102,5 +103,5 @@ class Augmentation:
             rows, cols = rng.integers(0, height, hot), rng.integers(0, width, hot)
             counts[:, rows, cols] += rng.integers(1, 6, (2, hot))
         counts = counts.astype(np.int32)
-        return dataclasses.replace(event_frame, counts=counts, event_count=int(counts.sum()),
-                                   empty=bool(counts.sum() == 0))
+        total = int(counts.sum())
+        return dataclasses.replace(event_frame, counts=counts, event_count=total, empty=total == 0)
