@@ -46,6 +46,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
        for floor in (0.1, 0.5, 1.0, 2.0)},
     'local_contrast floor 2 sigma 16': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0,
                                         'local_sigma_px': 16.0, 'event_mode': 'clip'},
+    **{f'local_contrast noise floor {floor:g}': {'frame_mode': 'local_contrast', 'contrast_floor': floor,
+                                                  'floor_reference': 'noise', 'local_sigma_px': 8.0,
+                                                  'event_mode': 'clip'}
+       for floor in (1.0, 3.0, 10.0, 30.0)},
     'local_contrast floor 2 + event rate': {'frame_mode': 'local_contrast', 'contrast_floor': 2.0,
                                             'local_sigma_px': 8.0, 'event_mode': 'rate'},
 }

@@ -23,6 +23,7 @@ from fe_fusion_vpr_ros.network import (
     model_variants,
 )
 from fe_fusion_vpr_ros.network.attention import CBAM
+from fe_fusion_vpr_ros.network.config import noise_deviation
 from fe_fusion_vpr_ros.resources import models_dir
 from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
@@ -112,6 +113,7 @@ def test_an_unknown_variant_name_lists_the_shipped_ones() -> None:
     ({'normalization': {'event_mode': 'log'}}, 'normalization.event_mode'),
     ({'normalization': {'local_sigma_px': 0}}, 'local_sigma_px'),
     ({'normalization': {'contrast_floor': float('nan')}}, 'contrast_floor'),
+    ({'normalization': {'floor_reference': 'sky'}}, r"floor_reference: expected one of \['frame_deviation'"),
 ])
 def test_invalid_values_are_refused_naming_the_field(settings: dict, words: str) -> None:
     with pytest.raises(ModelConfigError, match=words):
@@ -208,5 +210,42 @@ def test_settings_at_their_first_defaults_keep_old_checkpoints_fingerprints() ->
     changed = ModelConfig.from_dict({**config, 'normalization': {**config['normalization'],
                                                                   'frame_mode': 'local_contrast'}})
     assert model_fingerprint(changed, state, None) != model_fingerprint(model.config, state, None)
-    # Any other contract records every setting.
-    assert set(changed.to_dict()['normalization']) == {item for item in dataclasses.asdict(Normalization())}
+    # Any other contract records every setting; floor_reference only when it is not the one
+    # every local-contrast checkpoint before it used, so those keep their fingerprints too.
+    assert set(changed.to_dict()['normalization']) == set(dataclasses.asdict(Normalization())) - {'floor_reference'}
+    by_noise = ModelConfig.from_dict({**config, 'normalization': {**changed.to_dict()['normalization'],
+                                                                   'floor_reference': 'noise'}})
+    assert set(by_noise.to_dict()['normalization']) == set(dataclasses.asdict(Normalization()))
+    assert model_fingerprint(by_noise, state, None) != model_fingerprint(changed, state, None)
+    assert ModelConfig.from_dict(by_noise.to_dict()) == by_noise
+
+
+@pytest.mark.parametrize('sigma', [0.005, 0.02, 0.08])
+def test_noise_deviation_recovers_the_deviation_of_added_white_noise(sigma: float) -> None:
+    # A smooth scene (brightness ramp, slow waves) carries almost no response to the mask, so
+    # the estimate is the deviation of the Gaussian noise drawn onto it.
+    rows, cols = np.mgrid[0:128, 0:160].astype(np.float32) / 128.0
+    scene = 0.3 + 0.3 * cols + 0.1 * np.sin(5.0 * rows)
+    noisy = scene + np.random.default_rng(3).normal(0.0, sigma, scene.shape).astype(np.float32)
+    assert noise_deviation(noisy) == pytest.approx(sigma, rel=0.05)
+    assert noise_deviation(scene) < 1e-4
+    assert noise_deviation(np.zeros((2, 40), np.float32)) == 0.0
+
+
+def test_a_noise_floor_keeps_clean_fine_texture_and_damps_noise_alone() -> None:
+    # Fine texture of a fortieth of the frame's deviation (shadowed asphalt beside a bright
+    # wall): a floor tied to the frame's deviation flattens it, one tied to the noise keeps it;
+    # on a noise-only frame the noise floor holds the output to about 1 / (1 + floor).
+    rows, cols = np.indices((128, 128))
+    texture = 0.005 * np.sign(np.sin(rows / 1.5) * np.sin(cols / 1.5))
+    frame = (np.where(cols < 64, 0.1, 0.9) + texture).astype(np.float32)
+    noisy = frame + np.random.default_rng(4).normal(0.0, 0.0005, frame.shape).astype(np.float32)
+    by_frame = Normalization(frame_mode='local_contrast', contrast_floor=2.0).apply_frame(noisy)
+    noise_floor = Normalization(frame_mode='local_contrast', contrast_floor=2.0, floor_reference='noise')
+    by_noise = noise_floor.apply_frame(noisy)
+    inner = (slice(16, -16), slice(8, 48))  # the dark half, away from the wall's edge
+    assert np.abs(by_noise[inner]).mean() > 20 * np.abs(by_frame[inner]).mean()
+    assert np.corrcoef(by_noise[inner].ravel(), texture[inner].ravel())[0, 1] > 0.9
+    pure_noise = np.random.default_rng(5).normal(0.5, 0.05, (128, 128)).astype(np.float32)
+    out = noise_floor.apply_frame(pure_noise)
+    assert float(out.std()) == pytest.approx(1.0 / 3.0, rel=0.15)

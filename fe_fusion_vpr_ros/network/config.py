@@ -17,13 +17,19 @@ encoders never learned illumination invariance match a dusk frame against a day 
 ``image`` standardizes each frame by its own mean and deviation; ``local_contrast`` subtracts
 a Gaussian local mean (``local_sigma_px`` in pixels of a 256-pixel-wide input, scaled with
 the input's width) and divides by the
-Gaussian local deviation plus ``contrast_floor`` times the frame's own deviation (a floor
-relative to the frame, so a dark frame is not flattened, and flat regions are not amplified
-into noise). The ``rate`` event mode divides the counts by the frame's mean count over pixels
+Gaussian local deviation plus a floor: ``contrast_floor`` times the frame's own deviation
+(``floor_reference: frame_deviation``; a floor relative to the frame, so a dark frame is not
+flattened, and flat regions are not amplified into noise), or times the frame's estimated
+sensor noise (``floor_reference: noise``, Immerkaer's estimator: the mean absolute response
+to a mask that cancels planes and edges, scaled to a Gaussian's deviation), so a clean
+daylight frame keeps its fine texture and a noisy night frame is not amplified into its
+noise. The ``rate`` event mode divides the counts by the frame's mean count over pixels
 with events before clipping, so a faster drive or a more sensitive sensor gives the same input.
 The first contract (``fixed`` and ``clip``) is written without those later settings (which
 change nothing there), so checkpoints made before the modes existed keep their contract and
-fingerprint; :class:`Normalization`'s own defaults are that contract, while a new
+fingerprint, and ``floor_reference`` is written only when it is not ``frame_deviation``
+(what every local-contrast checkpoint before it used); :class:`Normalization`'s own
+defaults are that first contract, while a new
 :class:`ModelConfig` (and every file in ``models/``) normalizes by ``local_contrast``.
 """
 
@@ -48,6 +54,7 @@ from msg_adapters.registry import lookup
 __all__ = [
     'DEFAULT_MODEL',
     'EVENT_MODES',
+    'FLOOR_REFERENCES',
     'FRAME_MODES',
     'MAX_INPUT_SIDE',
     'MODALITY_CHANNELS',
@@ -57,6 +64,7 @@ __all__ = [
     'Normalization',
     'model_variants',
     'load_model_config',
+    'noise_deviation',
 ]
 
 #: Name (file stem in ``models/``) of the default configuration: the full network.
@@ -67,8 +75,16 @@ MODALITY_CHANNELS: dict[str, int] = {'frame': 1, 'event': 2}
 FRAME_MODES: tuple[str, ...] = ('fixed', 'image', 'local_contrast')
 #: How the event counts are scaled before clipping.
 EVENT_MODES: tuple[str, ...] = ('clip', 'rate')
+#: What ``contrast_floor`` multiplies in the ``local_contrast`` mode.
+FLOOR_REFERENCES: tuple[str, ...] = ('frame_deviation', 'noise')
 # Normalization settings added after checkpoints existed (whose contract is fixed + clip).
 _LATER_SETTINGS = ('frame_mode', 'local_sigma_px', 'contrast_floor', 'event_mode')
+# Written only when not the first value: local-contrast checkpoints before it keep their fingerprint.
+_FLOOR_REFERENCE_DEFAULT = FLOOR_REFERENCES[0]
+# Immerkaer (1996): this mask's response is zero on planes and nearly zero on edges, so its mean
+# absolute value over a frame, times sqrt(pi / 2) / 6, estimates the deviation of white noise.
+_NOISE_MASK = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], dtype=np.float32)
+_NOISE_SCALE = float(np.sqrt(np.pi / 2.0) / 6.0)
 _LOCAL_SIGMA_WIDTH = 256  # local_sigma_px is in pixels of an input this wide
 # A frame whose deviation is below this (a fortieth of an 8-bit step) has no contrast to
 # normalize: it becomes 0 rather than amplified rounding noise.
@@ -98,6 +114,18 @@ class InputSize:
                 raise ModelConfigError(msg)
 
 
+def noise_deviation(frame: np.ndarray) -> float:
+    """Immerkaer's estimate of the deviation of a 2-D frame's white noise, in the frame's units.
+
+    0 for a frame smaller than 3 x 3 (no interior to measure).
+    """
+    frame = np.asarray(frame, dtype=np.float32)
+    if frame.ndim != 2 or min(frame.shape) < 3:
+        return 0.0
+    response = cv2.filter2D(frame, -1, _NOISE_MASK, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    return _NOISE_SCALE * float(np.abs(response).mean())
+
+
 @dataclass(frozen=True)
 class Normalization:
     """How raw inputs become network inputs (see the module docstring)."""
@@ -109,6 +137,7 @@ class Normalization:
     local_sigma_px: float = 8.0
     contrast_floor: float = 2.0
     event_mode: str = 'clip'
+    floor_reference: str = _FLOOR_REFERENCE_DEFAULT
 
     def __post_init__(self) -> None:
         for name in ('frame_mean', 'frame_std', 'event_count_clip', 'local_sigma_px', 'contrast_floor'):
@@ -125,7 +154,8 @@ class Normalization:
             msg = (f'normalization: local_sigma_px and contrast_floor must be > 0, got '
                    f'{self.local_sigma_px} and {self.contrast_floor}')
             raise ModelConfigError(msg)
-        for name, valid in (('frame_mode', FRAME_MODES), ('event_mode', EVENT_MODES)):
+        for name, valid in (('frame_mode', FRAME_MODES), ('event_mode', EVENT_MODES),
+                            ('floor_reference', FLOOR_REFERENCES)):
             if getattr(self, name) not in valid:
                 msg = f'normalization.{name}: expected one of {list(valid)}, got {getattr(self, name)!r}'
                 raise ModelConfigError(msg)
@@ -136,6 +166,8 @@ class Normalization:
         if (self.frame_mode, self.event_mode) == ('fixed', 'clip'):  # they change nothing there
             for name in _LATER_SETTINGS:
                 del plain[name]
+        if self.floor_reference == _FLOOR_REFERENCE_DEFAULT:
+            del plain['floor_reference']
         return plain
 
     def apply_frame(self, gray: np.ndarray) -> np.ndarray:
@@ -164,7 +196,8 @@ class Normalization:
         blur, sigma = (0, 0), self.local_sigma_px * frame.shape[-1] / _LOCAL_SIGMA_WIDTH
         centred = frame - cv2.GaussianBlur(frame, blur, sigma)
         local_std = np.sqrt(np.maximum(cv2.GaussianBlur(centred * centred, blur, sigma), 0.0))
-        return centred / (local_std + self.contrast_floor * deviation)
+        reference = deviation if self.floor_reference == 'frame_deviation' else max(noise_deviation(frame), _FLAT_STD)
+        return centred / (local_std + self.contrast_floor * reference)
 
     def apply_events(self, counts: np.ndarray) -> np.ndarray:
         """Clip and scale ON/OFF event counts (any leading shape, (2, H, W) last) to [0, 1], as float32."""
