@@ -19,7 +19,8 @@ from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 #: No perturbation at all: each test switches on the one it checks.
 NOTHING = Augmentation(copies=1, gamma=(1.0, 1.0), gain=(1.0, 1.0), blur_sigma_px=0.0, noise_std=0.0,
-                       event_keep=(1.0, 1.0), noise_events_per_pixel=0.0, hot_pixels=0)
+                       event_keep=(1.0, 1.0), noise_events_per_pixel=0.0, hot_pixels=0, rotation_deg=0.0,
+                       shift_fraction=0.0)
 
 
 def _keyframe(stamp_ns: int = 5_000_000_000) -> Keyframe:
@@ -81,8 +82,47 @@ def test_noise_events_and_hot_pixels_only_add() -> None:
     assert noisy.event_frame.counts.sum() > keyframe.event_frame.counts.sum()
 
 
+def _spot(image: np.ndarray) -> np.ndarray:
+    """(x, y) of the brightest point, by its intensity-weighted centroid."""
+    weights = np.where(image >= 0.5 * image.max(), image, 0.0).astype(np.float64)
+    rows, cols = np.indices(image.shape)
+    return np.array([(cols * weights).sum(), (rows * weights).sum()]) / weights.sum()
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_rotation_and_shift_move_frame_and_events_alike_within_their_ranges(seed: int) -> None:
+    # One bright spot off the centre, in the frame and (at twice the resolution) in the events:
+    # after the warp both spots lie where a rotation about the centre by at most rotation_deg
+    # plus a shift of at most shift_fraction of each side puts them, at the same image fraction.
+    keyframe = _keyframe()
+    frame = np.full((60, 80), 0.1, np.float32)
+    frame[14:17, 59:62] = 0.9
+    counts = np.zeros((2, 120, 160), np.int32)
+    counts[:, 29:33, 119:123] = 7
+    events = dataclasses.replace(keyframe.event_frame, counts=counts, event_count=int(counts.sum()))
+    keyframe = dataclasses.replace(keyframe, gray=frame, event_frame=events)
+    warp = dataclasses.replace(NOTHING, rotation_deg=8.0, shift_fraction=0.05, seed=seed)
+    copy = next(warp.copies_of(keyframe))
+    moved_frame = _spot(copy.gray) / (80, 60)
+    moved_events = _spot(copy.event_frame.counts[0].astype(np.float32)) / (160, 120)
+    assert np.abs(moved_frame - moved_events).max() < 0.02  # still registered
+    assert copy.event_frame.counts.sum() == copy.event_frame.event_count > 0
+    assert set(np.unique(copy.event_frame.counts)) <= {0, 7}  # nearest neighbour: whole counts
+    # after = R(angle) (before - centre) + centre + shift for some |angle| <= 8 deg and
+    # |shift| <= (4, 3) px: search the angles, and the remaining shift must lie in the box.
+    centre, before, after = np.array([39.5, 29.5]), _spot(frame), moved_frame * (80, 60)
+    fits = []
+    for angle in np.radians(np.linspace(-8.0, 8.0, 161)):
+        rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        shift = after - centre - rotation @ (before - centre)
+        fits.append(abs(shift[0]) <= 4.0 + 0.5 and abs(shift[1]) <= 3.0 + 0.5)
+    assert any(fits)
+    assert not np.allclose(moved_frame, before / (80, 60), atol=1e-3)  # something moved
+
+
 @pytest.mark.parametrize('field, value', [('gamma', (0.0, 1.0)), ('gain', (2.0, 1.0)), ('event_keep', (0.5, 1.5)),
-                                          ('copies', -1), ('noise_std', float('nan'))])
+                                          ('copies', -1), ('noise_std', float('nan')), ('shift_fraction', 0.5),
+                                          ('rotation_deg', -1.0)])
 def test_bad_ranges_are_refused_naming_the_setting(field: str, value: object) -> None:
     with pytest.raises(TrainingError, match=f'augmentation: {field}'):
         Augmentation(**{field: value})

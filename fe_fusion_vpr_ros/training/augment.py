@@ -15,11 +15,15 @@ network as the normalization lets it):
   scale), Gaussian blur (defocus, motion) and additive sensor noise, clipped to [0, 1];
 - the event frame: binomial thinning of the ON/OFF counts (a less sensitive sensor, a
   higher contrast threshold, dropped packets), background noise events (Poisson per pixel)
-  and hot pixels (a few pixels firing in every frame).
+  and hot pixels (a few pixels firing in every frame);
+- both, alike: a small rotation about the image centre (a camera mounted with some roll, a
+  car leaning in a turn) and a small shift (a crop offset: another mounting, a lateral
+  offset in the lane), one affine warp for the frame and the event frame so the two stay
+  registered; the frame's border is reflected, the event frame's is empty (no events were
+  seen there).
 
 Every draw comes from one generator seeded by ``seed`` and the keyframe's stamp, so a
-cache rebuilt from the same bags holds the same copies. Geometric augmentation (crops,
-rotations) is not done.
+cache rebuilt from the same bags holds the same copies.
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ class Augmentation:
     event_keep: tuple[float, float] = (0.3, 1.0)  # fraction of events kept
     noise_events_per_pixel: float = 0.02  # at most, Poisson mean per pixel and polarity
     hot_pixels: int = 20  # at most, each firing in both polarities
+    rotation_deg: float = 3.0  # at most, uniform in +-, about the image centre
+    shift_fraction: float = 0.03  # at most, uniform in +-, of the width (x) and the height (y)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -65,10 +71,15 @@ class Augmentation:
             if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
                 msg = f'augmentation: {name} must be a range 0 < low <= high, got {(low, high)}'
                 raise TrainingError(msg)
+        if self.shift_fraction >= 0.5 or self.rotation_deg > 45:
+            msg = (f'augmentation: shift_fraction must be < 0.5 and rotation_deg <= 45 (a small change of '
+                   f'mounting), got {self.shift_fraction} and {self.rotation_deg}')
+            raise TrainingError(msg)
         if self.event_keep[1] > 1:
             msg = f'augmentation: event_keep must lie within (0, 1], got {self.event_keep}'
             raise TrainingError(msg)
-        for name in ('copies', 'blur_sigma_px', 'noise_std', 'noise_events_per_pixel', 'hot_pixels', 'seed'):
+        for name in ('copies', 'blur_sigma_px', 'noise_std', 'noise_events_per_pixel', 'hot_pixels',
+                     'rotation_deg', 'shift_fraction', 'seed'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 msg = f'augmentation: {name} must be >= 0, got {value!r}'
@@ -82,8 +93,16 @@ class Augmentation:
         """The ``copies`` perturbed versions of ``keyframe`` (stamp, pose and size kept)."""
         rng = np.random.default_rng([self.seed, keyframe.stamp_ns])
         for _ in range(self.copies):
-            yield dataclasses.replace(keyframe, gray=self._frame(keyframe.gray, rng),
-                                      event_frame=self._events(keyframe.event_frame, rng))
+            gray, event_frame = self._frame(keyframe.gray, rng), self._events(keyframe.event_frame, rng)
+            angle = rng.uniform(-self.rotation_deg, self.rotation_deg)
+            shift = rng.uniform(-self.shift_fraction, self.shift_fraction, 2)
+            # OpenCV warps no int32 planes; counts below 2^24 are exact in float32.
+            counts = _warped(event_frame.counts.astype(np.float32), angle, shift, cv2.INTER_NEAREST,
+                             cv2.BORDER_CONSTANT).astype(np.int32)
+            total = int(counts.sum())
+            yield dataclasses.replace(
+                keyframe, gray=_warped(gray, angle, shift, cv2.INTER_LINEAR, cv2.BORDER_REFLECT),
+                event_frame=dataclasses.replace(event_frame, counts=counts, event_count=total, empty=total == 0))
 
     def _frame(self, gray: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         gamma = math.exp(rng.uniform(math.log(self.gamma[0]), math.log(self.gamma[1])))
@@ -105,3 +124,21 @@ class Augmentation:
         counts = counts.astype(np.int32)
         total = int(counts.sum())
         return dataclasses.replace(event_frame, counts=counts, event_count=total, empty=total == 0)
+
+
+def _warped(image: np.ndarray, angle_deg: float, shift: np.ndarray, interpolation: int, border: int) -> np.ndarray:
+    """``image`` (H, W) or (C, H, W) rotated by ``angle_deg`` about its centre and shifted by ``shift`` x (W, H).
+
+    The same (angle, shift) gives the same geometric change at any image size, so a frame and
+    an event frame of different resolutions stay registered. Nearest-neighbour keeps event
+    counts whole.
+    """
+    if angle_deg == 0.0 and not shift.any():
+        return image
+    height, width = image.shape[-2:]
+    matrix = cv2.getRotationMatrix2D(((width - 1) / 2.0, (height - 1) / 2.0), angle_deg, 1.0)
+    matrix[:, 2] += shift * (width, height)
+    planes = image.reshape(-1, height, width)
+    warped = [cv2.warpAffine(plane, matrix, (width, height), flags=interpolation, borderMode=border)
+              for plane in planes]
+    return np.stack(warped).reshape(image.shape).astype(image.dtype)
