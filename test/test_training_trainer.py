@@ -105,6 +105,34 @@ def test_pca_whitening_round_trips_through_the_checkpoint(learned: tuple[Trainin
         f'recall@{n}': result.recall_pca[n] for n in (1, 5, 10)}
 
 
+@pytest.mark.slow
+def test_fusion_training_trains_conv5_x_and_the_head_and_leaves_everything_before_it(tmp_path: Path) -> None:
+    train_set, validation_set = corridor_sets(300.0, query_passes=2)
+    model = build_model(TINY, seed=0)
+    config = TrainingConfig(trainable='fusion', lr=1e-3, epochs=2, candidate_negatives=50, pca_dim=0, **RADII)
+    result = train(model, train_set, validation_set, config, tmp_path)
+    start, best = (load_checkpoint(path).model.state_dict()
+                   for path in (result.start_checkpoint, result.best_checkpoint))
+    assert result.best_epoch > 0, 'no trained epoch: nothing to compare'
+    frozen = ('tsfe.', 'msf.attn1.', 'msf.conv4_x.', 'msf.attn2.')
+    changed = {name for name in start if not torch.equal(start[name], best[name])}
+    assert not {name for name in changed if name.startswith(frozen)}, 'a frozen stage changed'
+    assert any(name.startswith('msf.conv5_x.') and name.endswith('conv1.weight') for name in changed)
+    assert any(name.startswith('msf.m3_same.') for name in changed)
+    assert any(name.startswith('netvlads.') for name in changed)
+    # BatchNorm statistics stay those of the k-means start, in the trained stages too.
+    assert not {name for name in changed if name.endswith(('running_mean', 'running_var', 'num_batches_tracked'))}
+    # The recall training reported (the head on cached S1/S2) is the whole network's, run from the frames.
+    extractor = DescriptorExtractor.from_checkpoint(result.best_checkpoint, device='cpu', optimization='eager')
+    database, queries = validation_set.indices_of('reference'), validation_set.indices_of('held_out')
+    descriptors = extractor(*validation_set.inputs(np.arange(len(validation_set)))).numpy()
+    index = faiss.IndexFlatIP(descriptors.shape[1])
+    index.add(descriptors[database])
+    _, predictions = index.search(descriptors[queries], 10)
+    positives = positives_within(validation_set.positions[database], validation_set.positions[queries], 20.0)
+    assert recall_at_n(predictions, positives) == pytest.approx(result.recall, abs=1 / len(queries) + 1e-9)
+
+
 def _signalling(signals: Mapping[int, signal.Signals]) -> tuple[Callable[[StepReport], None], list[StepReport]]:
     """An ``on_step`` that records the steps and sends this process ``signals[step]`` after that step."""
     reports: list[StepReport] = []
@@ -146,11 +174,11 @@ def sigint_handled() -> Iterator[None]:
 
 # Both interruptions fall in the middle of a mining block.
 @pytest.mark.slow
-@pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('all', 4)])
+@pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('fusion', 5), ('all', 4)])
 @pytest.mark.usefixtures('sigint_handled')
 def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Path, trainable: str,
                                                                    interrupt_at: int) -> None:
-    if trainable == 'aggregation':
+    if trainable in ('aggregation', 'fusion'):
         sets, model_config = corridor_sets(300.0, query_passes=2), TINY
         config = TrainingConfig(trainable=trainable, optimizer='adam', lr=1e-3, epochs=2, cache_refresh_queries=16,
                                 candidate_negatives=50, pca_dim=8, **RADII)
@@ -255,7 +283,7 @@ def test_a_training_state_is_never_overwritten_or_resumed_with_other_settings(tm
 
 @pytest.mark.parametrize(('settings', 'words'), [
     ({'optimizer': 'rmsprop'}, 'optimizer must be one of'),
-    ({'trainable': 'encoders'}, "trainable one of \\['all', 'aggregation'\\]"),
+    ({'trainable': 'encoders'}, "trainable one of \\['all', 'fusion', 'aggregation'\\]"),
     ({'lr': 0}, 'lr must be a positive number'),
     ({'epochs': 0}, 'epochs must be an integer >= 1'),
     ({'pca_dim': -1}, 'pca_dim must be an integer >= 0'),
@@ -271,6 +299,8 @@ def test_invalid_training_settings_name_the_setting(settings: dict, words: str) 
 def test_unset_optimizer_settings_follow_what_is_trained_and_set_ones_are_kept() -> None:
     head = TrainingConfig(trainable='aggregation')
     assert (head.optimizer, head.lr, head.weight_decay) == ('adam', 1e-3, 0.0)
+    deeper = TrainingConfig(trainable='fusion')
+    assert (deeper.optimizer, deeper.lr, deeper.weight_decay) == ('adam', 1e-4, 0.0)
     whole = TrainingConfig(trainable='all')
     assert (whole.optimizer, whole.lr, whole.weight_decay) == ('sgd', 1e-4, 1e-3)
     mine = TrainingConfig(trainable='aggregation', optimizer='sgd', lr=0.05)

@@ -95,6 +95,14 @@ class FEFusionNet(nn.Module):
         """The MSF-Net maps M (B, fusion_channels, h, w), one per scale in ``config.scales``."""
         return self.msf(self.tsfe(frame, events))
 
+    def early_stages(self, frame: torch.Tensor, events: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """MSF-Net's S1 and S2: what training with ``trainable: fusion`` computes once and caches."""
+        return self.msf.early_stages(self.tsfe(frame, events))
+
+    def describe_early_stages(self, s1: torch.Tensor, s2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Descriptors and scale weights from S1 and S2 (conv5_x, fusion, NetVLAD, DRW-Net)."""
+        return self.aggregate(self.msf.fuse(s1, s2))
+
     def describe(self, frame: torch.Tensor, events: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Descriptors (B, D) and the per-scale aggregation weights (B, S)."""
         if not (torch.jit.is_tracing() or torch.jit.is_scripting()):

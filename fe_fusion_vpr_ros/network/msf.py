@@ -74,16 +74,27 @@ class MSFNet(nn.Module):
         """Whether any requested scale uses S3 (M1 and M2 do, M3 does not)."""
         return 8 in self.scales or 16 in self.scales
 
+    def early_stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """S1 and S2 from the TSFE-Net output X: everything before conv5_x."""
+        s1 = self.attn1(self.pool(x))
+        return s1, self.attn2(self.conv4_x(s1))
+
+    def early_modules(self) -> tuple[nn.Module, ...]:
+        """The modules :meth:`early_stages` runs (with parameters; the pooling has none)."""
+        return self.attn1, self.conv4_x, self.attn2
+
     def stages(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """S1, S2 and (when needed) S3 from the TSFE-Net output X."""
-        s1 = self.attn1(self.pool(x))
-        s2 = self.attn2(self.conv4_x(s1))
-        s3 = self.conv5_x(s2) if self.conv5_x is not None else None
-        return s1, s2, s3
+        s1, s2 = self.early_stages(x)
+        return s1, s2, self.conv5_x(s2) if self.conv5_x is not None else None
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """The fused maps, one per configured scale, in the order of ``scales``."""
-        s1, s2, s3 = self.stages(x)
+        return self.fuse(*self.early_stages(x))
+
+    def fuse(self, s1: torch.Tensor, s2: torch.Tensor) -> list[torch.Tensor]:
+        """conv5_x (when needed) and the lateral fusion: the maps of ``scales`` from S1 and S2."""
+        s3 = self.conv5_x(s2) if self.conv5_x is not None else None
         maps: dict[int, torch.Tensor] = {}
         if self.m1 is not None:
             maps[8] = self.m1(s3)

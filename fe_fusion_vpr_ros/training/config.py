@@ -21,14 +21,17 @@ from fe_fusion_vpr_ros.training.errors import TrainingError
 __all__ = ['OPTIMIZERS', 'STALL_EPOCHS', 'TRAINABLE', 'TRAINABLE_DEFAULTS', 'TrainingConfig']
 
 #: Parts of the network that training updates (see :mod:`fe_fusion_vpr_ros.training.trainer`).
-TRAINABLE = ('all', 'aggregation')
+TRAINABLE = ('all', 'fusion', 'aggregation')
 OPTIMIZERS = ('adam', 'sgd')
 #: ``optimizer``, ``lr`` and ``weight_decay`` left unset, by ``trainable``. The aggregation
 #: head on frozen maps learns within minutes with Adam 1e-3 (the demo); with the paper-style
-#: SGD 1e-4 its loss and validation recall did not move in 380 steps. The whole network keeps
-#: NetVLAD's reference SGD settings, which suit pretrained encoders.
+#: SGD 1e-4 its loss and validation recall did not move in 380 steps. ``fusion`` also trains
+#: convolutions (conv5_x and the lateral branches), whose random weights Adam at a tenth of
+#: that rate moves without undoing the k-means start in the first steps. The whole network
+#: keeps NetVLAD's reference SGD settings, which suit pretrained encoders.
 TRAINABLE_DEFAULTS: dict[str, dict[str, Any]] = {
     'aggregation': {'optimizer': 'adam', 'lr': 1e-3, 'weight_decay': 0.0},
+    'fusion': {'optimizer': 'adam', 'lr': 1e-4, 'weight_decay': 0.0},
     'all': {'optimizer': 'sgd', 'lr': 1e-4, 'weight_decay': 1e-3},
 }
 #: ``train`` warns when validation Recall@5 is no better than the k-means start after this many epochs.
@@ -74,7 +77,8 @@ class TrainingConfig:
     pca_max_recall_loss: float = setting(
         0.01, 'PCA is kept only if validation Recall@1 drops by at most this', bounds=_NON_NEGATIVE)
     trainable: str = setting(
-        'all', f'one of {list(TRAINABLE)}: aggregation trains NetVLAD + DRW-Net on frozen, cached encoder maps')
+        'all', f'one of {list(TRAINABLE)}: aggregation trains NetVLAD + DRW-Net on frozen, cached MSF-Net maps; '
+        'fusion also trains MSF-Net\'s last stage (conv5_x) and lateral fusion, on cached S1/S2 maps')
     database_traverse: str | None = setting(None, 'the database traverse of each set; None: its first traverse')
     descriptor_batch: int = setting(16, 'batch size of the mining, validation and map passes', bounds=_AT_LEAST_ONE)
     kmeans_images: int = setting(

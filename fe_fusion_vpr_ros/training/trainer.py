@@ -26,6 +26,11 @@ The loop, after NetVLAD's reference training:
 ``trainable='aggregation'`` trains NetVLAD and DRW-Net only: the encoders (TSFE-Net, MSF-Net)
 are frozen in eval mode, so their maps are computed once per run into scratch files and
 every step and every mining pass runs on those maps, orders of magnitude cheaper on a CPU.
+``trainable='fusion'`` trains one stage deeper, on the same principle: TSFE-Net and MSF-Net
+up to S2 (its pooling, conv4_x and attention) are frozen and their S1 and S2 maps cached;
+each step runs conv5_x, the lateral fusion, NetVLAD and DRW-Net, which train. Every
+BatchNorm keeps the statistics the cached maps and the k-means start were computed with
+(eval mode; its scale and shift train), so the start stays the untrained baseline of the run.
 
 Output directory: ``state.pt`` (the training state), ``start.pt``, ``best.pt`` and ``model.pt``
 (checkpoints), all of :mod:`~fe_fusion_vpr_ros.training.state`, and ``log.jsonl`` and
@@ -145,7 +150,7 @@ def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, confi
     sets and config must be those of the interrupted run; ``epochs`` and ``patience`` may
     change); without it the directory must not hold a training state. A fresh run seeds
     Python's ``random`` and torch's global RNG with ``config.seed``; with
-    ``trainable='aggregation'`` the encoders' parameters are left with ``requires_grad`` off.
+    ``trainable='aggregation'`` or ``'fusion'`` the frozen parts' parameters are left with ``requires_grad`` off.
     A signal ends the call with ``interrupted=True`` (the caller chooses the exit status).
     """
     context = current_context()
@@ -193,9 +198,8 @@ class _Run:
             msg = (f'validation set: no query lies within {config.recall_radius_m} m of the database traverse; '
                    'recall is undefined')
             raise TrainingError(msg)
-        if config.trainable == 'aggregation':
-            for part in (model.tsfe, model.msf):
-                part.requires_grad_(False)
+        for part in _frozen_parts(model, config.trainable):
+            part.requires_grad_(False)
         parameters = [p for p in model.parameters() if p.requires_grad]
         if config.optimizer == 'adam':
             self.optimizer: torch.optim.Optimizer = torch.optim.Adam(parameters, lr=config.lr,
@@ -204,9 +208,10 @@ class _Run:
             self.optimizer = torch.optim.SGD(parameters, lr=config.lr, momentum=config.momentum,
                                              weight_decay=config.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, config.lr_step_epochs, config.lr_gamma)
-        # What a training step runs: the network, or its aggregation head on cached maps;
-        # wrapped for gradient averaging when there are several ranks.
-        self.trainee: nn.Module = model if config.trainable == 'all' else _AggregationHead(model)
+        # What a training step runs: the network, or the head on its cached maps; wrapped for
+        # gradient averaging when there are several ranks.
+        self.head = None if config.trainable == 'all' else _CachedHead(model, config.trainable)
+        self.trainee: nn.Module = model if self.head is None else self.head
         if context.active:
             self.trainee = DistributedDataParallel(
                 self.trainee, device_ids=[device.index] if device.type == 'cuda' else None)
@@ -232,7 +237,7 @@ class _Run:
             self.dist.barrier()  # every rank has looked for a state before rank 0 writes one
             progress = self._start()
             self._save_state(progress)
-        if self.config.trainable == 'aggregation':
+        if self.head is not None:
             self._cache_maps()
         budget, last_epoch_s, started = self.config.time_budget_s, 0.0, time.monotonic()
         while progress.epoch <= self.config.epochs and progress.stale_epochs < self.config.patience:
@@ -260,7 +265,7 @@ class _Run:
                            seed=self.config.seed)
         self.dist.broadcast_module(self.model)  # k-means on each rank; rank 0's result for all
         progress = Progress()
-        if self.config.trainable == 'aggregation':
+        if self.head is not None:
             self._cache_maps()
         recalls = self._validate()
         progress.history.append(start_entry(recalls, self.optimizer.param_groups[0]['lr']))
@@ -425,8 +430,9 @@ class _Run:
 
     def _train_mode(self, training: bool) -> None:
         self.model.train(training)
-        if self.config.trainable == 'aggregation':
-            # Frozen encoders keep their BatchNorm statistics: their maps were cached in eval mode.
+        if self.head is not None:
+            # Frozen encoders keep their BatchNorm statistics: their maps were cached in eval
+            # mode; so do the trained MSF-Net stages (trainable: fusion), whose k-means start was.
             self.model.tsfe.eval()
             self.model.msf.eval()
 
@@ -447,7 +453,7 @@ class _Run:
             network = self.trainee if training else self.model
             return network(frames.to(self.device), events.to(self.device))
         tensors = [torch.from_numpy(np.asarray(m[rows])).to(self.device) for m in maps]
-        return self.trainee(*tensors) if training else self.model.aggregate(tensors)[0]
+        return (self.trainee if training else self.head)(*tensors)
 
     @torch.no_grad()
     def _describe(self, set_name: str, rows: np.ndarray) -> np.ndarray:
@@ -465,7 +471,7 @@ class _Run:
 
     @torch.no_grad()
     def _cache_maps(self) -> None:
-        """The frozen encoders' MSF maps of every sample, once, in scratch memory-mapped files."""
+        """What the frozen part computes of every sample, once, in scratch memory-mapped files."""
         self.model.eval()
         for name, samples in self.sets.items():
             if self.maps[name] is not None:
@@ -474,7 +480,7 @@ class _Run:
             for start in range(0, len(samples), self.config.descriptor_batch):
                 rows = np.arange(start, min(start + self.config.descriptor_batch, len(samples)))
                 frames, events = samples.inputs(rows)
-                maps = self.model.local_features(frames.to(self.device), events.to(self.device))
+                maps = self.head.cached(frames.to(self.device), events.to(self.device))
                 if not stores:
                     stores = [np.memmap(self.scratch / f'{name}-{i}.f32', dtype=np.float32, mode='w+',
                                         shape=(len(samples), *m.shape[1:])) for i, m in enumerate(maps)]
@@ -509,14 +515,36 @@ class _Run:
             write_report(self.output, progress.history)
 
 
-class _AggregationHead(nn.Module):
-    """NetVLAD and DRW-Net of a network as a module of the cached maps (what DDP wraps)."""
+def _frozen_parts(model: FEFusionNet, trainable: str) -> tuple[nn.Module, ...]:
+    """The modules whose parameters ``trainable`` leaves untouched."""
+    if trainable == 'aggregation':
+        return model.tsfe, model.msf
+    if trainable == 'fusion':
+        return model.tsfe, *model.msf.early_modules()
+    return ()
 
-    def __init__(self, model: FEFusionNet) -> None:
+
+class _CachedHead(nn.Module):
+    """The trained part of a network as a module of the frozen part's cached maps (what DDP wraps).
+
+    ``aggregation``: NetVLAD and DRW-Net on the MSF-Net maps; ``fusion``: conv5_x, the
+    lateral fusion, NetVLAD and DRW-Net on S1 and S2.
+    """
+
+    def __init__(self, model: FEFusionNet, trainable: str) -> None:
         super().__init__()
         self.model = model
+        self.trainable = trainable
+
+    def cached(self, frames: torch.Tensor, events: torch.Tensor) -> list[torch.Tensor] | tuple[torch.Tensor, ...]:
+        """What the frozen part computes of a batch: the maps this head takes."""
+        if self.trainable == 'fusion':
+            return self.model.early_stages(frames, events)
+        return self.model.local_features(frames, events)
 
     def forward(self, *maps: torch.Tensor) -> torch.Tensor:
+        if self.trainable == 'fusion':
+            return self.model.describe_early_stages(*maps)[0]
         return self.model.aggregate(list(maps))[0]
 
 
