@@ -31,7 +31,13 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     assert list(results['results']) == rows and results['training']['epochs'] >= 1
     # The untrained rows are the training run's own k-means start, and its validation recall is reported.
     assert set(results['training']['start_validation_recall']) == {'1', '5', '10'}
+    # The best epoch is chosen on a third world, neither trained on nor evaluated.
+    assert results['training']['validation_world_seed'] == 5
+    assert results['unseen_world']['world_seed'] == 11  # and 7 is trained on: three different worlds
+    assert 'neither trained on nor evaluated' in results['training']['validation_exposure']
     start = load_checkpoint(results['checkpoints']['untrained'])
+    validation_bags = start.metadata['data']['bags']['validation']
+    assert [Path(bag).parent.name for bag in validation_bags] == ['validation_world'] * 3
     assert start.metadata['epoch'] == 0 and start.metadata['samples'] is not None
     assert 'places and conditions seen in training' in results['training_exposure']
     for by_condition in results['results'].values():

@@ -3,11 +3,15 @@
 1. Simulate one world driven seven times and write the traverses as real mcap bags
    (reused when already there): a training set (daytime database, sunset and night
    queries), a validation drive (night, against the training daytime) and held-out test
-   drives (daytime map, sunset and night queries, other traverse seeds).
+   drives (daytime map, sunset and night queries, other traverse seeds); and a validation
+   world (``--validation-world-seed``): a daytime, a sunset and a night drive of a world
+   neither trained on nor evaluated, so the best epoch is the one that generalises.
 2. Trained: the default FE-Fusion network trained with the paper's weakly supervised
    triplet ranking loss (:mod:`fe_fusion_vpr_ros.training`; hard negatives; NetVLAD +
    DRW-Net on the frozen, cached encoder maps, which is what a 2-core CPU can train in
-   minutes) within a fixed time budget, best epoch by validation Recall@5.
+   minutes) within a fixed time budget, best epoch by Recall@5 of the validation world's
+   sunset and night drives against its daytime drive (with ``--validation-world-seed``
+   equal to ``--seed``: of the training world's validation night drive).
 3. Untrained: that run's own start (``start.pt``: the random weights with the NetVLAD
    centroids k-means fitted on the training frames, epoch 0), so the comparison shows what
    training bought and nothing else; its validation recall is printed beside the best epoch's.
@@ -75,8 +79,8 @@ from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 __all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
-           'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives', 'simulate_unseen_world',
-           'train_network', 'untrained_network']
+           'VALIDATION_EXPOSURE', 'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives',
+           'simulate_unseen_world', 'simulate_validation_world', 'train_network', 'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -91,6 +95,9 @@ EXPOSURE = 'held-out drives of the training world: places and conditions seen in
 UNSEEN_QUERIES = ('sunset', 'night', 'sunrise')
 UNSEEN_EXPOSURE = ('a world never seen in training: new places; sunset and night conditions seen in training, '
                    'sunrise not')
+#: What chooses the best epoch when the validation world is not the training world.
+VALIDATION_EXPOSURE = ('a world neither trained on nor evaluated (its daytime map, sunset and night queries): '
+                       'the best epoch is the one that generalises to new places')
 _INIT_IMAGES = 24
 #: The simulator writes exact poses on /ground_truth/pose beside its noisy /gps/fix.
 GROUND_TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
@@ -107,6 +114,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='a match is correct within this many metres (the paper uses 75 m on km-long routes)')
     parser.add_argument('--unseen-world-seed', type=int, default=11,
                         help='seed of the world the networks never see in training (evaluated last)')
+    parser.add_argument('--validation-world-seed', type=int, default=5,
+                        help='seed of the world whose daytime, sunset and night drives choose the best epoch '
+                             '(neither trained on nor evaluated); the --seed value validates on the training '
+                             "world's own night drive instead")
     parser.add_argument('--train-seconds', type=float, default=180.0, help='time budget of the training epochs')
     parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant from models/ or a YAML path')
     parser.add_argument('--optimization', default='auto', choices=('auto', *sorted(OPTIMIZATIONS)),
@@ -124,6 +135,12 @@ def simulate_unseen_world(out: Path, world_seed: int, args: argparse.Namespace,
     """One ``('test', condition)`` drive per condition (traverse seeds 5, 6, ...) of world ``world_seed``."""
     traverses = {seed: ('test', condition) for seed, condition in enumerate(conditions, start=5)}
     return _simulate(out, world_seed, traverses, args, step='[5/5]')
+
+
+def simulate_validation_world(out: Path, world_seed: int, args: argparse.Namespace) -> dict[tuple[str, str], Path]:
+    """A ``('validation', condition)`` drive per condition (daytime, then :data:`QUERIES`) of world ``world_seed``."""
+    traverses = {seed: ('validation', condition) for seed, condition in enumerate(('daytime', *QUERIES), start=1)}
+    return _simulate(out, world_seed, traverses, args, step='[1/5]')
 
 
 def _simulate(out: Path, world_seed: int, traverses: dict[int, tuple[str, str]], args: argparse.Namespace, *,
@@ -178,14 +195,18 @@ def untrained_network(bag: Path, args: argparse.Namespace, checkpoint: Path, *,
 
 
 def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, out: Path, *,
-                  seed: int | None = None, cache: Path | None = None,
-                  augment_copies: int = 0) -> tuple[Path, Path, dict]:
+                  seed: int | None = None, cache: Path | None = None, augment_copies: int = 0,
+                  validation_world: tuple[int, Mapping[tuple[str, str], Path]] | None = None,
+                  trainable: str = 'aggregation') -> tuple[Path, Path, dict]:
     """Step 2: train ``args.model`` on the training drives of :func:`simulate_drives` into ``out / 'training'``.
 
-    Triplets against the training daytime drive, validation on the validation night drive,
-    NetVLAD + DRW-Net only (``trainable: aggregation``, Adam 1e-3), ``args.train_seconds``
-    of epochs. ``seed`` seeds the weights and the training (default ``args.seed``, the
-    world's seed, as the demo does); ``cache`` is the folder of the sample caches (default
+    Triplets against the training daytime drive; validation on the validation night drive
+    against it, or with ``validation_world`` (seed, bags of :func:`simulate_validation_world`)
+    on that world's sunset and night drives against its daytime drive; NetVLAD + DRW-Net
+    only (``trainable: aggregation``, Adam 1e-3; ``trainable`` can say ``fusion`` or ``all``,
+    with their default optimizer settings), ``args.train_seconds`` of epochs. ``seed`` seeds
+    the weights and the training (default ``args.seed``, the world's seed, as the demo does);
+    ``cache`` is the folder of the sample caches (default
     ``out / 'cache'``), which runs of models with one input contract may share (a cache is
     rebuilt when its contract changes). ``augment_copies``: perturbed copies of each training
     keyframe as extra queries (:mod:`fe_fusion_vpr_ros.training.augment`, seeded by ``seed``;
@@ -197,15 +218,19 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
     daytime = Traverse(bags[('train', 'daytime')], name='0-daytime')
     sets = {'train': [daytime, *(Traverse(bags[('train', c)], name=f'1-{c}') for c in QUERIES)],
             'validation': [daytime, Traverse(bags[('validation', 'night')], name='1-night')]}
+    folders = {'train': f'train-aug{augment_copies}' if augment_copies else 'train', 'validation': 'validation'}
+    if validation_world is not None:
+        world_seed, world_bags = validation_world
+        sets['validation'] = [Traverse(world_bags[('validation', condition)], name=f'{rank}-{condition}')
+                              for rank, condition in ((0, 'daytime'), *((1, c) for c in QUERIES))]
+        folders['validation'] = f'validation-world{world_seed}'
     model = build_model(args.model, seed=seed)
     reference = GeoReference()  # the simulator's ground truth is metric already
     caches = out / 'cache' if cache is None else cache
     augmentation = {'train': Augmentation(copies=augment_copies, seed=seed), 'validation': None}
-    folders = {'train': f'train-aug{augment_copies}' if augment_copies else 'train', 'validation': 'validation'}
     samples = {name: traverse_samples(caches / folders[name], traverses, model.config, spacing, GROUND_TRUTH,
                                       reference, augmentation=augmentation[name]) for name, traverses in sets.items()}
-    config = TrainingConfig(optimizer='adam', lr=1e-3, weight_decay=0.0, epochs=50, patience=50,
-                            trainable='aggregation', positive_radius_m=args.radius,
+    config = TrainingConfig(epochs=50, patience=50, trainable=trainable, positive_radius_m=args.radius,
                             negative_radius_m=2.5 * args.radius, recall_radius_m=args.radius,
                             candidate_negatives=200, negatives_per_query=10, queries_per_step=4, pca_dim=0,
                             seed=seed, time_budget_s=args.train_seconds, augment_copies=augment_copies)
@@ -215,8 +240,10 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
             if child.is_file():
                 child.unlink()
     result = train(model, samples['train'], samples['validation'], config, run,
-                   data={name: [t.name for t in traverses] for name, traverses in sets.items()})
+                   data={**{name: [t.name for t in traverses] for name, traverses in sets.items()},
+                         'bags': {name: [str(t.bag) for t in traverses] for name, traverses in sets.items()}})
     summary = {'epochs': result.epochs, 'steps': result.steps, 'best_epoch': result.best_epoch,
+               'validation_world_seed': args.seed if validation_world is None else validation_world[0],
                'validation_recall': {str(n): v for n, v in result.recall.items()},
                'start_validation_recall': {key.split('@')[1]: value for key, value in result.history[0].items()
                                            if key.startswith('recall@')}}
@@ -306,12 +333,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.unseen_world_seed == args.seed:
         msg = f'--unseen-world-seed {args.unseen_world_seed} is the training world (--seed): choose another'
         raise SystemExit(msg)
+    if args.validation_world_seed == args.unseen_world_seed:
+        msg = (f'--validation-world-seed {args.validation_world_seed} is the world evaluated as never seen '
+               f'(--unseen-world-seed): choose another')
+        raise SystemExit(msg)
     started = time.monotonic()
     out = args.out
     bags = simulate_drives(out / 'bags', args)
-    print(f'[2/5] training on daytime / sunset / night (validation: another night), {args.train_seconds:g} s budget')
+    validation_world = None
+    validation_exposure = 'another night drive of the training world'
+    if args.validation_world_seed != args.seed:
+        validation_world = (args.validation_world_seed, simulate_validation_world(
+            out / 'validation_world', args.validation_world_seed, args))
+        validation_exposure = f'world {args.validation_world_seed}, {VALIDATION_EXPOSURE}'
+    print(f'[2/5] training on daytime / sunset / night (validation: {validation_exposure}), '
+          f'{args.train_seconds:g} s budget')
     train_started = time.monotonic()
-    checkpoint, start, training = train_network(bags, args, out)
+    checkpoint, start, training = train_network(bags, args, out, validation_world=validation_world)
+    training['validation_exposure'] = validation_exposure
     training['seconds'] = round(time.monotonic() - train_started, 1)
     trained = DescriptorExtractor.from_checkpoint(checkpoint, optimization=args.optimization)
     recall = training['validation_recall']
