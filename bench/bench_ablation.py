@@ -11,7 +11,7 @@ order. Each run is scored twice on the very same keyframes: its k-means start (e
 
 - the demo world's held-out drives (daytime map; sunset and night queries: places and
   conditions seen in training, on other drives),
-- a world never trained on (``--unseen-world-seed``; daytime map; sunset, night, and
+- each world never trained on (``--unseen-world-seeds``; daytime map; sunset, night, and
   sunrise, a condition in no training set),
 
 one place per 4 m, correct within 10 m: Recall@1, Recall@5 and recall at 100% precision of
@@ -48,7 +48,8 @@ from fe_fusion_vpr_ros.matching import sad_differences
 from fe_fusion_vpr_ros.network import DescriptorExtractor, load_model_config
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference, recording_thumbnails
-from fe_fusion_vpr_ros.training import Samples
+from fe_fusion_vpr_ros.training import Samples, TrainingConfig
+from fe_fusion_vpr_ros.training.config import TRAINABLE
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_ablation.md'
@@ -58,6 +59,20 @@ VARIANTS = ('single_scale_no_attention', 'frame_only', 'event_only', 'concat_agg
 PAPER = {'frame_only': (85.63, 78.38, 76.23, 67.98), 'event_only': (93.16, 63.74, 82.16, 53.90),
          'concat_aggregation': (91.57, 68.51, 75.30, 73.21), 'fe_fusion': (95.64, 93.58, 87.41, 86.15)}
 PAPER_PAIRS = ('ss1/ss2', 'ss1/dt', 'ss1/mn', 'ss1/sr')
+#: What each ``--trainable`` trains, as the results say it.
+TRAINED_PARTS = {
+    'aggregation': 'NetVLAD + DRW-Net only (`trainable: aggregation`: on a CPU the frame and event encoders stay '
+                   'at their random weights, so this measures what the architecture makes of random features plus '
+                   'a trained head; the paper trained the whole network, which a GPU would do here)',
+    'fusion': 'MSF-Net\'s last stage (conv5_x) and lateral fusion with NetVLAD + DRW-Net (`trainable: fusion`, '
+              'on cached S1/S2 maps; the encoders and conv4_x stay at their random weights)',
+    'all': 'the whole network (`trainable: all`)',
+}
+
+
+def _optimizer(trainable: str) -> str:
+    config = TrainingConfig(trainable=trainable)
+    return f'{config.optimizer} {config.lr:g}'
 METRICS = {'R@1': lambda e: e.recall[1], 'R@5': lambda e: e.recall[5],
            'R@100%P': lambda e: e.curve.recall_at_full_precision}
 NETWORKS = ('untrained', 'trained')
@@ -190,7 +205,7 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
     planned = len(variants) * len(seeds)
     status = ('complete' if done == planned else
               f'**partial: {done} of {planned} runs (variant x seed) done; the rest did not run**')
-    unseen = args.unseen_world_seed
+    unseen = ', '.join(f'world {seed}' for seed in _seeds(args.unseen_world_seeds))
     return '\n'.join([
         '# Ablation (Table IV analogue): each variant trained alike on the simulator, over seeds', '',
         machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
@@ -198,10 +213,8 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         f'Status: {status}. Seeds {", ".join(map(str, seeds))} (weights and training); '
         f'{elapsed_s:.0f} s of runs in all.', '',
         f'Training set: world {args.world_seed}\'s training drives (daytime database, sunset and night queries; '
-        'validation: another night drive), the demo\'s training: NetVLAD + DRW-Net only (`trainable: aggregation`: '
-        'on a CPU the frame and event encoders stay at their random weights, so this measures what the '
-        'architecture makes of random features plus a trained head; the paper trained the whole network, which '
-        'a GPU would do here), Adam 1e-3, '
+        'validation: another night drive), the demo\'s training: ' + TRAINED_PARTS[args.trainable] + ', '
+        + ('Adam 1e-3, ' if args.trainable == 'aggregation' else f'{_optimizer(args.trainable)}, ')
         + (f'{args.augment_copies} photometric and event-augmented copies of every training keyframe as extra '
            'queries (`augment_copies`), ' if args.augment_copies else 'no augmentation, ') +
         f'a budget of {args.train_seconds:g} s of epochs per run on this shared 2-core machine, best epoch by '
@@ -210,7 +223,7 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         'Evaluation: daytime map, one place per 4 m, correct within 10 m, single keyframes (no sequences).',
         f'- world {args.world_seed} sunset / night: held-out drives of the training world: its places and these '
         'conditions were seen in training (on other drives).',
-        f'- world {unseen} sunset / night / sunrise: a world never trained on (new places); sunset and night are '
+        f'- {unseen} sunset / night / sunrise: never trained on (new places); sunset and night are '
         'training conditions, sunrise is in no training set.', '',
         'Cells: mean over the seeds (min-max); "mean" is the mean over the columns (its min-max over the seeds). '
         'SAD: the patch-normalised 64 x 48 pixel baseline on the very same keyframes (no seed).', '',
@@ -224,26 +237,32 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         '## Training runs', '', *_training_table(runs, variants), '']) + '\n'
 
 
+def _seeds(text: str) -> list[int]:
+    return [int(part) for part in text.split(',')]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('data', type=Path, help='directory for the simulated drives and caches (reused when there)')
     parser.add_argument('--world-seed', type=int, default=7, help='the demo world: training and held-out drives')
-    parser.add_argument('--unseen-world-seed', type=int, default=11, help='the world never trained on')
+    parser.add_argument('--unseen-world-seeds', default='11', help='the worlds never trained on, comma separated')
     parser.add_argument('--seeds', default='0,1,2', help='weight and training seeds, comma separated')
     parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated model names from models/')
     parser.add_argument('--train-seconds', type=float, default=60.0, help='time budget of each run\'s epochs')
     parser.add_argument('--augment-copies', type=int, default=0,
                         help='photometric and event-augmented copies of each training keyframe (training.augment)')
+    parser.add_argument('--trainable', default='aggregation', choices=TRAINABLE,
+                        help='what training updates (TrainingConfig.trainable; its default optimizer settings)')
     parser.add_argument('--output', type=Path, default=RESULTS,
                         help='results file (Markdown); its finished runs are kept in DATA/<its stem>.json')
     args = parser.parse_args(argv)
     variants = args.variants.split(',')
-    seeds = [int(part) for part in args.seeds.split(',')]
+    seeds = _seeds(args.seeds)
     demo_args = demo._parser().parse_args(['--seed', str(args.world_seed), '--train-seconds', str(args.train_seconds)])
-    worlds = {f'w{args.world_seed}': (demo.simulate_drives(args.data / 'demo', demo_args), demo.QUERIES),
-              f'w{args.unseen_world_seed}': (demo.simulate_unseen_world(args.data / f'world{args.unseen_world_seed}',
-                                                                        args.unseen_world_seed, demo_args),
-                                             demo.UNSEEN_QUERIES)}
+    worlds = {f'w{args.world_seed}': (demo.simulate_drives(args.data / 'demo', demo_args), demo.QUERIES)}
+    for unseen in _seeds(args.unseen_world_seeds):
+        worlds[f'w{unseen}'] = (demo.simulate_unseen_world(args.data / f'world{unseen}', unseen, demo_args),
+                                demo.UNSEEN_QUERIES)
     columns = [f'{world} {condition}' for world, (_, queries) in worlds.items() for condition in queries]
     training_bags = worlds[f'w{args.world_seed}'][0]
     record = args.data / f'{args.output.stem}.json'
@@ -261,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_folder = args.data / 'runs' / args.output.stem / variant / f'seed{seed}'
             checkpoint, start, training = demo.train_network(training_bags, demo_args, run_folder,
                                                              seed=seed, cache=caches / 'training',
-                                                             augment_copies=args.augment_copies)
+                                                             augment_copies=args.augment_copies,
+                                                             trainable=args.trainable)
             training['seconds'] = time.monotonic() - run_started
             descriptors = run_descriptors({'untrained': start, 'trained': checkpoint}, samples,
                                           demo_args.optimization, same_weights=training['best_epoch'] == 0)

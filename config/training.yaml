@@ -1,10 +1,10 @@
 # Training settings of `fe-fusion-vpr train` (fe_fusion_vpr_ros.training.TrainingConfig); every
 # key is listed with its default and an unknown key is an error. The whole file is written into
 # the trained checkpoint. Override one value with `--set name=value`.
-optimizer: null             # sgd or adam; null: by trainable (aggregation adam, all sgd)
-lr: null                    # null: by trainable (aggregation 0.001, all 0.0001)
+optimizer: null             # sgd or adam; null: by trainable (aggregation and fusion adam, all sgd)
+lr: null                    # null: by trainable (aggregation 0.001, fusion 0.0001, all 0.0001)
 momentum: 0.9               # sgd only
-weight_decay: null          # null: by trainable (aggregation 0, all 0.001)
+weight_decay: null          # null: by trainable (aggregation 0, fusion 0, all 0.001)
 lr_step_epochs: 5           # StepLR: lr *= lr_gamma every this many epochs
 lr_gamma: 0.5
 epochs: 30
@@ -20,7 +20,7 @@ patience: 10                # early stopping: epochs without a better validation
 seed: 0
 pca_dim: 4096               # PCA-whitening fitted at the end; 0 = none
 pca_max_recall_loss: 0.01   # ... and kept only if validation Recall@1 drops by at most this
-trainable: all              # all, or aggregation (NetVLAD + DRW on frozen, cached encoder maps)
+trainable: all              # all; fusion (conv5_x + lateral fusion + head on cached S1/S2); aggregation (NetVLAD + DRW on cached maps)
 database_traverse: null     # null: the first traverse of each set (--train / --validate order)
 descriptor_batch: 16
 kmeans_images: 500          # NetVLAD centroid initialization
