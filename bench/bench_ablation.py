@@ -277,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        for world, (bags, queries) in worlds.items()}
             demo_args.model = variant
             run_started = time.monotonic()
-            run_folder = args.data / 'runs' / args.output.stem / variant / f'seed{seed}'
+            run_folder = args.data / 'runs' / args.output.stem / Path(variant).stem / f'seed{seed}'
             checkpoint, start, training = demo.train_network(training_bags, demo_args, run_folder,
                                                              seed=seed, cache=caches / 'training',
                                                              augment_copies=args.augment_copies,

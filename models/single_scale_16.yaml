@@ -14,7 +14,8 @@ input:                    # network input size, multiples of 32
 normalization:            # applied by preprocessing, stored in checkpoints
   frame_mode: local_contrast  # fixed, image or local_contrast (bench/results/bench_normalization.md)
   local_sigma_px: 8.0     # local_contrast: Gaussian local mean and deviation, px at a 256-px width
-  contrast_floor: 2.0     # local_contrast: divide by local deviation + floor x the frame's deviation
+  contrast_floor: 10.0    # local_contrast: divide by local deviation + floor x the reference below
+  floor_reference: noise  # the frame's sensor-noise deviation (or frame_deviation); bench_normalization_noise
   frame_mean: 0.449       # fixed: gray in [0, 1] -> (gray - mean) / std
   frame_std: 0.226
   event_mode: clip        # clip, or rate (counts / their mean over pixels with events first)

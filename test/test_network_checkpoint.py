@@ -61,9 +61,9 @@ def test_round_trip_of_the_full_network_restores_config_contract_weights_and_des
     assert len(fingerprint) == 64 and int(fingerprint, 16) >= 0
     payload = torch.load(path, weights_only=True)
     assert payload['input_size'] == [256, 256]
-    assert payload['normalization'] == {'frame_mode': 'local_contrast', 'local_sigma_px': 8.0, 'contrast_floor': 2.0,
-                                        'frame_mean': 0.449, 'frame_std': 0.226, 'event_mode': 'clip',
-                                        'event_count_clip': 10.0}
+    assert payload['normalization'] == {'frame_mode': 'local_contrast', 'local_sigma_px': 8.0, 'contrast_floor': 10.0,
+                                        'floor_reference': 'noise', 'frame_mean': 0.449, 'frame_std': 0.226,
+                                        'event_mode': 'clip', 'event_count_clip': 10.0}
     frame, events = textured_batch([4], 64, 64)
     with torch.no_grad():
         assert torch.equal(loaded.model(frame, events), model(frame, events))

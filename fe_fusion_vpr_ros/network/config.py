@@ -30,7 +30,8 @@ change nothing there), so checkpoints made before the modes existed keep their c
 fingerprint, and ``floor_reference`` is written only when it is not ``frame_deviation``
 (what every local-contrast checkpoint before it used); :class:`Normalization`'s own
 defaults are that first contract, while a new
-:class:`ModelConfig` (and every file in ``models/``) normalizes by ``local_contrast``.
+:class:`ModelConfig` (and every file in ``models/``) normalizes by ``local_contrast`` with a
+floor of 10 times the sensor noise.
 """
 
 from __future__ import annotations
@@ -227,7 +228,10 @@ class ModelConfig:
     input: InputSize = field(default_factory=InputSize)
     # New configs normalize by local contrast (measured: bench_normalization); a checkpoint's
     # recorded section without frame_mode reads as Normalization's own first default, fixed.
-    normalization: Normalization = field(default_factory=lambda: Normalization(frame_mode='local_contrast'))
+    # The shipped contract (bench/results/bench_normalization_noise.md): local contrast with a
+    # floor of 10 times the frame's sensor noise.
+    normalization: Normalization = field(default_factory=lambda: Normalization(
+        frame_mode='local_contrast', contrast_floor=10.0, floor_reference='noise'))
 
     def __post_init__(self) -> None:
         for name in ('modalities', 'scales'):
