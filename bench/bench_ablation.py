@@ -213,12 +213,15 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         f'Status: {status}. Seeds {", ".join(map(str, seeds))} (weights and training); '
         f'{elapsed_s:.0f} s of runs in all.', '',
         f'Training set: world {args.world_seed}\'s training drives (daytime database, sunset and night queries; '
-        'validation: another night drive), the demo\'s training: ' + TRAINED_PARTS[args.trainable] + ', '
+        + (f'validation: world {args.validation_world_seed}\'s sunset and night drives against its daytime drive, a '
+           'world neither trained on nor evaluated), ' if args.validation_world_seed is not None else
+           'validation: another night drive), ') + 'the demo\'s training: ' + TRAINED_PARTS[args.trainable] + ', '
         + ('Adam 1e-3, ' if args.trainable == 'aggregation' else f'{_optimizer(args.trainable)}, ')
         + (f'{args.augment_copies} photometric and event-augmented copies of every training keyframe as extra '
            'queries (`augment_copies`), ' if args.augment_copies else 'no augmentation, ') +
         f'a budget of {args.train_seconds:g} s of epochs per run on this shared 2-core machine, best epoch by '
-        'validation Recall@5. "untrained" is the same run\'s k-means start (epoch 0: random weights, NetVLAD '
+        'validation Recall@5 (ties: Recall@1). "untrained" is the same run\'s k-means start (epoch 0: random '
+        'weights, NetVLAD '
         'centroids by k-means on the training frames), so the two rows differ by the training alone.', '',
         'Evaluation: daytime map, one place per 4 m, correct within 10 m, single keyframes (no sequences).',
         f'- world {args.world_seed} sunset / night: held-out drives of the training world: its places and these '
@@ -246,6 +249,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('data', type=Path, help='directory for the simulated drives and caches (reused when there)')
     parser.add_argument('--world-seed', type=int, default=7, help='the demo world: training and held-out drives')
     parser.add_argument('--unseen-world-seeds', default='11', help='the worlds never trained on, comma separated')
+    parser.add_argument('--validation-world-seed', type=int, default=None,
+                        help='a world whose sunset and night drives choose the best epoch, as the demo does '
+                             '(default: the training world\'s own validation night drive)')
     parser.add_argument('--seeds', default='0,1,2', help='weight and training seeds, comma separated')
     parser.add_argument('--variants', default=','.join(VARIANTS), help='comma-separated model names from models/')
     parser.add_argument('--train-seconds', type=float, default=60.0, help='time budget of each run\'s epochs')
@@ -265,6 +271,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 demo.UNSEEN_QUERIES)
     columns = [f'{world} {condition}' for world, (_, queries) in worlds.items() for condition in queries]
     training_bags = worlds[f'w{args.world_seed}'][0]
+    validation_world = None
+    if args.validation_world_seed is not None:
+        validation_world = (args.validation_world_seed, demo.simulate_validation_world(
+            args.data / f'validation_world{args.validation_world_seed}', args.validation_world_seed, demo_args))
     record = args.data / f'{args.output.stem}.json'
     sad, runs = load_record(record)
     for seed in seeds:  # seed by seed: a run cut short still has every variant's first seeds
@@ -281,7 +291,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             checkpoint, start, training = demo.train_network(training_bags, demo_args, run_folder,
                                                              seed=seed, cache=caches / 'training',
                                                              augment_copies=args.augment_copies,
-                                                             trainable=args.trainable)
+                                                             trainable=args.trainable,
+                                                             validation_world=validation_world)
             training['seconds'] = time.monotonic() - run_started
             descriptors = run_descriptors({'untrained': start, 'trained': checkpoint}, samples,
                                           demo_args.optimization, same_weights=training['best_epoch'] == 0)

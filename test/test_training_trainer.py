@@ -29,6 +29,8 @@ from fe_fusion_vpr_ros.training import (
     train,
 )
 from fe_fusion_vpr_ros.training.config import STALL_EPOCHS
+from fe_fusion_vpr_ros.training.report import validation_score
+from fe_fusion_vpr_ros.training.state import Progress
 
 torch.set_num_threads(1)
 TINY_ONE_SCALE = {**TINY, 'scales': [32], 'aggregation': 'concat'}  # no conv5_x: the cheapest full network
@@ -307,6 +309,20 @@ def test_unset_optimizer_settings_follow_what_is_trained_and_set_ones_are_kept()
     assert (mine.optimizer, mine.lr, mine.weight_decay) == ('sgd', 0.05, 0.0)
     # The file's nulls mean the same; the resolved values are what a checkpoint records.
     assert TrainingConfig.from_dict({'trainable': 'aggregation', 'lr': None}).to_dict()['lr'] == 1e-3
+
+
+def test_epochs_rank_by_recall_at_5_and_ties_by_recall_at_1() -> None:
+    start = validation_score({1: 0.80, 5: 1.00, 10: 1.00})  # a small set: Recall@5 saturated at the start
+    assert validation_score({1: 0.86, 5: 1.00, 10: 1.00}) > start  # the tie at 5 is broken by 1
+    assert not validation_score({1: 0.80, 5: 1.00, 10: 1.00}) > start  # the same is no improvement
+    assert validation_score({1: 0.50, 5: 0.90, 10: 1.00}) > validation_score({1: 0.70, 5: 0.85, 10: 1.00})
+
+
+def test_a_state_from_before_the_tie_break_resumes_with_its_best_epochs_recall_at_1() -> None:
+    history = [{'epoch': 0, 'recall@1': 0.5, 'recall@5': 0.9}, {'epoch': 1, 'recall@1': 0.7, 'recall@5': 0.95}]
+    state = Progress(epoch=2, best_epoch=1, best_recall5=0.95, history=history).to_state()
+    del state['best_recall1']
+    assert Progress.from_state(state).best_recall1 == 0.7
 
 
 @pytest.mark.slow

@@ -69,7 +69,8 @@ class TrainingConfig:
     recall_radius_m: float = setting(
         75.0, 'validation: a retrieval within this distance is correct', bounds=_POSITIVE)
     patience: int = setting(
-        10, 'early stopping: epochs without a better validation Recall@5 before stopping', bounds=_AT_LEAST_ONE)
+        10, 'early stopping: epochs without a better validation Recall@5 (ties: Recall@1) before stopping',
+        bounds=_AT_LEAST_ONE)
     seed: int = setting(0, 'seed of every random choice of the run', bounds=_AT_LEAST_ZERO)
     pca_dim: int = setting(
         4096, 'PCA-whitening fitted at the end; 0 = none; capped at (training samples - 1) and the descriptor '

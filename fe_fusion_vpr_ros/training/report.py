@@ -20,7 +20,7 @@ from typing import Any
 from fe_fusion_vpr_ros.atomic import atomic_write_bytes, atomic_write_text
 
 __all__ = ['CURVES_FILE', 'LOG_FILE', 'RECALL_NS', 'epoch_entry', 'plot_curves', 'recall_fields', 'start_entry',
-           'write_report']
+           'validation_score', 'write_report']
 
 #: The N of the validation Recall@N that the log, the checkpoints and the result carry.
 RECALL_NS = (1, 5, 10)
@@ -31,6 +31,16 @@ CURVES_FILE = 'curves.png'
 def recall_fields(recalls: Mapping[int, float]) -> dict[str, float]:
     """``{'recall@1': ..., 'recall@5': ..., 'recall@10': ...}`` of a Recall@N mapping."""
     return {f'recall@{n}': float(recalls[n]) for n in RECALL_NS}
+
+
+def validation_score(recalls: Mapping[int, float]) -> tuple[float, float]:
+    """What ranks the epochs (the best one, early stopping): Recall@5, ties broken by Recall@1.
+
+    Recall@5 is NetVLAD's criterion; on a small validation set it saturates (1.0 already at
+    the k-means start of the demo's drives under the local-contrast input), and then only
+    Recall@1 still tells the epochs apart. Compare the tuples.
+    """
+    return float(recalls[5]), float(recalls[1])
 
 
 def start_entry(recalls: Mapping[int, float], lr: float) -> dict[str, Any]:

@@ -80,6 +80,7 @@ class Progress:
     train_seconds: float = 0.0
     best_epoch: int = 0
     best_recall5: float = -1.0
+    best_recall1: float = -1.0  # Recall@1 of the best epoch: breaks ties of Recall@5
     stale_epochs: int = 0
     history: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
@@ -97,6 +98,9 @@ class Progress:
         if values['mined'] is not None:
             values['mined'] = [Triplet(int(q), int(p), tuple(int(n) for n in negs)) for q, p, negs in values['mined']]
         values['history'] = json.loads(values['history'])
+        if 'best_recall1' not in values:  # a state written before ties were broken: the best epoch's own
+            best = [entry for entry in values['history'] if entry['epoch'] == values['best_epoch']]
+            values['best_recall1'] = best[0]['recall@1'] if best else -1.0
         return cls(**values)
 
 

@@ -18,7 +18,8 @@ The loop, after NetVLAD's reference training:
 3. After each epoch: a step of the learning-rate schedule (StepLR), Recall@1/5/10 of the
    validation queries against the validation database
    (:func:`~fe_fusion_vpr_ros.evaluation.recall_at_n`, correct within
-   ``recall_radius_m``), ``best.pt`` when Recall@5 improved, the training state, a JSON-lines
+   ``recall_radius_m``), ``best.pt`` when Recall@5 improved (or tied and Recall@1 improved:
+   :func:`~fe_fusion_vpr_ros.training.report.validation_score`), the training state, a JSON-lines
    log and a loss/recall plot; early stopping after ``patience`` epochs without improvement.
 4. At the end PCA-whitening is fitted on the training descriptors of the best weights and
    stored with them in ``model.pt``; Recall@1 with and without it is reported.
@@ -83,7 +84,14 @@ from fe_fusion_vpr_ros.training.distributed import DistributedContext, current_c
 from fe_fusion_vpr_ros.training.errors import NotTrainedWarning, TrainingError, TrainingStalledWarning
 from fe_fusion_vpr_ros.training.loss import triplet_ranking_loss
 from fe_fusion_vpr_ros.training.mining import Triplet, TripletMiner, require_positions
-from fe_fusion_vpr_ros.training.report import RECALL_NS, epoch_entry, recall_fields, start_entry, write_report
+from fe_fusion_vpr_ros.training.report import (
+    RECALL_NS,
+    epoch_entry,
+    recall_fields,
+    start_entry,
+    validation_score,
+    write_report,
+)
 from fe_fusion_vpr_ros.training.state import (
     BEST_FILE,
     MODEL_FILE,
@@ -370,8 +378,9 @@ class _Run:
         self._write_log(progress)
 
     def _improved(self, progress: Progress, recalls: dict[int, float], epoch: int) -> None:
-        if recalls[5] > progress.best_recall5:
-            progress.best_recall5, progress.best_epoch, progress.stale_epochs = recalls[5], epoch, 0
+        if validation_score(recalls) > (progress.best_recall5, progress.best_recall1):
+            progress.best_recall5, progress.best_recall1 = validation_score(recalls)
+            progress.best_epoch, progress.stale_epochs = epoch, 0
             if self.dist.is_main:
                 save_best(self.output, self.model, self._metadata(progress, epoch, recalls))
         else:
