@@ -311,6 +311,24 @@ def test_unset_optimizer_settings_follow_what_is_trained_and_set_ones_are_kept()
     assert TrainingConfig.from_dict({'trainable': 'aggregation', 'lr': None}).to_dict()['lr'] == 1e-3
 
 
+@pytest.mark.filterwarnings('ignore::fe_fusion_vpr_ros.training.NotTrainedWarning')  # nothing trained: the point
+def test_a_run_stops_after_an_epoch_in_which_every_query_met_the_margin(tmp_path: Path) -> None:
+    # Queries that are the database's own keyframes: each positive is its query (distance 0),
+    # so no negative comes within the margin and no step is ever taken; a second epoch would
+    # mine the very same nothing from the very same weights.
+    world = corridor(300.0, seed=2)
+    places = np.arange(0.0, 300.0, 10.0)
+    database = traverse_samples(world, places, 'reference', seed=100)
+    train_set = as_samples(database, traverse_samples(world, places, 'again', seed=100))
+    _, validation_set = corridor_sets(300.0, query_passes=1)
+    config = TrainingConfig(trainable='aggregation', epochs=30, patience=30, candidate_negatives=50, pca_dim=0,
+                            **RADII)
+    result = train(build_model(TINY, seed=0), train_set, validation_set, config, tmp_path)
+    assert result.converged and result.stopped_early and not result.interrupted
+    assert result.epochs == 1 and result.steps == 0 and result.best_epoch == 0
+    assert result.history[1]['skipped_queries'] == len(places)
+
+
 def test_epochs_rank_by_recall_at_5_and_ties_by_recall_at_1() -> None:
     start = validation_score({1: 0.80, 5: 1.00, 10: 1.00})  # a small set: Recall@5 saturated at the start
     assert validation_score({1: 0.86, 5: 1.00, 10: 1.00}) > start  # the tie at 5 is broken by 1

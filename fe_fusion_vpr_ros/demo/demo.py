@@ -243,6 +243,7 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
                    data={**{name: [t.name for t in traverses] for name, traverses in sets.items()},
                          'bags': {name: [str(t.bag) for t in traverses] for name, traverses in sets.items()}})
     summary = {'epochs': result.epochs, 'steps': result.steps, 'best_epoch': result.best_epoch,
+               'converged': result.converged,
                'validation_world_seed': args.seed if validation_world is None else validation_world[0],
                'validation_recall': {str(n): v for n, v in result.recall.items()},
                'start_validation_recall': {key.split('@')[1]: value for key, value in result.history[0].items()

@@ -218,6 +218,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = ' (the k-means start: the checkpoint is marked trained: false)' if result.best_epoch == 0 else ''
         print(f'{result.epochs} epochs, {result.steps} steps; best epoch {result.best_epoch}{start}: '
               f'validation {recall}{pca}')
+        if result.converged:
+            print('stopped: in the last epoch every training query met the margin (no step), so no later epoch '
+                  'could change the weights; more varied training data is what would teach more')
         if result.queries_without_positive:
             print(f'{result.queries_without_positive} of {result.query_samples} training queries have no database '
                   f'sample within positive_radius_m {settings.positive_radius_m:g} m (a GPS offset or a detour): '

@@ -20,7 +20,9 @@ The loop, after NetVLAD's reference training:
    (:func:`~fe_fusion_vpr_ros.evaluation.recall_at_n`, correct within
    ``recall_radius_m``), ``best.pt`` when Recall@5 improved (or tied and Recall@1 improved:
    :func:`~fe_fusion_vpr_ros.training.report.validation_score`), the training state, a JSON-lines
-   log and a loss/recall plot; early stopping after ``patience`` epochs without improvement.
+   log and a loss/recall plot; early stopping after ``patience`` epochs without improvement,
+   or after an epoch without a single step: every training query met the margin, so the
+   weights, the mining and every later epoch would stay the same (``converged``).
 4. At the end PCA-whitening is fitted on the training descriptors of the best weights and
    stored with them in ``model.pt``; Recall@1 with and without it is reported.
 
@@ -145,6 +147,8 @@ class TrainingResult:
     #: Training queries without a database sample within ``positive_radius_m``: skipped every epoch.
     queries_without_positive: int = 0
     query_samples: int = 0  # training queries in all
+    #: The last epoch took no step (every training query met the margin): nothing was left to learn.
+    converged: bool = False
 
 
 def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, config: TrainingConfig,
@@ -248,7 +252,8 @@ class _Run:
         if self.head is not None:
             self._cache_maps()
         budget, last_epoch_s, started = self.config.time_budget_s, 0.0, time.monotonic()
-        while progress.epoch <= self.config.epochs and progress.stale_epochs < self.config.patience:
+        while (progress.epoch <= self.config.epochs and progress.stale_epochs < self.config.patience
+               and not _converged(progress)):
             # The budget ends the run as normally as the last epoch would (best weights, PCA); one epoch always runs.
             if budget and last_epoch_s and self.dist.any(time.monotonic() - started + last_epoch_s > budget):
                 break
@@ -431,7 +436,7 @@ class _Run:
             best_epoch=progress.best_epoch,
             recall=recalls or {n: best_entry[f'recall@{n}'] for n in RECALL_NS}, recall_pca=recalls_pca,
             pca_dim=pca_dim, pca_note=pca_note, interrupted=interrupted,
-            stopped_early=not interrupted and progress.epoch <= self.config.epochs,
+            stopped_early=not interrupted and progress.epoch <= self.config.epochs, converged=_converged(progress),
             history=tuple(progress.history), queries_without_positive=int(self.miner.without_positive.size),
             query_samples=self.miner.query_size)
 
@@ -522,6 +527,12 @@ class _Run:
     def _write_log(self, progress: Progress) -> None:
         if self.dist.is_main:
             write_report(self.output, progress.history)
+
+
+def _converged(progress: Progress) -> bool:
+    """Whether the last finished epoch took no optimization step (its history entry added none)."""
+    history = progress.history
+    return len(history) >= 2 and history[-1]['steps'] == history[-2]['steps']
 
 
 def _frozen_parts(model: FEFusionNet, trainable: str) -> tuple[nn.Module, ...]:
