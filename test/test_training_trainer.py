@@ -176,11 +176,13 @@ def sigint_handled() -> Iterator[None]:
 
 # Both interruptions fall in the middle of a mining block.
 @pytest.mark.slow
-@pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('fusion', 5), ('all', 4)])
+# trainable: fusion resumes through the same cached-head path as aggregation (only what is
+# cached and the head differ, both covered by the fusion test): not run a third time here.
+@pytest.mark.parametrize(('trainable', 'interrupt_at'), [('aggregation', 7), ('all', 4)])
 @pytest.mark.usefixtures('sigint_handled')
 def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Path, trainable: str,
                                                                    interrupt_at: int) -> None:
-    if trainable in ('aggregation', 'fusion'):
+    if trainable == 'aggregation':
         sets, model_config = corridor_sets(300.0, query_passes=2), TINY
         config = TrainingConfig(trainable=trainable, optimizer='adam', lr=1e-3, epochs=2, cache_refresh_queries=16,
                                 candidate_negatives=50, pca_dim=8, **RADII)
