@@ -36,6 +36,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -136,6 +137,17 @@ def score_world(differences: Mapping[str, np.ndarray], samples: Samples, conditi
     return {row.matcher: {name: float(metric(row.evaluation)) for name, metric in METRICS.items()} for row in rows}
 
 
+def score_worlds(differences: Mapping[str, Mapping[str, np.ndarray]], samples: Mapping[str, Samples],
+                 worlds: Mapping[str, tuple[Any, Sequence[str]]], radius_m: float) -> dict[str, dict[str, dict]]:
+    """Figures by matcher and column (``'<world> <condition>'``) from each world's difference matrices by matcher."""
+    scores: dict[str, dict[str, dict]] = {}
+    for world, (_, queries) in worlds.items():
+        for condition in queries:
+            for matcher, figures in score_world(differences[world], samples[world], condition, radius_m).items():
+                scores.setdefault(matcher, {})[f'{world} {condition}'] = figures
+    return scores
+
+
 def load_record(path: Path) -> tuple[dict[str, dict], dict[str, dict[int, dict]]]:
     """SAD figures and finished runs (variant -> seed -> run) of an earlier invocation; empty without one.
 
@@ -148,7 +160,7 @@ def load_record(path: Path) -> tuple[dict[str, dict], dict[str, dict[int, dict]]
                           for variant, by_seed in saved['runs'].items()}
 
 
-def _cell(values: Sequence[float]) -> str:
+def table_cell(values: Sequence[float]) -> str:
     if len(values) == 1:
         return f'{values[0]:.2f}'
     return f'{np.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})'
@@ -166,8 +178,8 @@ def _table(metric: str, runs: Mapping[str, Mapping[int, dict]], sad: Mapping[str
         for network in NETWORKS:
             values = {c: [run['scores'][network][c][metric] for run in seeds.values()] for c in columns}
             means = [float(np.mean([run['scores'][network][c][metric] for c in columns])) for run in seeds.values()]
-            lines.append(f'| {variant} | {network} | {len(seeds)} | ' + ' | '.join(_cell(values[c]) for c in columns)
-                         + f' | {_cell(means)} |')
+            cells = ' | '.join(table_cell(values[c]) for c in columns)
+            lines.append(f'| {variant} | {network} | {len(seeds)} | {cells} | {table_cell(means)} |')
     return header + lines
 
 
@@ -180,7 +192,8 @@ def _paper_table(runs: Mapping[str, Mapping[int, dict]], columns: Sequence[str],
         ours = []
         for network in ('trained', 'untrained'):
             seeds = runs.get(variant, {}).values()
-            ours.append(_cell([float(np.mean([run['scores'][network][c]['R@1'] for c in columns])) for run in seeds])
+            ours.append(table_cell([float(np.mean([run['scores'][network][c]['R@1'] for c in columns]))
+                                    for run in seeds])
                         if seeds else '-')
         lines.append(f'| {variant} | ' + ' | '.join(cells + ours) + ' |')
     return lines
@@ -296,19 +309,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             training['seconds'] = time.monotonic() - run_started
             descriptors = run_descriptors({'untrained': start, 'trained': checkpoint}, samples,
                                           demo_args.optimization, same_weights=training['best_epoch'] == 0)
-            scores: dict[str, dict[str, dict]] = {network: {} for network in NETWORKS}
+            differences: dict[str, dict[str, np.ndarray]] = {}
             for world, (bags, queries) in worlds.items():
-                differences = {network: descriptor_differences(descriptors[network][world], descriptors[network][world])
-                               for network in NETWORKS}
+                differences[world] = {network: descriptor_differences(descriptors[network][world],
+                                                                      descriptors[network][world])
+                                      for network in NETWORKS}
                 if f'{world} {queries[0]}' not in sad:
                     thumbnails = sample_thumbnails(samples[world], bags, demo_args.spacing)
-                    differences['sad'] = sad_differences(thumbnails, thumbnails)
-                for condition in queries:
-                    by_matcher = score_world(differences, samples[world], condition, demo_args.radius)
-                    for network in NETWORKS:
-                        scores[network][f'{world} {condition}'] = by_matcher[network]
-                    if 'sad' in by_matcher:
-                        sad[f'{world} {condition}'] = by_matcher['sad']
+                    differences[world]['sad'] = sad_differences(thumbnails, thumbnails)
+            scores = score_worlds(differences, samples, worlds, demo_args.radius)
+            sad.update(scores.pop('sad', {}))
             training['total_seconds'] = time.monotonic() - run_started
             runs.setdefault(variant, {})[seed] = {'training': training, 'scores': scores}
             print(f'{variant} seed {seed}: best epoch {training["best_epoch"]}, ' + ', '.join(

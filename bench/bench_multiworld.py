@@ -34,15 +34,23 @@ from pathlib import Path
 
 import numpy as np
 from _common import command_line, cpu_model, isa_flags, machine_header, write_results
-from bench_ablation import METRICS, NETWORKS, run_descriptors, sample_thumbnails, score_world, world_samples
+from bench_ablation import (
+    METRICS,
+    NETWORKS,
+    run_descriptors,
+    sample_thumbnails,
+    score_worlds,
+    table_cell,
+    world_samples,
+)
 
 from fe_fusion_vpr_ros.demo import demo
 from fe_fusion_vpr_ros.evaluation import descriptor_differences
 from fe_fusion_vpr_ros.matching import sad_differences
-from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model, load_model_config
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference
-from fe_fusion_vpr_ros.training import Samples, TrainingConfig, train
+from fe_fusion_vpr_ros.training import Samples, train
 from fe_fusion_vpr_ros.training.config import TRAINABLE
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
@@ -58,7 +66,7 @@ def training_set(caches: Path, worlds: Sequence[tuple[int, Mapping[tuple[str, st
     for number, (seed, bags, role) in enumerate(worlds):
         traverses = [Traverse(bags[(role, 'daytime')], name='0-daytime'),
                      *(Traverse(bags[(role, condition)], name=f'1-{condition}') for condition in demo.QUERIES)]
-        samples = traverse_samples(caches / f'world{seed}', traverses, build_model(DEFAULT_MODEL).config,
+        samples = traverse_samples(caches / f'world{seed}', traverses, load_model_config(DEFAULT_MODEL),
                                    PipelineConfig.distance_keyframes(spacing_m), demo.GROUND_TRUTH, GeoReference())
         parts.append((samples, np.array([number * WORLD_SPACING_M, 0.0, 0.0])))
     return Samples.from_arrays(np.concatenate([s.frames for s, _ in parts]),
@@ -81,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
     args = parser.parse_args(argv)
     started = time.monotonic()
-    demo_args = demo._parser().parse_args(['--seed', str(args.world_seed)])
+    demo_args = demo._parser().parse_args(['--seed', str(args.world_seed), '--train-seconds', str(args.train_seconds)])
     seen = demo.simulate_drives(args.data / 'demo', demo_args)
     evaluation = {f'w{args.world_seed}': (seen, demo.QUERIES)}
     for seed in (int(part) for part in args.unseen_world_seeds.split(',')):
@@ -100,37 +108,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     DEFAULT_MODEL, demo_args.spacing)
                for world, (bags, queries) in evaluation.items()}
     columns = [f'{world} {condition}' for world, (_, queries) in evaluation.items() for condition in queries]
-    sad: dict[str, dict] = {}
-    for world, (bags, queries) in evaluation.items():
-        thumbnails = sample_thumbnails(samples[world], bags, demo_args.spacing)
-        differences = {'sad': sad_differences(thumbnails, thumbnails)}
-        for condition in queries:
-            sad[f'{world} {condition}'] = score_world(differences, samples[world], condition, demo_args.radius)['sad']
+    thumbnails = {world: sample_thumbnails(samples[world], bags, demo_args.spacing)
+                  for world, (bags, _) in evaluation.items()}
+    sad = score_worlds({world: {'sad': sad_differences(rows, rows)} for world, rows in thumbnails.items()}, samples,
+                       evaluation, demo_args.radius)['sad']
     runs: dict[str, dict[int, dict]] = {}
     with tempfile.TemporaryDirectory(prefix='bench_multiworld-') as scratch:
         for corpus, worlds in corpora.items():
             train_set = training_set(caches / 'train', worlds, demo_args.spacing)
             for seed in (int(part) for part in args.seeds.split(',')):
-                config = TrainingConfig(epochs=50, patience=50, trainable=args.trainable,
-                                        positive_radius_m=demo_args.radius, negative_radius_m=2.5 * demo_args.radius,
-                                        recall_radius_m=demo_args.radius, candidate_negatives=200,
-                                        negatives_per_query=10, queries_per_step=4, pca_dim=0, seed=seed,
-                                        time_budget_s=args.train_seconds)
+                config = demo.training_config(demo_args, seed=seed, trainable=args.trainable)
                 run_started = time.monotonic()
                 out = Path(scratch) / corpus.replace(' ', '_') / f'seed{seed}'
                 result = train(build_model(DEFAULT_MODEL, seed=seed), train_set, validation, config, out)
                 descriptors = run_descriptors({'untrained': result.start_checkpoint,
                                                'trained': result.checkpoint or result.best_checkpoint},
                                               samples, demo_args.optimization, same_weights=result.best_epoch == 0)
-                scores: dict[str, dict[str, dict]] = {network: {} for network in NETWORKS}
-                for world, (_, queries) in evaluation.items():
-                    differences = {network: descriptor_differences(descriptors[network][world],
-                                                                   descriptors[network][world])
-                                   for network in NETWORKS}
-                    for condition in queries:
-                        by_matcher = score_world(differences, samples[world], condition, demo_args.radius)
-                        for network in NETWORKS:
-                            scores[network][f'{world} {condition}'] = by_matcher[network]
+                scores = score_worlds({world: {network: descriptor_differences(descriptors[network][world],
+                                                                               descriptors[network][world])
+                                               for network in NETWORKS} for world in evaluation},
+                                      samples, evaluation, demo_args.radius)
                 runs.setdefault(corpus, {})[seed] = {
                     'scores': scores, 'epochs': result.epochs, 'steps': result.steps, 'best_epoch': result.best_epoch,
                     'converged': result.converged, 'queries': result.query_samples,
@@ -142,10 +139,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 write_results(args.output, _report(args, argv, runs, sad, columns, time.monotonic() - started),
                               keep_notes=True)
     return 0
-
-
-def _cell(values: Sequence[float]) -> str:
-    return f'{values[0]:.2f}' if len(values) == 1 else f'{np.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})'
 
 
 def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[str, Mapping[int, dict]],
@@ -169,8 +162,8 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
                   + f' | {np.mean([sad[c][metric] for c in columns]):.2f} |']
         for corpus, by_seed in runs.items():
             for network in NETWORKS:
-                cells = [_cell([run['scores'][network][c][metric] for run in by_seed.values()]) for c in columns]
-                mean = _cell([float(np.mean([run['scores'][network][c][metric] for c in columns]))
+                cells = [table_cell([run['scores'][network][c][metric] for run in by_seed.values()]) for c in columns]
+                mean = table_cell([float(np.mean([run['scores'][network][c][metric] for c in columns]))
                               for run in by_seed.values()])
                 lines.append(f'| {corpus} | {network} | {len(by_seed)} | ' + ' | '.join(cells) + f' | {mean} |')
         lines.append('')

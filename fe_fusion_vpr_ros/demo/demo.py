@@ -80,7 +80,8 @@ from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 __all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
            'VALIDATION_EXPOSURE', 'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives',
-           'simulate_unseen_world', 'simulate_validation_world', 'train_network', 'untrained_network']
+           'simulate_unseen_world', 'simulate_validation_world', 'train_network', 'training_config',
+           'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -230,10 +231,7 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
     augmentation = {'train': Augmentation(copies=augment_copies, seed=seed), 'validation': None}
     samples = {name: traverse_samples(caches / folders[name], traverses, model.config, spacing, GROUND_TRUTH,
                                       reference, augmentation=augmentation[name]) for name, traverses in sets.items()}
-    config = TrainingConfig(epochs=50, patience=50, trainable=trainable, positive_radius_m=args.radius,
-                            negative_radius_m=2.5 * args.radius, recall_radius_m=args.radius,
-                            candidate_negatives=200, negatives_per_query=10, queries_per_step=4, pca_dim=0,
-                            seed=seed, time_budget_s=args.train_seconds, augment_copies=augment_copies)
+    config = training_config(args, seed=seed, trainable=trainable, augment_copies=augment_copies)
     run = out / 'training'
     if run.exists():  # a finished earlier run: train again from scratch
         for child in run.iterdir():
@@ -249,6 +247,19 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
                'start_validation_recall': {key.split('@')[1]: value for key, value in result.history[0].items()
                                            if key.startswith('recall@')}}
     return result.checkpoint or result.best_checkpoint, result.start_checkpoint, summary
+
+
+def training_config(args: argparse.Namespace, *, seed: int, trainable: str = 'aggregation',
+                    augment_copies: int = 0) -> TrainingConfig:
+    """The demo's training settings: radii scaled to ``args.radius``, ``args.train_seconds`` of epochs, no PCA.
+
+    ``trainable``'s default optimizer settings (Adam 1e-3 for the head); at most 50 epochs, as
+    patient as that, so the time budget or an epoch without a step ends the run.
+    """
+    return TrainingConfig(epochs=50, patience=50, trainable=trainable, positive_radius_m=args.radius,
+                          negative_radius_m=2.5 * args.radius, recall_radius_m=args.radius,
+                          candidate_negatives=200, negatives_per_query=10, queries_per_step=4, pca_dim=0,
+                          seed=seed, time_budget_s=args.train_seconds, augment_copies=augment_copies)
 
 
 def describe_drive(bag: Path, extractor: DescriptorExtractor, spacing_m: float, *,

@@ -37,8 +37,8 @@ def validation_score(recalls: Mapping[int, float]) -> tuple[float, float]:
     """What ranks the epochs (the best one, early stopping): Recall@5, ties broken by Recall@1.
 
     Recall@5 is NetVLAD's criterion; on a small validation set it saturates (1.0 already at
-    the k-means start of the demo's drives under the local-contrast input), and then only
-    Recall@1 still tells the epochs apart. Compare the tuples.
+    the k-means start on the demo world's own night drive under the local-contrast input),
+    and then only Recall@1 still tells the epochs apart. Compare the tuples.
     """
     return float(recalls[5]), float(recalls[1])
 
