@@ -32,9 +32,9 @@ from torch import nn
 from fe_fusion_vpr_ros.network.config import MODALITY_CHANNELS, ModelConfig, load_model_config
 from fe_fusion_vpr_ros.network.drw import AGGREGATIONS
 from fe_fusion_vpr_ros.network.errors import NetworkError
+from fe_fusion_vpr_ros.network.initialization import initialize_weights
 from fe_fusion_vpr_ros.network.msf import MSFNet
 from fe_fusion_vpr_ros.network.netvlad import NetVLAD
-from fe_fusion_vpr_ros.network.resnet_blocks import init_resnet_weights
 from fe_fusion_vpr_ros.network.tsfe import TSFENet
 
 __all__ = ['FEFusionNet', 'build_model', 'netvlad_groups']
@@ -58,12 +58,15 @@ class FEFusionNet(nn.Module):
         modality_channels = {name: MODALITY_CHANNELS[name] for name in config.modalities}
         self.tsfe = TSFENet(modality_channels, config.attention)
         self.msf = MSFNet(self.tsfe.out_channels, config.attention, config.scales, config.fusion_channels)
-        init_resnet_weights(self.tsfe)
-        init_resnet_weights(self.msf)
         self.netvlad_groups = netvlad_groups(config)
         self.netvlads = nn.ModuleDict(
             {key: NetVLAD(config.netvlad_clusters, config.fusion_channels) for key in self.netvlad_groups})
         self.aggregation = AGGREGATIONS[config.aggregation](len(config.scales))
+        # Drawn again in a fixed order with a sampler that gives the same bits on every CPU,
+        # so that a seed names one network everywhere (see network/initialization.py).
+        initialize_weights(self.tsfe, resnet=True)
+        initialize_weights(self.msf, resnet=True)
+        initialize_weights(self.aggregation, resnet=False)
 
     @property
     def descriptor_dim(self) -> int:
@@ -133,7 +136,8 @@ def build_model(config: ModelConfig | Mapping[str, Any] | str | os.PathLike[str]
     """Build a randomly initialized network from a config, a dict, a YAML path or a name.
 
     ``None`` builds the default full network (``models/fe_fusion.yaml``). With ``seed`` the
-    initialization is reproducible and leaves the global RNG state untouched.
+    initialization is reproducible, the same weights on every CPU, and leaves the global
+    RNG state untouched.
     """
     model_config = load_model_config(config)
     if seed is None:

@@ -27,6 +27,7 @@ from torch import nn
 from torch.nn.functional import normalize
 
 from fe_fusion_vpr_ros.network.errors import NetworkError
+from fe_fusion_vpr_ros.network.initialization import initialize_weights
 
 __all__ = ['NetVLAD', 'assignment_alpha', 'kmeans_centroids']
 
@@ -41,10 +42,23 @@ class NetVLAD(nn.Module):
         self.num_clusters = num_clusters
         self.dim = dim
         self.assign = nn.Conv2d(dim, num_clusters, kernel_size=1, bias=True)
-        # Unit vectors in the positive orthant, where the (ReLU) features live; random [0, 1)
-        # centroids of norm ~sqrt(C/3) would swamp every residual and make the descriptor of
-        # an uninitialized layer almost independent of the image.
-        self.centroids = nn.Parameter(normalize(torch.rand(num_clusters, dim), p=2, dim=1))
+        self.centroids = nn.Parameter(torch.empty(num_clusters, dim))
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """Random unit centroids and PyTorch-default assignment weights, the same bits on every CPU.
+
+        The centroids are unit vectors in the positive orthant, where the (ReLU) features
+        live; random [0, 1) centroids of norm ~sqrt(C/3) would swamp every residual and make
+        the descriptor of an uninitialized layer almost independent of the image. Their norm
+        is a sequential float64 sum (``cumsum``), not a vectorised reduction whose order
+        depends on the CPU.
+        """
+        initialize_weights(self.assign, resnet=False)
+        draws = self.centroids.uniform_(0.0, 1.0).double()
+        norms = draws.square().cumsum(dim=1)[:, -1:].sqrt()
+        self.centroids.copy_((draws / norms).float())
 
     @property
     def output_dim(self) -> int:

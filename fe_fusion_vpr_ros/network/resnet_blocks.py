@@ -4,9 +4,9 @@ not a dependency of this package.
 FE-Fusion-VPR reuses ResNet34's stages by name: ``conv2_x`` (3 basic blocks, 64 channels)
 in each TSFE-Net stem, ``conv4_x`` (6 blocks, 256 channels) and ``conv5_x`` (3 blocks,
 512 channels) in MSF-Net. A stage whose first block changes the width or the stride gets
-the usual projection shortcut (1x1 convolution + BatchNorm). Weights start from
-torchvision's defaults (Kaiming-normal fan-out for convolutions, BatchNorm at identity),
-since no pretrained weights can be downloaded; the project trains its own.
+the usual projection shortcut (1x1 convolution + BatchNorm). :class:`FEFusionNet` draws
+their starting weights (:mod:`fe_fusion_vpr_ros.network.initialization`), since no
+pretrained weights can be downloaded; the project trains its own.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ['RESNET34_BLOCKS', 'BasicBlock', 'init_resnet_weights', 'make_stage']
+__all__ = ['RESNET34_BLOCKS', 'BasicBlock', 'make_stage']
 
 #: Number of basic blocks per ResNet34 stage.
 RESNET34_BLOCKS: dict[str, int] = {'conv2_x': 3, 'conv3_x': 4, 'conv4_x': 6, 'conv5_x': 3}
@@ -48,15 +48,3 @@ def make_stage(in_channels: int, out_channels: int, name: str, stride: int) -> n
     blocks = [BasicBlock(in_channels, out_channels, stride)]
     blocks += [BasicBlock(out_channels, out_channels) for _ in range(RESNET34_BLOCKS[name] - 1)]
     return nn.Sequential(*blocks)
-
-
-def init_resnet_weights(module: nn.Module) -> None:
-    """torchvision's ResNet initialization, applied to every conv and BatchNorm in ``module``."""
-    for layer in module.modules():
-        if isinstance(layer, nn.Conv2d):
-            nn.init.kaiming_normal_(layer.weight, mode='fan_out', nonlinearity='relu')
-            if layer.bias is not None:
-                nn.init.zeros_(layer.bias)
-        elif isinstance(layer, nn.BatchNorm2d):
-            nn.init.ones_(layer.weight)
-            nn.init.zeros_(layer.bias)
