@@ -209,8 +209,53 @@ def test_an_unexpected_fingerprint_names_both_values(saved: Path, small_model: F
 
 def test_a_future_format_version_is_refused(saved: Path) -> None:
     _rewrite(saved, lambda payload: payload.update(format_version=99))
-    with pytest.raises(CheckpointError, match='format version 99, expected 1'):
+    with pytest.raises(CheckpointError, match='format version 99, expected 1 or 2'):
         load_checkpoint(saved)
+
+
+def _trained_head(seed: int) -> FEFusionNet:
+    """A small network as a CPU run leaves it: the encoders as seeded, NetVLAD moved."""
+    model = build_model(SMALL, seed=seed).eval()
+    with torch.no_grad():
+        model.netvlads['32'].centroids.mul_(0.5)
+    return model
+
+
+def test_weights_still_as_their_seed_drew_them_are_stored_as_the_seed(tmp_path: Path) -> None:
+    model = _trained_head(seed=4)
+    full, seeded = tmp_path / 'full.pt', tmp_path / 'seeded.pt'
+    fingerprint = save_checkpoint(full, model)
+    assert save_checkpoint(seeded, model, seeded_from=4) == fingerprint  # one model, one fingerprint
+    payload = torch.load(seeded, weights_only=True)
+    assert payload['format_version'] == 2 and list(payload['state_dict']) == ['netvlads.32.centroids']
+    assert sorted(payload['seeded_weights']['names']) == sorted(set(model.state_dict()) - {'netvlads.32.centroids'})
+    assert seeded.stat().st_size < full.stat().st_size / 5
+    loaded = load_checkpoint(seeded)
+    assert loaded.fingerprint == fingerprint
+    frame, events = textured_batch([4], 64, 64)
+    with torch.no_grad():
+        assert torch.equal(loaded.model(frame, events), model(frame, events))
+    # Another seed draws no random tensor alike: only constants (BatchNorm, zero biases) are left to it.
+    save_checkpoint(tmp_path / 'other.pt', model, seeded_from=5)
+    other = torch.load(tmp_path / 'other.pt', weights_only=True)
+    drawn = model.state_dict()
+    assert all(drawn[name].ndim <= 1 for name in other['seeded_weights']['names'])
+    assert 'tsfe.encoders.frame.conv1.0.weight' in other['state_dict']
+    assert load_checkpoint(tmp_path / 'other.pt').fingerprint == fingerprint
+
+
+def test_a_seeded_checkpoint_with_another_seed_or_unknown_names_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / 'seeded.pt'
+    save_checkpoint(path, _trained_head(seed=4), seeded_from=4)
+    _rewrite(path, lambda payload: payload['seeded_weights'].update(seed=5))
+    with pytest.raises(CheckpointError, match=r'draws the \d+ weights stored as seed 5 differently'):
+        load_checkpoint(path)
+    _rewrite(path, lambda payload: payload['seeded_weights'].update(seed=4, names=['no.such.weight']))
+    with pytest.raises(CheckpointError, match=r"seeded_weights names \['no.such.weight'\]"):
+        load_checkpoint(path)
+    _rewrite(path, lambda payload: payload['seeded_weights'].update(seed=-1))
+    with pytest.raises(CheckpointError, match='seeded_weights must be'):
+        load_checkpoint(path)
 
 
 def test_model_info_prints_the_fingerprint_and_refuses_bad_files(

@@ -17,6 +17,15 @@ after saving is refused too. Content a forger could reseal is bounded as well: t
 input size is at most :data:`~fe_fusion_vpr_ros.network.config.MAX_INPUT_SIDE` per side, and
 every weight and PCA term must be finite. Saving goes through :func:`atomic_write_bytes`.
 
+Weights stored as a seed (``format_version`` 2, ``save_checkpoint(seeded_from=S)``): every
+tensor bit-equal to what :func:`~fe_fusion_vpr_ros.network.build_model` draws with seed S is
+left out of ``state_dict`` and named in ``seeded_weights`` (``{'seed': S, 'names': [...]}``).
+On a CPU the encoders are not trained (only NetVLAD and DRW-Net are), so a trained network
+of 84 MB is about 1 MB this way. Loading draws them again (the same bits on every CPU,
+:mod:`~fe_fusion_vpr_ros.network.initialization`) and the fingerprint, computed over the
+whole state, proves they came out the same; a torch that draws differently is refused by
+name rather than given other weights.
+
 :func:`write_torch_file` and :func:`read_torch_file` are that saving and that safe reading
 for any such payload; the trainer's state file uses them too.
 """
@@ -37,14 +46,17 @@ import torch
 from fe_fusion_vpr_ros.atomic import atomic_write_bytes
 from fe_fusion_vpr_ros.network.config import ModelConfig
 from fe_fusion_vpr_ros.network.errors import CheckpointError, NetworkError
-from fe_fusion_vpr_ros.network.model import FEFusionNet
+from fe_fusion_vpr_ros.network.model import FEFusionNet, build_model
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
 
-__all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'LoadedCheckpoint', 'load_checkpoint',
-           'model_fingerprint', 'read_torch_file', 'save_checkpoint', 'write_torch_file']
+__all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'SEEDED_CHECKPOINT_VERSION', 'LoadedCheckpoint',
+           'load_checkpoint', 'model_fingerprint', 'read_torch_file', 'save_checkpoint', 'write_torch_file']
 
 CHECKPOINT_FORMAT = 'fe_fusion_vpr.checkpoint'
 CHECKPOINT_VERSION = 1
+#: The version of a checkpoint that stores some weights as their seed (``seeded_weights``).
+SEEDED_CHECKPOINT_VERSION = 2
+_MAX_SEED = 2**63 - 1  # torch.manual_seed's range
 _LABELS = ('name', 'description')  # config fields that do not change descriptors
 _REQUIRED_KEYS = ('format', 'format_version', 'config', 'input_size', 'normalization', 'state_dict',
                   'pca', 'metadata', 'fingerprint')
@@ -85,27 +97,63 @@ def model_fingerprint(config: ModelConfig, state_dict: Mapping[str, torch.Tensor
 
 
 def save_checkpoint(path: str | os.PathLike[str], model: FEFusionNet, *, pca: PCAWhitening | None = None,
-                    metadata: Mapping[str, Any] | None = None) -> str:
-    """Write ``model`` (and ``pca``) to ``path`` atomically; returns the fingerprint."""
+                    metadata: Mapping[str, Any] | None = None, seeded_from: int | None = None) -> str:
+    """Write ``model`` (and ``pca``) to ``path`` atomically; returns the fingerprint.
+
+    ``seeded_from``: the seed the model's weights were drawn from; the tensors still as
+    drawn are stored as that seed (format version 2), the others as they are.
+    """
     config = model.config
     if pca is not None and pca.input_dim != config.descriptor_dim:
         msg = f'{path}: PCA input dimension {pca.input_dim} != model descriptor dimension {config.descriptor_dim}'
         raise CheckpointError(msg)
     state_dict = {name: tensor.detach().cpu().clone() for name, tensor in model.state_dict().items()}
     fingerprint = model_fingerprint(config, state_dict, pca)
+    seeded = _still_as_drawn(config, state_dict, seeded_from) if seeded_from is not None else []
     payload = {
         'format': CHECKPOINT_FORMAT,
-        'format_version': CHECKPOINT_VERSION,
+        'format_version': SEEDED_CHECKPOINT_VERSION if seeded else CHECKPOINT_VERSION,
         'config': config.to_dict(),
         'input_size': [config.input.height, config.input.width],
         'normalization': config.to_dict()['normalization'],
-        'state_dict': state_dict,
+        'state_dict': {name: tensor for name, tensor in state_dict.items() if name not in set(seeded)},
         'pca': pca.to_state() if pca is not None else None,
         'metadata': dict(metadata or {}),
         'fingerprint': fingerprint,
     }
+    if seeded:
+        payload['seeded_weights'] = {'seed': int(seeded_from), 'names': seeded}
     write_torch_file(path, payload)
     return fingerprint
+
+
+def _still_as_drawn(config: ModelConfig, state_dict: Mapping[str, torch.Tensor], seed: int) -> list[str]:
+    """Names of the tensors bit-equal to the ones ``build_model(config, seed=seed)`` draws."""
+    if not 0 <= int(seed) <= _MAX_SEED:
+        msg = f'seeded_from {seed}: expected a seed in [0, {_MAX_SEED}]'
+        raise CheckpointError(msg)
+    drawn = build_model(config, seed=int(seed)).state_dict()
+    return sorted(name for name, tensor in state_dict.items()
+                  if name in drawn and tensor.dtype == drawn[name].dtype and torch.equal(tensor, drawn[name]))
+
+
+def _with_seeded_weights(path: Path, config: ModelConfig, state_dict: Mapping[str, torch.Tensor],
+                         seeded: Any) -> dict[str, torch.Tensor]:
+    """The whole state: the stored tensors and those ``seeded_weights`` names, drawn again from its seed."""
+    if (not isinstance(seeded, Mapping) or set(seeded) != {'seed', 'names'} or isinstance(seeded['seed'], bool)
+            or not isinstance(seeded['seed'], int) or not 0 <= seeded['seed'] <= _MAX_SEED
+            or not isinstance(seeded['names'], list) or not all(isinstance(n, str) for n in seeded['names'])):
+        msg = (f'{path}: seeded_weights must be {{"seed": an integer in [0, {_MAX_SEED}], '
+               f'"names": a list of weight names}}, got {str(seeded)[:200]}')
+        raise CheckpointError(msg)
+    drawn = build_model(config, seed=seeded['seed']).state_dict()
+    unknown = [name for name in seeded['names'] if name not in drawn]
+    stored = [name for name in seeded['names'] if name in state_dict]
+    if unknown or stored:
+        msg = (f'{path}: seeded_weights names {(unknown or stored)[:5]} '
+               + ('that model ' + repr(config.name) + ' does not have' if unknown else 'that are also stored'))
+        raise CheckpointError(msg)
+    return {**{name: drawn[name] for name in seeded['names']}, **state_dict}
 
 
 def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device = 'cpu',
@@ -124,11 +172,18 @@ def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device 
     if not isinstance(state_dict, Mapping) or not all(isinstance(t, torch.Tensor) for t in state_dict.values()):
         msg = f'{path}: state_dict must be a mapping of names to tensors'
         raise CheckpointError(msg)
+    seeded = payload['format_version'] == SEEDED_CHECKPOINT_VERSION
+    if seeded:
+        state_dict = _with_seeded_weights(path, config, state_dict, payload.get('seeded_weights'))
     stored = payload['fingerprint']
     computed = model_fingerprint(config, state_dict, pca)
     if stored != computed:
+        cause = ('the file is corrupted or was edited' if not seeded else
+                 f'the file is corrupted or was edited, or this torch {torch.__version__} draws the '
+                 f'{len(payload["seeded_weights"]["names"])} weights stored as seed '
+                 f'{payload["seeded_weights"]["seed"]} differently from the one that saved it')
         msg = (f'{path}: contents changed after saving (stored fingerprint {stored}, '
-               f'computed {computed}); the file is corrupted or was edited')
+               f'computed {computed}); {cause}')
         raise CheckpointError(msg)
     if expected_fingerprint is not None and expected_fingerprint != stored:
         msg = f'{path}: model fingerprint {stored} differs from the expected {expected_fingerprint}'
@@ -172,8 +227,9 @@ def _read_payload(path: Path) -> dict[str, Any]:
         found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
         msg = f'{path}: not an FE-Fusion-VPR checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})'
         raise CheckpointError(msg)
-    if payload.get('format_version') != CHECKPOINT_VERSION:
-        msg = f'{path}: checkpoint format version {payload.get("format_version")!r}, expected {CHECKPOINT_VERSION}'
+    if payload.get('format_version') not in (CHECKPOINT_VERSION, SEEDED_CHECKPOINT_VERSION):
+        msg = (f'{path}: checkpoint format version {payload.get("format_version")!r}, expected '
+               f'{CHECKPOINT_VERSION} or {SEEDED_CHECKPOINT_VERSION}')
         raise CheckpointError(msg)
     missing = [key for key in _REQUIRED_KEYS if key not in payload]
     if missing:

@@ -15,7 +15,9 @@ Recall@5) and ``model.pt`` (the best weights with their PCA-whitening) are check
 :func:`~fe_fusion_vpr_ros.network.save_checkpoint` with :func:`checkpoint_metadata`
 (``trained: true`` when the weights come from a trained epoch, ``trained: false`` with
 ``untrained_reason`` when the best validation was epoch 0's k-means start; the config, the
-caller's data description, the samples, steps and validation figures). Every file is
+caller's data description, the samples, steps and validation figures); the weights still as
+the run's ``seed`` drew them (the encoders, when only NetVLAD and DRW-Net train) are stored
+as that seed (``seeded_from``), so each is about 1 MB instead of 84. Every file is
 written atomically; under ``torchrun`` only rank 0 calls the writers.
 """
 
@@ -212,9 +214,15 @@ def checkpoint_metadata(config: TrainingConfig, data: Mapping[str, Any], samples
             'recall_radius_m': config.recall_radius_m}
 
 
+def _weight_seed(metadata: Mapping[str, Any]) -> int | None:
+    """The run's seed, which drew its starting weights: the untrained ones are stored as it (~1 MB, not 84)."""
+    seed = metadata.get('training_config', {}).get('seed')
+    return seed if isinstance(seed, int) and not isinstance(seed, bool) else None
+
+
 def save_best(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
     """Write ``output/best.pt``: the weights of the best validation so far."""
-    save_checkpoint(output / BEST_FILE, model, metadata=metadata)
+    save_checkpoint(output / BEST_FILE, model, metadata=metadata, seeded_from=_weight_seed(metadata))
 
 
 def save_start(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) -> None:
@@ -223,7 +231,7 @@ def save_start(output: Path, model: FEFusionNet, metadata: Mapping[str, Any]) ->
     The baseline a comparison needs: the same weights, centroids and k-means data as the
     trained run, so the difference is what training did and nothing else.
     """
-    save_checkpoint(output / START_FILE, model, metadata=metadata)
+    save_checkpoint(output / START_FILE, model, metadata=metadata, seeded_from=_weight_seed(metadata))
 
 
 def load_best(output: Path, device: torch.device) -> LoadedCheckpoint:
@@ -233,7 +241,7 @@ def load_best(output: Path, device: torch.device) -> LoadedCheckpoint:
 
 def save_model(output: Path, model: FEFusionNet, pca: PCAWhitening | None, metadata: Mapping[str, Any]) -> None:
     """Write ``output/model.pt``: the run's product, the best weights with their PCA-whitening."""
-    save_checkpoint(output / MODEL_FILE, model, pca=pca, metadata=metadata)
+    save_checkpoint(output / MODEL_FILE, model, pca=pca, metadata=metadata, seeded_from=_weight_seed(metadata))
 
 
 def plain_json(value: dict[str, Any], what: str) -> dict[str, Any]:
