@@ -9,9 +9,11 @@ nor evaluated) on two training sets, over seeds:
 
 - ``one world``: the demo world's training drives (world ``--world-seed``);
 - ``N worlds``: those and the daytime, sunset and night drives of each ``--extra-world-seeds``
-  world. Every world's ground truth starts at the same metric origin, so each extra world's
-  positions are moved 10 km apart first: no place of one world is a positive or a
-  close negative of another's. The daytime drives together are the database traverse.
+  world. Every world's ground truth starts at the same metric origin; each world is one
+  training area (:func:`~fe_fusion_vpr_ros.training.areas.join_areas`, what ``train`` does
+  with one ``--train`` per world): the daytime drives together are the database traverse,
+  and the worlds lie 10 km apart, so no place of one is a positive or a close negative of
+  another's.
 
 Each run is scored on the very same keyframes as its k-means start (epoch 0: random
 weights, NetVLAD centroids by k-means on its own training frames) and as the SAD pixel
@@ -51,29 +53,24 @@ from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model, load_model_con
 from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.recordings import GeoReference
 from fe_fusion_vpr_ros.training import Samples, train
+from fe_fusion_vpr_ros.training.areas import join_areas
 from fe_fusion_vpr_ros.training.config import TRAINABLE
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
 RESULTS = Path(__file__).resolve().parent / 'results' / 'bench_multiworld.md'
-#: Metres between the origins of two training worlds: far beyond any radius of the run.
-WORLD_SPACING_M = 10_000.0
 
 
 def training_set(caches: Path, worlds: Sequence[tuple[int, Mapping[tuple[str, str], Path], str]],
                  spacing_m: float) -> Samples:
-    """The daytime / sunset / night drives of ``worlds`` (seed, bags, role) as one set, worlds 10 km apart."""
-    parts = []
-    for number, (seed, bags, role) in enumerate(worlds):
+    """The daytime / sunset / night drives of ``worlds`` (seed, bags, role): one area each, as ``train`` joins them."""
+    areas = []
+    for seed, bags, role in worlds:
         traverses = [Traverse(bags[(role, 'daytime')], name='0-daytime'),
                      *(Traverse(bags[(role, condition)], name=f'1-{condition}') for condition in demo.QUERIES)]
-        samples = traverse_samples(caches / f'world{seed}', traverses, load_model_config(DEFAULT_MODEL),
-                                   PipelineConfig.distance_keyframes(spacing_m), demo.GROUND_TRUTH, GeoReference())
-        parts.append((samples, np.array([number * WORLD_SPACING_M, 0.0, 0.0])))
-    return Samples.from_arrays(np.concatenate([s.frames for s, _ in parts]),
-                               np.concatenate([s.events for s, _ in parts]),
-                               np.concatenate([s.stamps_ns for s, _ in parts]),
-                               np.concatenate([s.positions + offset for s, offset in parts]),
-                               np.concatenate([s.traverses for s, _ in parts]))
+        areas.append(traverse_samples(caches / f'world{seed}', traverses, load_model_config(DEFAULT_MODEL),
+                                      PipelineConfig.distance_keyframes(spacing_m), demo.GROUND_TRUTH,
+                                      GeoReference()))
+    return join_areas(areas)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -31,7 +31,9 @@ def setup(tiny_model: str, simulated_drive: SimulatedDrives) -> dict:
     bags = {name: simulated_drive(9, condition, seed, route_length=40.0, duration_s=14.0).bag
             for name, condition, seed in (('ref', 'daytime', 1), ('query', 'sunset', 2), ('vref', 'daytime', 3),
                                           ('vquery', 'night', 4), ('ref2', 'sunset', 5))}
-    return {'model': tiny_model, **bags}
+    other_world = {name: simulated_drive(10, condition, seed, route_length=40.0, duration_s=14.0).bag
+                   for name, condition, seed in (('w10ref', 'daytime', 1), ('w10query', 'night', 2))}
+    return {'model': tiny_model, **bags, **other_world}
 
 
 def test_the_training_yaml_lists_every_setting_with_its_default() -> None:
@@ -119,6 +121,33 @@ def test_the_first_n_training_bags_form_one_database(setup: dict, tmp_path: Path
     assert metadata['data']['augmentation']['copies'] == 1
     assert metadata['samples']['validation'] == load_checkpoint(tmp_path / 'alone' / 'model.pt').metadata[
         'samples']['validation']
+
+
+@pytest.mark.slow
+def test_each_train_option_adds_an_area_with_its_own_database_kept_apart(setup: dict, tmp_path: Path) -> None:
+    # Two simulated worlds: their ground truth both starts at the origin of the map frame.
+    def run(out: Path, *areas: tuple[str, str]) -> dict:
+        argv = ['train']
+        for reference, query in areas:
+            argv += ['--train', str(setup[reference]), str(setup[query])]
+        with pytest.warns(NotTrainedWarning):
+            assert main([*argv, '--validate', str(setup['vref']), str(setup['vquery']), '--out', str(out),
+                         '--model', setup['model'], *QUICK]) == 0
+        return load_checkpoint(out / 'model.pt').metadata
+
+    first = run(tmp_path / 'first', ('ref', 'query'))['samples']['train']
+    second = run(tmp_path / 'second', ('w10ref', 'w10query'))['samples']['train']
+    both = run(tmp_path / 'both', ('ref', 'query'), ('w10ref', 'w10query'))
+    summary = both['samples']['train']
+    assert both['data']['train']['areas'] == 2
+    assert summary['traverses'] == ['00-database', f'area1:01-{setup["query"].name}',
+                                    f'area2:01-{setup["w10query"].name}']
+    assert summary['database_samples'] == first['database_samples'] + second['database_samples']
+    assert summary['query_samples'] == first['query_samples'] + second['query_samples']
+    assert sorted(p.name for p in (tmp_path / 'both' / 'cache').iterdir()) == ['train-area1', 'train-area2',
+                                                                                'validation']
+    # Every training query still finds a positive: in its own area (the other is 10 km away).
+    assert summary['queries_without_positive'] == 0
 
 
 @pytest.mark.slow

@@ -2,9 +2,12 @@
 
 The paper's weakly supervised triplet training (:mod:`fe_fusion_vpr_ros.training`): the
 first bag of ``--train`` is the database traverse (the first N with ``--train-database-bags
-N``: one database of several drives) and the others are queries (likewise
-``--validate``, a held-out drive: a validation query that is also a training bag is refused,
-a validation database that is one is warned about); positions from ``--gps BAG=FILE``
+N``: one database of several drives) and the others are queries (likewise ``--validate``, a
+held-out drive: a validation query that is also a training bag is refused, a validation
+database that is one is warned about). ``--train`` given again adds an area (another town,
+another simulated world: its own database and queries, kept apart from the others by
+:func:`~fe_fusion_vpr_ros.training.areas.join_areas`, so its positions may be in a frame of
+its own). Positions from ``--gps BAG=FILE``
 (NMEA 0183 or CSV) or a position topic, a GPS logger's clock offset with ``--gps-offset-s
 BAG=SECONDS``. Bags may be DDD20 ``.hdf5`` recordings. Keyframes (one per ``--spacing-m``)
 are decoded once into a sample cache under ``DIR/cache``. Settings come from
@@ -43,6 +46,7 @@ from fe_fusion_vpr_ros.pipeline import PipelineConfig
 from fe_fusion_vpr_ros.resources import config_dir
 from fe_fusion_vpr_ros.tools.recording_args import add_gps_offset_option, add_topic_options, recording_options
 from fe_fusion_vpr_ros.training import Samples, TrainingConfig, init_distributed, init_from_resnet34, train
+from fe_fusion_vpr_ros.training.areas import join_areas
 from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.recordings import Traverse, shared_reference, traverse_samples
 from fe_fusion_vpr_ros.training.state import START_FILE
@@ -149,9 +153,11 @@ def _data_encoders(model: FEFusionNet, samples: Samples, settings: TrainingConfi
 def main(argv: Sequence[str] | None = None) -> int:
     """Train; returns 0, 130 when interrupted (state saved), or raises a package error naming the bad input."""
     parser = argparse.ArgumentParser(prog='fe-fusion-vpr train', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--train', nargs='+', type=Path, required=True, help='database bag, then query bags')
+    parser.add_argument('--train', nargs='+', type=Path, required=True, action='append',
+                        help='database bag, then query bags, of one area; given again for each further area '
+                             '(areas are kept apart: none is a place of another)')
     parser.add_argument('--train-database-bags', type=int, default=1, metavar='N',
-                        help='the first N bags of --train together form the training database (default 1)')
+                        help='the first N bags of each --train together form its database (default 1)')
     parser.add_argument('--validate', nargs='+', type=Path, required=True,
                         help='held-out database bag, then query bags')
     parser.add_argument('--out', type=Path, required=True, help='output directory (checkpoints, logs, cache)')
@@ -171,11 +177,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(list(argv or []))
     settings = training_config(args.config, args.overrides)
     gps = _gps(args.gps)
-    sets = {'train': _traverses(args.train, gps, '--train', args.train_database_bags),
-            'validation': _traverses(args.validate, gps, '--validate')}
-    _check_held_out(args.train, args.validate)
+    areas = [_traverses(bags, gps, '--train' if len(args.train) == 1 else f'--train (area {number})',
+                        args.train_database_bags) for number, bags in enumerate(args.train, start=1)]
+    validation = _traverses(args.validate, gps, '--validate')
+    train_bags = [bag for bags in args.train for bag in bags]
+    _check_held_out(train_bags, args.validate)
     # --gps names each bag's files: given per traverse.
-    options = recording_options(args, bags=[*args.train, *args.validate], gps_files=())
+    options = recording_options(args, bags=[*train_bags, *args.validate], gps_files=())
     ingestion = PipelineConfig.distance_keyframes(args.spacing_m)
     model = build_model(args.model, seed=settings.seed)
     encoder_init: dict[str, Any] = dict(RANDOM_ENCODERS)
@@ -184,15 +192,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'ResNet-34 initialization: {report}')
         encoder_init = {'encoders': 'resnet34', 'file': str(args.init_resnet34), 'loaded': len(report.loaded)}
     context = init_distributed()
-    reference = shared_reference([*sets['train'], *sets['validation']], options)
+    reference = shared_reference([*(t for area in areas for t in area), *validation], options)
+    caches = {'validation': validation} | ({'train': areas[0]} if len(areas) == 1 else
+                                           {f'train-area{n}': area for n, area in enumerate(areas, start=1)})
 
     # Augmented copies of the training keyframes only: validation measures the recordings as they are.
     augmentation = {'train': Augmentation(copies=settings.augment_copies, seed=settings.seed), 'validation': None}
 
     def load_samples() -> dict:
-        return {name: traverse_samples(args.out / 'cache' / name, traverses, model.config, ingestion, options,
-                                       reference, augmentation=augmentation[name])
-                for name, traverses in sets.items()}
+        loaded = {name: traverse_samples(args.out / 'cache' / name, traverses, model.config, ingestion, options,
+                                         reference, augmentation=augmentation[name.partition('-')[0]])
+                  for name, traverses in caches.items()}
+        return {'train': join_areas([loaded[name] for name in caches if name != 'validation'],
+                                    shared_frame=reference.frame is not None),
+                'validation': loaded['validation']}
 
     if context.is_main:
         samples = load_samples()  # builds the caches once
@@ -204,7 +217,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.init_encoders == 'data':
         encoder_init = _data_encoders(model, samples['train'], settings)
     data = {name: {'traverses': [t.name for t in traverses], 'samples': len(samples[name])}
-            for name, traverses in sets.items()}
+            for name, traverses in (('train', areas[0]), ('validation', validation))}
+    if len(areas) > 1:  # the joined names: one database, each query after its area
+        data['train'].update(traverses=list(samples['train'].traverse_names()), areas=len(areas))
     data['encoder_init'] = encoder_init
     if settings.augment_copies:
         data['augmentation'] = augmentation['train'].to_dict()
