@@ -16,6 +16,7 @@ from fe_fusion_vpr_ros.network import CheckpointError, FEFusionNet, ModelConfig,
 from fe_fusion_vpr_ros.network import config as config_module
 from fe_fusion_vpr_ros.network.checkpoint import load_checkpoint, model_fingerprint, save_checkpoint
 from fe_fusion_vpr_ros.network.pca import PCAWhitening, fit_pca_whitening
+from fe_fusion_vpr_ros.resources import models_dir
 from fe_fusion_vpr_ros.testing.textured_inputs import textured_batch
 
 SMALL = {'name': 'small', 'scales': [32], 'aggregation': 'concat', 'netvlad_clusters': 8}  # no conv5_x
@@ -256,6 +257,21 @@ def test_a_seeded_checkpoint_with_another_seed_or_unknown_names_is_refused(tmp_p
     _rewrite(path, lambda payload: payload['seeded_weights'].update(seed=-1))
     with pytest.raises(CheckpointError, match='seeded_weights must be'):
         load_checkpoint(path)
+
+
+def test_a_shipped_checkpoint_is_found_by_name_and_an_unknown_name_lists_them(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    loaded = load_checkpoint('fe_fusion_general')
+    assert loaded.path == models_dir() / 'fe_fusion_general.pt'
+    assert loaded.metadata['trained'] is True and loaded.metadata['data']['train']['areas'] == 4
+    assert loaded.path.stat().st_size < 2_000_000  # the encoders are stored as their seed
+    with pytest.raises(CheckpointError, match=r"unknown shipped checkpoint \(in .*\) 'no_such_model'; expected "
+                                              r'one of fe_fusion_general'):
+        load_checkpoint('no_such_model')
+    # A file of that name in the working directory is a path, not a name.
+    save_checkpoint(tmp_path / 'fe_fusion_general', build_model(SMALL, seed=0))
+    monkeypatch.chdir(tmp_path)
+    assert load_checkpoint('fe_fusion_general').config.name == 'small'
 
 
 def test_model_info_prints_the_fingerprint_and_refuses_bad_files(

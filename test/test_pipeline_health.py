@@ -163,14 +163,17 @@ def test_start_up_notes_name_what_to_change(checkpoint: tuple[Path, str], tmp_pa
     by_time = (logging.INFO, 'sequence matching over 10 keyframes chosen by time: lines of 0.5-2 places per keyframe, '
                              'and a stop breaks them; odometry with min_travel_m gives keyframes by distance')
     untrained = _pipeline(None, model=str(model), seed=3, min_travel_m=2.0)
+    # The shipped general checkpoint is named as the alternative to training.
+    alternatives = ('(fe-fusion-vpr train on your own recordings, or the shipped fe_fusion_general '
+                    '(see models/fe_fusion_general.md))')
     assert startup_notes(untrained, odometry=False) == [
         (logging.WARNING, f"UNTRAINED network: '{model}' with random weights (seed 3); pass a trained checkpoint "
-                          '(fe-fusion-vpr train) for real loop closures'), pca_note, travel_note, by_time]
+                          f'for real loop closures {alternatives}'), pca_note, travel_note, by_time]
     assert startup_notes(untrained, odometry=True)[-1] == pca_note  # keyframes by distance: no sequence note
     unmarked = _pipeline(checkpoint[0])
     assert startup_notes(unmarked, odometry=False) == [
         (logging.WARNING, f'UNTRAINED network: checkpoint {checkpoint[0]} is not marked trained (metadata trained: '
-                          'None); pass a trained checkpoint (fe-fusion-vpr train) for real loop closures'), pca_note,
+                          f'None); pass a trained checkpoint for real loop closures {alternatives}'), pca_note,
         by_time]
     assert startup_notes(_pipeline(checkpoint[0], sequence_length=1), odometry=False)[-1] == pca_note
     # A map whose index keeps no descriptors is searched with single keyframes, and the notes say why.

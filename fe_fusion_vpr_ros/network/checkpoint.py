@@ -48,9 +48,12 @@ from fe_fusion_vpr_ros.network.config import ModelConfig
 from fe_fusion_vpr_ros.network.errors import CheckpointError, NetworkError
 from fe_fusion_vpr_ros.network.model import FEFusionNet, build_model
 from fe_fusion_vpr_ros.network.pca import PCAWhitening
+from fe_fusion_vpr_ros.resources import models_dir
+from msg_adapters.registry import lookup
 
 __all__ = ['CHECKPOINT_FORMAT', 'CHECKPOINT_VERSION', 'SEEDED_CHECKPOINT_VERSION', 'LoadedCheckpoint',
-           'load_checkpoint', 'model_fingerprint', 'read_torch_file', 'save_checkpoint', 'write_torch_file']
+           'checkpoint_path', 'load_checkpoint', 'model_fingerprint', 'read_torch_file', 'save_checkpoint',
+           'shipped_checkpoints', 'write_torch_file']
 
 CHECKPOINT_FORMAT = 'fe_fusion_vpr.checkpoint'
 CHECKPOINT_VERSION = 1
@@ -156,10 +159,28 @@ def _with_seeded_weights(path: Path, config: ModelConfig, state_dict: Mapping[st
     return {**{name: drawn[name] for name in seeded['names']}, **state_dict}
 
 
+def shipped_checkpoints() -> dict[str, Path]:
+    """The checkpoints shipped with the package: name (file stem) -> ``.pt`` file in ``models/``."""
+    return {path.stem: path for path in sorted(models_dir().glob('*.pt'))}
+
+
+def checkpoint_path(source: str | os.PathLike[str]) -> Path:
+    """The file of a checkpoint path, or of a shipped checkpoint's name (``'fe_fusion_general'``).
+
+    A string without a directory part or suffix is a name, as model config names are; an
+    unknown name is an error listing the shipped ones.
+    """
+    path = Path(source)
+    if not path.suffix and path.name == str(source) and not path.exists():
+        path = lookup(shipped_checkpoints(), str(source), what=f'shipped checkpoint (in {models_dir()})',
+                      error=CheckpointError)
+    return path
+
+
 def load_checkpoint(path: str | os.PathLike[str], *, device: str | torch.device = 'cpu',
                     expected_fingerprint: str | None = None) -> LoadedCheckpoint:
-    """Read and verify a checkpoint; every failure is a :class:`CheckpointError` naming the file."""
-    path = Path(path)
+    """Read and verify a checkpoint (a path or a shipped name); a failure is a :class:`CheckpointError` naming it."""
+    path = checkpoint_path(path)
     payload = _read_payload(path)
     try:
         config = ModelConfig.from_dict(payload['config'], source=f'{path} (config)')

@@ -44,7 +44,8 @@ class PipelineConfig:
     """
 
     checkpoint: str = setting(
-        '', 'network checkpoint (.pt); empty = the "model" config with seeded random weights (untrained)')
+        '', 'network checkpoint: a .pt path, or the name of one shipped in models/ (fe_fusion_general); '
+            'empty = the "model" config with seeded random weights (untrained)')
     model: str = setting(DEFAULT_MODEL,
                          'model variant name in models/ or YAML path, used only when checkpoint is empty')
     seed: int = setting(0, 'weight seed of the untrained network', bounds=(0, 2**31 - 1))

@@ -11,6 +11,7 @@ import logging
 
 from fe_fusion_vpr_ros.atomic import current_version
 from fe_fusion_vpr_ros.errors import AtomicWriteError
+from fe_fusion_vpr_ros.network.checkpoint import shipped_checkpoints
 from fe_fusion_vpr_ros.pipeline.config import PipelineConfig
 from fe_fusion_vpr_ros.pipeline.loop_closure import LoopClosurePipeline
 
@@ -52,8 +53,9 @@ def startup_notes(pipeline: LoopClosurePipeline, *, odometry: bool) -> list[Note
                   f'{extractor.metadata.get("trained")!r}' + (f': {reason}' if reason else '') + ')'
                   if config.checkpoint
                   else f'{config.model!r} with random weights (seed {config.seed})')
-        notes.append((logging.WARNING, f'UNTRAINED network: {source}; pass a trained checkpoint '
-                                       '(fe-fusion-vpr train) for real loop closures'))
+        shipped = ''.join(f', or the shipped {name} (see models/{name}.md)' for name in shipped_checkpoints())
+        notes.append((logging.WARNING, f'UNTRAINED network: {source}; pass a trained checkpoint for real loop '
+                                       f'closures (fe-fusion-vpr train on your own recordings{shipped})'))
     if extractor.pca is None:
         notes.append((logging.INFO, f'descriptors are {extractor.descriptor_dim}-d: the network has no '
                                     'PCA-whitening (fe-fusion-vpr train fits one), so the map costs '
