@@ -12,7 +12,7 @@ import yaml
 from fe_fusion_vpr_ros.cli import main
 from fe_fusion_vpr_ros.database import PlaceDatabase
 from fe_fusion_vpr_ros.demo import demo
-from fe_fusion_vpr_ros.network import DEFAULT_MODEL, load_checkpoint, load_model_config
+from fe_fusion_vpr_ros.network import DEFAULT_MODEL, build_model, load_checkpoint, load_model_config, save_checkpoint
 from fe_fusion_vpr_ros.testing.simulated_drives import SimulatedDrives
 
 TINY = {'name': 'tiny', 'input': {'height': 64, 'width': 64}, 'netvlad_clusters': 8, 'fusion_channels': 32}
@@ -24,10 +24,22 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     tiny = load_model_config({**load_model_config(DEFAULT_MODEL).to_dict(), **TINY})
     model.write_text(yaml.safe_dump(tiny.to_dict()))
     out = tmp_path / 'demo'
+    # A stand-in for the shipped general checkpoint at the tiny size, trained (by its metadata)
+    # on the demo's world 7 and on world 1, validated on world 5.
+    general = tmp_path / 'general.pt'
+    save_checkpoint(general, build_model(tiny, seed=1), metadata={'trained': True, 'data': {
+        'train': {'traverses': ['00-database', 'area1:01-world7_sunset_t2', 'area2:01-world1_night_t3']},
+        'validation': {'traverses': ['00-world5_daytime_t1', '01-world5_night_t3']}}})
     assert main(['demo', '--out', str(out), '--route-length', '40', '--duration', '12', '--spacing', '1',
-                 '--radius', '2', '--train-seconds', '5', '--model', str(model)]) == 0
+                 '--radius', '2', '--train-seconds', '5', '--model', str(model),
+                 '--general-checkpoint', str(general)]) == 0
     results = json.loads((out / 'results.json').read_text())
-    rows = ['untrained', 'untrained + sequence 10', 'trained', 'trained + sequence 10', 'sad', 'sad + sequence 10']
+    rows = ['untrained', 'untrained + sequence 10', 'trained', 'trained + sequence 10', 'general',
+            'general + sequence 10', 'sad', 'sad + sequence 10']
+    assert results['general']['worlds'] == {'train': [1, 7], 'validation': [5]}
+    assert results['general']['exposure'] == {
+        'results': 'a training world of the general checkpoint too (its worlds: 1, 7)',
+        'unseen_world': 'never seen by the general checkpoint either (trained on worlds 1, 7)'}
     assert list(results['results']) == rows and results['training']['epochs'] >= 1
     # The untrained rows are the training run's own k-means start, and its validation recall is reported.
     assert set(results['training']['start_validation_recall']) == {'1', '5', '10'}
@@ -63,6 +75,14 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     for by_condition in unseen['results'].values():
         assert set(by_condition) == {'sunset', 'night', 'sunrise'}
         assert all(metrics['queries'] > 0 for metrics in by_condition.values())
+
+
+def test_the_shipped_general_checkpoint_names_the_worlds_it_was_trained_and_validated_on() -> None:
+    # Its model card: trained on worlds 7, 1, 2 and 3, validated on world 5.
+    metadata = load_checkpoint(demo.GENERAL_CHECKPOINT).metadata
+    assert demo.simulated_worlds(metadata) == {'train': [1, 2, 3, 7], 'validation': [5]}
+    assert demo.simulated_worlds({'data': {'train': {'traverses': ['00-rec1501983083.hdf5']}}}) == {
+        'train': [], 'validation': []}
 
 
 @pytest.mark.slow

@@ -25,6 +25,12 @@
    new places, sunset and night queries (conditions seen in training) and sunrise (a
    condition in no training set), so what generalises shows beside what was fitted.
 
+Beside the two, the shipped general checkpoint (``--general-checkpoint``, default
+``fe_fusion_general``: NetVLAD + DRW-Net trained on four simulated worlds; ``''`` leaves it
+out) is scored on the same drives, and the results say which of the demo's worlds it was
+trained or validated on (:func:`simulated_worlds`, from its training bags' names): the
+default demo world 7 is one of its training worlds, world 11 is not.
+
 Every bag goes through the offline tools' path (:mod:`fe_fusion_vpr_ros.recordings`, the
 live node's own ingestion). The radii are scaled to the 240 m loop: positives within
 ``--radius`` (10 m), negatives beyond 2.5 times that, a retrieval correct within
@@ -36,6 +42,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import re
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -78,10 +85,10 @@ from fe_fusion_vpr_ros.training import TrainingConfig, train
 from fe_fusion_vpr_ros.training.augment import Augmentation
 from fe_fusion_vpr_ros.training.recordings import Traverse, traverse_samples
 
-__all__ = ['EXPOSURE', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE', 'UNSEEN_QUERIES',
-           'VALIDATION_EXPOSURE', 'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives',
-           'simulate_unseen_world', 'simulate_validation_world', 'train_network', 'training_config',
-           'untrained_network']
+__all__ = ['EXPOSURE', 'GENERAL_CHECKPOINT', 'GROUND_TRUTH', 'QUERIES', 'SEQUENCE_LENGTH', 'UNSEEN_EXPOSURE',
+           'UNSEEN_QUERIES', 'VALIDATION_EXPOSURE', 'describe_drive', 'evaluate_held_out', 'main', 'simulate_drives',
+           'simulate_unseen_world', 'simulate_validation_world', 'simulated_worlds', 'train_network',
+           'training_config', 'untrained_network']
 
 #: (role, condition) per traverse seed 1..7.
 TRAVERSES: tuple[tuple[str, str], ...] = (
@@ -102,6 +109,8 @@ VALIDATION_EXPOSURE = ('a world neither trained on nor evaluated (its daytime ma
 _INIT_IMAGES = 24
 #: The simulator writes exact poses on /ground_truth/pose beside its noisy /gps/fix.
 GROUND_TRUTH = RecordingOptions(position_topic='/ground_truth/pose')
+#: The shipped checkpoint scored beside the demo's own networks (models/fe_fusion_general.md).
+GENERAL_CHECKPOINT = 'fe_fusion_general'
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -123,7 +132,35 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--model', default=DEFAULT_MODEL, help='model variant from models/ or a YAML path')
     parser.add_argument('--optimization', default='auto', choices=('auto', *sorted(OPTIMIZATIONS)),
                         help='inference path of the maps and queries (training always runs eager)')
+    parser.add_argument('--general-checkpoint', default=GENERAL_CHECKPOINT,
+                        help="a trained checkpoint scored beside the demo's own (path or shipped name; '' = none)")
     return parser
+
+
+def simulated_worlds(metadata: Mapping[str, Any]) -> dict[str, list[int]]:
+    """The simulated world seeds a ``train`` checkpoint learnt from and was validated on, by set.
+
+    Read from its traverse names (``data.<set>.traverses``), which name the simulator's bags
+    (``world7_sunset_t2``, :func:`~fe_fusion_vpr_ros.sim.writer.bag_name`); a set of other
+    recordings gives no seeds.
+    """
+    data = metadata.get('data', {})
+    return {name: sorted({int(seed) for traverse in data.get(name, {}).get('traverses', [])
+                          for seed in re.findall(r'world(\d+)_', str(traverse))})
+            for name in ('train', 'validation')}
+
+
+def _general_exposure(worlds: Mapping[str, Sequence[int]], world_seed: int) -> str:
+    """What the general checkpoint saw of ``world_seed``, for a table's title."""
+    if world_seed in worlds['train']:
+        return f'a training world of the general checkpoint too (its worlds: {_listed(worlds["train"])})'
+    if world_seed in worlds['validation']:
+        return 'the general checkpoint\'s validation world (it chose its best epoch)'
+    return f'never seen by the general checkpoint either (trained on worlds {_listed(worlds["train"])})'
+
+
+def _listed(seeds: Sequence[int]) -> str:
+    return ', '.join(str(seed) for seed in seeds) or 'none named'
 
 
 def simulate_drives(out: Path, args: argparse.Namespace, *, step: str = '[1/5]') -> dict[tuple[str, str], Path]:
@@ -320,7 +357,7 @@ def _plot(curves: dict[str, dict[str, PrecisionRecall]], path: Path, radius: flo
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(figsize=(10.5, 5.5))
-    colours = {'untrained': 'tab:gray', 'trained': 'tab:green', 'sad': 'tab:purple'}
+    colours = {'untrained': 'tab:gray', 'trained': 'tab:green', 'general': 'tab:blue', 'sad': 'tab:purple'}
     markers = {'sunset': None, 'night': '.'}
     for label, by_condition in curves.items():
         matcher = label.split(' + ')[0]
@@ -370,9 +407,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'[3/5] untrained network: the run\'s k-means start (epoch 0), validation R@1 {begun["1"]:.2f} '
           f'R@5 {begun["5"]:.2f}; best epoch {training["best_epoch"]}: R@1 {recall["1"]:.2f} R@5 {recall["5"]:.2f}')
     untrained = DescriptorExtractor.from_checkpoint(start, optimization=args.optimization)
-    networks = (('untrained', untrained), ('trained', trained))
-    order = ['untrained', f'untrained + sequence {SEQUENCE_LENGTH}', 'trained', f'trained + sequence {SEQUENCE_LENGTH}',
-             'sad', f'sad + sequence {SEQUENCE_LENGTH}']
+    networks: tuple[tuple[str, DescriptorExtractor], ...] = (('untrained', untrained), ('trained', trained))
+    general = None
+    if args.general_checkpoint:
+        extractor = DescriptorExtractor.from_checkpoint(args.general_checkpoint, optimization=args.optimization)
+        networks += (('general', extractor),)
+        general = {'checkpoint': args.general_checkpoint, 'fingerprint': extractor.fingerprint,
+                   'worlds': simulated_worlds(extractor.metadata)}
+    order = [label for name, _ in networks for label in (name, f'{name} + sequence {SEQUENCE_LENGTH}')]
+    order += ['sad', f'sad + sequence {SEQUENCE_LENGTH}']
     print('[4/5] held-out drives: daytime map, sunset and night queries')
     report, curves, places = _evaluate_networks(networks, bags, args, out / 'maps', QUERIES)
     report = {label: report[label] for label in order}
@@ -388,10 +431,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                'training': training,
                'checkpoints': {'untrained': str(start), 'trained': str(checkpoint)},
                'seconds': round(time.monotonic() - started, 1)}
+    held_out_title = f'held-out daytime map: {places} places; {EXPOSURE}'
+    unseen_title = f'world {args.unseen_world_seed}, daytime map: {unseen_places} places; {UNSEEN_EXPOSURE}'
+    if general is not None:
+        general['exposure'] = {'results': _general_exposure(general['worlds'], args.seed),
+                               'unseen_world': _general_exposure(general['worlds'], args.unseen_world_seed)}
+        summary['general'] = general
+        held_out_title += f'; general: {general["exposure"]["results"]}'
+        unseen_title += f'; general: {general["exposure"]["unseen_world"]}'
     atomic_write_text(out / 'results.json', json.dumps(summary, indent=2) + '\n')
-    _print_table(f'held-out daytime map: {places} places; {EXPOSURE}', report, order, QUERIES)
-    _print_table(f'world {args.unseen_world_seed}, daytime map: {unseen_places} places; {UNSEEN_EXPOSURE}',
-                 summary['unseen_world']['results'], order, UNSEEN_QUERIES)
+    _print_table(held_out_title, report, order, QUERIES)
+    _print_table(unseen_title, summary['unseen_world']['results'], order, UNSEEN_QUERIES)
     print(f'\ntrained {training["epochs"]} epochs ({training["steps"]} steps, {training["seconds"]:.0f} s); '
           f'results in {out}/results.json, PR curves in {out}/pr_curves.png ({summary["seconds"]:.0f} s)')
     return 0
