@@ -21,7 +21,7 @@
     image_queue_depth: 10
     event_queue_depth: 1000              # 1 s of 1 kHz event packets
     # network
-    checkpoint: ''                       # trained .pt; '' = the model below with random weights (UNTRAINED)
+    checkpoint: ''                       # trained .pt path, or fe_fusion_general (shipped, simulated worlds); '' = the model below with random weights (UNTRAINED)
     model: fe_fusion
     seed: 0
     optimization: auto                   # auto, eager, fp32_frozen, bf16_frozen, openvino, openvino_bf16
