@@ -210,6 +210,42 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
 
 
 @pytest.mark.slow
+def test_whole_network_training_in_the_channels_last_layout_computes_the_same_network(tmp_path: Path) -> None:
+    # The layout a CUDA run uses by default, forced on the CPU. Later steps are not compared:
+    # on this tiny corridor a rounding-level change (even another thread count) already
+    # changes which hard negatives are mined after the first refresh, and the runs part.
+    sets = corridor_sets(150.0, query_passes=1)
+    config = TrainingConfig(trainable='all', optimizer='sgd', lr=1e-3, epochs=1, queries_per_step=2,
+                            negatives_per_query=2, cache_refresh_queries=6, candidate_negatives=20, pca_dim=0,
+                            kmeans_images=8, kmeans_per_image=16, **RADII)
+    runs = {}
+    for channels_last in (False, True):
+        model = build_model(TINY_ONE_SCALE, seed=0)
+        reports: list[StepReport] = []
+        result = train(model, *sets, config, tmp_path / str(channels_last), channels_last=channels_last,
+                       on_step=reports.append)
+        runs[channels_last] = model, reports, result
+    (_, plain_steps, plain_result), (nhwc, nhwc_steps, nhwc_result) = runs[False], runs[True]
+    first_conv = next(p for p in nhwc.parameters() if p.dim() == 4)
+    assert first_conv.is_contiguous(memory_format=torch.channels_last), 'the run did not use the NHWC layout'
+    assert len(nhwc_steps) == len(plain_steps) > 2 and nhwc_result.steps == plain_result.steps
+    # The same first step (same weights, same triplets) and the same start's validation recall.
+    assert (nhwc_steps[0].queries, nhwc_steps[0].triplets) == (plain_steps[0].queries, plain_steps[0].triplets)
+    assert nhwc_steps[0].loss == pytest.approx(plain_steps[0].loss, rel=1e-3)
+    assert {k: v for k, v in nhwc_result.history[0].items() if k.startswith('recall')} == \
+        {k: v for k, v in plain_result.history[0].items() if k.startswith('recall')}
+    # The run ends holding its best epoch's weights; what it saved is that network, read back
+    # in the ordinary layout.
+    saved = load_checkpoint(nhwc_result.best_checkpoint).model.eval()
+    held = nhwc.eval().state_dict()
+    assert all(torch.equal(held[name], value) for name, value in saved.state_dict().items())
+    frames, events = sets[1].inputs(np.arange(len(sets[1])))
+    with torch.no_grad():
+        expected = nhwc(frames.to(memory_format=torch.channels_last), events.to(memory_format=torch.channels_last))
+        assert torch.allclose(saved(frames, events), expected, atol=1e-4)
+
+
+@pytest.mark.slow
 def test_sigterm_stops_after_the_step_and_a_finished_run_can_be_extended(tmp_path: Path) -> None:
     sets, config = corridor_sets(300.0, query_passes=1), _short_config()
     on_step, reports = _signalling({2: signal.SIGTERM})

@@ -153,7 +153,7 @@ class TrainingResult:
 
 def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, config: TrainingConfig,
           output_dir: str | os.PathLike[str], *, resume: bool = False, data: Mapping[str, Any] | None = None,
-          device: str | torch.device | None = None,
+          device: str | torch.device | None = None, channels_last: bool | None = None,
           on_step: Callable[[StepReport], None] | None = None) -> TrainingResult:
     """Train ``model`` in place (see the module docstring); returns where the run ended.
 
@@ -164,11 +164,14 @@ def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, confi
     Python's ``random`` and torch's global RNG with ``config.seed``; with
     ``trainable='aggregation'`` or ``'fusion'`` the frozen parts' parameters are left with ``requires_grad`` off.
     A signal ends the call with ``interrupted=True`` (the caller chooses the exit status).
+    ``channels_last`` keeps the weights and the batches in the NHWC layout (None: on a CUDA
+    device, whose tensor-core convolutions run on it without transposing; off on a CPU). It
+    changes how the arithmetic is laid out, not what is computed: the steps agree to rounding.
     """
     context = current_context()
     with tempfile.TemporaryDirectory(prefix='.scratch-', dir=_output_dir(output_dir)) as scratch:
         run = _Run(model, train_set, validation_set, config, Path(output_dir), data, context,
-                   context.device(device), Path(scratch))
+                   context.device(device), Path(scratch), channels_last)
         with _stop_flag() as stop_requested:
             return run.execute(resume, stop_requested, on_step)
 
@@ -178,8 +181,11 @@ class _Run:
 
     def __init__(self, model: FEFusionNet, train_set: Samples, validation_set: Samples, config: TrainingConfig,
                  output: Path, data: Mapping[str, Any] | None, context: DistributedContext, device: torch.device,
-                 scratch: Path) -> None:
-        self.model = model.to(device)
+                 scratch: Path, channels_last: bool | None = None) -> None:
+        if channels_last is None:
+            channels_last = device.type == 'cuda'
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.model = model.to(device, memory_format=self.memory_format)
         self.dist = context
         self.config = config
         self.output = output
@@ -465,9 +471,15 @@ class _Run:
         if maps is None:
             frames, events = self.sets[set_name].inputs(rows)
             network = self.trainee if training else self.model
-            return network(frames.to(self.device), events.to(self.device))
-        tensors = [torch.from_numpy(np.asarray(m[rows])).to(self.device) for m in maps]
+            return network(self._on_device(frames), self._on_device(events))
+        tensors = [self._on_device(torch.from_numpy(np.asarray(m[rows]))) for m in maps]
         return (self.trainee if training else self.head)(*tensors)
+
+    def _on_device(self, batch: torch.Tensor) -> torch.Tensor:
+        """``batch`` on the run's device, image batches in the run's memory layout."""
+        if batch.dim() != 4:
+            return batch.to(self.device)
+        return batch.to(self.device, memory_format=self.memory_format)
 
     @torch.no_grad()
     def _describe(self, set_name: str, rows: np.ndarray) -> np.ndarray:
@@ -494,7 +506,7 @@ class _Run:
             for start in range(0, len(samples), self.config.descriptor_batch):
                 rows = np.arange(start, min(start + self.config.descriptor_batch, len(samples)))
                 frames, events = samples.inputs(rows)
-                maps = self.head.cached(frames.to(self.device), events.to(self.device))
+                maps = self.head.cached(self._on_device(frames), self._on_device(events))
                 if not stores:
                     stores = [np.memmap(self.scratch / f'{name}-{i}.f32', dtype=np.float32, mode='w+',
                                         shape=(len(samples), *m.shape[1:])) for i, m in enumerate(maps)]
