@@ -211,7 +211,7 @@ def test_a_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path: Pat
 
 @pytest.mark.slow
 def test_whole_network_training_in_the_channels_last_layout_computes_the_same_network(tmp_path: Path) -> None:
-    # The layout a CUDA run uses by default, forced on the CPU. Later steps are not compared:
+    # The layout whole-network training uses by default, against NCHW. Later steps are not compared:
     # on this tiny corridor a rounding-level change (even another thread count) already
     # changes which hard negatives are mined after the first refresh, and the runs part.
     sets = corridor_sets(150.0, query_passes=1)

@@ -164,9 +164,11 @@ def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, confi
     Python's ``random`` and torch's global RNG with ``config.seed``; with
     ``trainable='aggregation'`` or ``'fusion'`` the frozen parts' parameters are left with ``requires_grad`` off.
     A signal ends the call with ``interrupted=True`` (the caller chooses the exit status).
-    ``channels_last`` keeps the weights and the batches in the NHWC layout (None: on a CUDA
-    device, whose tensor-core convolutions run on it without transposing; off on a CPU). It
-    changes how the arithmetic is laid out, not what is computed: the steps agree to rounding.
+    ``channels_last`` keeps the weights and the batches in the NHWC layout. None: on a CUDA
+    device (its tensor-core convolutions run on it without transposing) and for
+    ``trainable='all'`` on a CPU too (its fastest whole-network step there,
+    ``bench/results/bench_training.md``); the cached-head paths keep NCHW on a CPU. It changes
+    how the arithmetic is ordered, not what is computed (in float64 the two agree to 1e-12).
     """
     context = current_context()
     with tempfile.TemporaryDirectory(prefix='.scratch-', dir=_output_dir(output_dir)) as scratch:
@@ -183,7 +185,7 @@ class _Run:
                  output: Path, data: Mapping[str, Any] | None, context: DistributedContext, device: torch.device,
                  scratch: Path, channels_last: bool | None = None) -> None:
         if channels_last is None:
-            channels_last = device.type == 'cuda'
+            channels_last = device.type == 'cuda' or config.trainable == 'all'
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.model = model.to(device, memory_format=self.memory_format)
         self.dist = context
