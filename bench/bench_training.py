@@ -11,13 +11,15 @@ on ``--threads`` threads, interleaved in rounds so a loaded machine slows every 
   eager fp32 and bf16 autocast.
 
 Reported: (query, negative) pairs per second and the speed-up over the eager path of the
-same mode. Results and the exact command go to ``bench/results/bench_training.md``.
+same mode. Results, the machine and the exact command go to ``bench/results/bench_training.md``
+(``--output``).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import statistics
 import sys
 import time
@@ -25,7 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from _common import command_line, write_results
+from _common import command_line, cpu_model, isa_flags, machine_header, write_results
 
 from fe_fusion_vpr_ros.network import build_model
 from fe_fusion_vpr_ros.network.inference import cpu_has_bf16_units
@@ -59,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rounds', type=int, default=4, help='timed rounds (one step of each path per round)')
     parser.add_argument('--size', type=int, default=256, help='network input side')
     parser.add_argument('--compile', action='store_true', help='also time torch.compile (slow to compile)')
+    parser.add_argument('--output', type=Path, default=RESULTS, help='results file (Markdown)')
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -111,10 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     command = command_line(__file__, argv)
     table = '\n'.join(['| path | ms / step | (query, negative) pairs / s | vs eager |', '| --- | --- | --- | --- |',
                        *rows])
-    text = (f'# Training throughput\n\nCommand: `{command}`\n\n{args.threads} threads, {args.size}x{args.size} '
+    machine = machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs')
+    text = (f'# Training throughput\n\n{machine}\n\nCommand: `{command}`\n\n{args.threads} threads, '
+            f'{args.size}x{args.size} '
             f'input, {args.queries} queries x (1 positive + {args.negatives} negatives) per step, median of '
             f'{args.rounds} interleaved rounds; bf16 units: {bf16}.\n\n{table}\n')
-    write_results(RESULTS, text)
+    write_results(args.output, text, keep_notes=True)
     return 0
 
 

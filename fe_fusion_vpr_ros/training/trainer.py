@@ -166,8 +166,8 @@ def train(model: FEFusionNet, train_set: Samples, validation_set: Samples, confi
     A signal ends the call with ``interrupted=True`` (the caller chooses the exit status).
     ``channels_last`` keeps the weights and the batches in the NHWC layout. None: on a CUDA
     device (its tensor-core convolutions run on it without transposing) and for
-    ``trainable='all'`` on a CPU too (its fastest whole-network step there,
-    ``bench/results/bench_training.md``); the cached-head paths keep NCHW on a CPU. It changes
+    ``trainable='all'`` on a CPU too (its fastest whole-network step on both CPU kinds measured,
+    ``bench/results/bench_training*.md``); the cached-head paths keep NCHW on a CPU. It changes
     how the arithmetic is ordered, not what is computed (in float64 the two agree to 1e-12).
     """
     context = current_context()
