@@ -35,7 +35,7 @@ from fe_fusion_vpr_ros.atomic import atomic_write_text
 
 __all__ = ['EVENT_TOPIC', 'HEIGHT', 'IMAGE_TOPIC', 'ISA_FLAGS', 'NOTES_MARKER', 'NS', 'STAMP_OFFSET', 'WIDTH',
            'command_line', 'cpu_kind', 'cpu_model', 'cpuinfo', 'hand_written_notes', 'isa_flags', 'machine_header',
-           'publisher_main', 'rmw_implementation', 'write_results']
+           'publisher_main', 'rmw_implementation', 'training_device', 'write_results']
 
 NOTES_MARKER = '<!-- hand-written notes below: kept when the benchmark rewrites this file -->'
 #: The instruction-set extensions :func:`isa_flags` reports, where /proc/cpuinfo lists them.
@@ -78,6 +78,13 @@ def isa_flags() -> str:
         return 'CPU flags unknown'
     present = set(flags.split())
     return 'flags: ' + ', '.join(flag for flag in ISA_FLAGS if flag in present)
+
+
+def training_device() -> str:
+    """Where the training benchmarks train: ``no GPU`` or the CUDA device's name (what ``train`` picks)."""
+    import torch  # here, not at the top: most benchmarks that read this module never train
+
+    return f'GPU: {torch.cuda.get_device_name()}' if torch.cuda.is_available() else 'no GPU'
 
 
 def machine_header(*parts: str) -> str:

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _common import command_line, cpu_model, isa_flags, machine_header, write_results
+from _common import command_line, cpu_model, isa_flags, machine_header, training_device, write_results
 
 from fe_fusion_vpr_ros.atomic import atomic_write_text
 from fe_fusion_vpr_ros.demo import demo
@@ -200,15 +200,21 @@ def _paper_table(runs: Mapping[str, Mapping[int, dict]], columns: Sequence[str],
 
 
 def _training_table(runs: Mapping[str, Mapping[int, dict]], variants: Sequence[str]) -> list[str]:
-    lines = ['| variant | seed | epochs | steps | best epoch | validation R@5 start -> best | train s | run s |',
-             '| --- | --- | --- | --- | --- | --- | --- | --- |']
+    lines = ['| variant | seed | epochs | steps | best epoch | validation R@5 start -> best | train s | run s | '
+             'step s per epoch (median) |', '| --- | --- | --- | --- | --- | --- | --- | --- | --- |']
     for variant in variants:
         for seed, run in runs.get(variant, {}).items():
             t = run['training']
             lines.append(f'| {variant} | {seed} | {t["epochs"]} | {t["steps"]} | {t["best_epoch"]} | '
                          f'{t["start_validation_recall"]["5"]:.2f} -> {t["validation_recall"]["5"]:.2f} | '
-                         f'{t["seconds"]:.0f} | {t["total_seconds"]:.0f} |')
+                         f'{t["seconds"]:.0f} | {t["total_seconds"]:.0f} | '
+                         f'{_median_cell(t.get("epoch_step_seconds"))} |')
     return lines
+
+
+def _median_cell(seconds: Sequence[float] | None) -> str:
+    """The median of an epoch-time list as a cell ('-' for runs recorded before it was kept)."""
+    return f'{float(np.median(seconds)):.1f}' if seconds else '-'
 
 
 def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[str, Mapping[int, dict]],
@@ -221,7 +227,7 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
     unseen = ', '.join(f'world {seed}' for seed in _seeds(args.unseen_world_seeds))
     return '\n'.join([
         '# Ablation (Table IV analogue): each variant trained alike on the simulator, over seeds', '',
-        machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
+        machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs', training_device()), '',
         f'Command: `{command_line(__file__, argv)}`', '',
         f'Status: {status}. Seeds {", ".join(map(str, seeds))} (weights and training); '
         f'{elapsed_s:.0f} s of runs in all.', '',
@@ -232,7 +238,8 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         + ('Adam 1e-3, ' if args.trainable == 'aggregation' else f'{_optimizer(args.trainable)}, ')
         + (f'{args.augment_copies} photometric and event-augmented copies of every training keyframe as extra '
            'queries (`augment_copies`), ' if args.augment_copies else 'no augmentation, ') +
-        f'a budget of {args.train_seconds:g} s of epochs per run on this shared 2-core machine, best epoch by '
+        f'a budget of {args.train_seconds:g} s of epochs per run (on the machine above: {training_device()}), '
+        'best epoch by '
         'validation Recall@5 (ties: Recall@1). "untrained" is the same run\'s k-means start (epoch 0: random '
         'weights, NetVLAD '
         'centroids by k-means on the training frames), so the two rows differ by the training alone.', '',

@@ -35,7 +35,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from _common import command_line, cpu_model, isa_flags, machine_header, write_results
+from _common import command_line, cpu_model, isa_flags, machine_header, training_device, write_results
 from bench_ablation import (
     METRICS,
     NETWORKS,
@@ -141,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[str, Mapping[int, dict]],
             sad: Mapping[str, dict], columns: Sequence[str], elapsed_s: float) -> str:
     lines = ['# Training on more worlds (the demo\'s training, one world against several)', '',
-             machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs'), '',
+             machine_header(cpu_model(), isa_flags(), f'{os.cpu_count()} vCPUs', training_device()), '',
              f'Command: `{command_line(__file__, argv)}`', '',
              f'Training: `trainable: {args.trainable}` with its default optimizer settings, {args.train_seconds:g} s '
              f'of epochs at most, best epoch by Recall@5 (ties: Recall@1) of world {args.validation_world_seed}\'s '

@@ -43,6 +43,7 @@ def test_demo_trains_and_writes_verified_maps_results_and_plot(tmp_path: Path) -
     assert list(results['results']) == rows and results['training']['epochs'] >= 1
     # The untrained rows are the training run's own k-means start, and its validation recall is reported.
     assert set(results['training']['start_validation_recall']) == {'1', '5', '10'}
+    assert len(results['training']['epoch_step_seconds']) == results['training']['epochs']
     # The best epoch is chosen on a third world, neither trained on nor evaluated.
     assert results['training']['validation_world_seed'] == 5
     assert results['unseen_world']['world_seed'] == 11  # and 7 is trained on: three different worlds

@@ -279,6 +279,8 @@ def train_network(bags: dict[tuple[str, str], Path], args: argparse.Namespace, o
                          'bags': {name: [str(t.bag) for t in traverses] for name, traverses in sets.items()}})
     summary = {'epochs': result.epochs, 'steps': result.steps, 'best_epoch': result.best_epoch,
                'converged': result.converged,
+               # Seconds each epoch spent in its optimization steps (no mining or validation pass).
+               'epoch_step_seconds': [entry['train_seconds'] for entry in result.history[1:]],
                'validation_world_seed': args.seed if validation_world is None else validation_world[0],
                'validation_recall': {str(n): v for n, v in result.recall.items()},
                'start_validation_recall': {key.split('@')[1]: value for key, value in result.history[0].items()
