@@ -2,7 +2,9 @@
 
 An installed package (colcon or system ROS 2) is found through ``ament_index_python``;
 a source checkout (editable pip install, tests) falls back to the repository root, which
-holds the same ``models/`` and ``config/`` folders.
+holds the same ``models/`` and ``config/`` folders; a plain ``pip install`` outside a ROS
+environment (no ``AMENT_PREFIX_PATH``) to its install prefix's ``share/``, where
+``setup.py`` puts them beside the ``lib/pythonX.Y/site-packages`` it installs the code to.
 """
 
 from __future__ import annotations
@@ -30,9 +32,14 @@ def share_dir() -> Path:
             pass  # AMENT_PREFIX_PATH unset or lacks the package: use the source tree
     if (_SOURCE_ROOT / 'package.xml').is_file():
         return _SOURCE_ROOT
+    # <prefix>/lib/pythonX.Y/site-packages/fe_fusion_vpr_ros/resources.py -> <prefix>/share/<package>
+    ancestors = Path(__file__).resolve().parents
+    installed = (ancestors[4] if len(ancestors) > 4 else ancestors[-1]) / 'share' / PACKAGE_NAME
+    if (installed / 'package.xml').is_file():
+        return installed
     msg = (
-        f'cannot find the {PACKAGE_NAME} share directory: not on AMENT_PREFIX_PATH and '
-        f'{_SOURCE_ROOT} is not a source checkout (no package.xml)'
+        f'cannot find the {PACKAGE_NAME} share directory: not on AMENT_PREFIX_PATH, '
+        f'{_SOURCE_ROOT} is not a source checkout and {installed} is not an installed one (no package.xml)'
     )
     raise ConfigError(msg)
 

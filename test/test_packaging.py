@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import os
+import shutil
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -68,3 +72,37 @@ def test_the_parameter_file_applies_to_any_node_name_and_lists_every_parameter(r
     fields = {f.name: f.default for cls in (PipelineConfig, NodeConfig) for f in dataclasses.fields(cls)}
     assert set(parameters) == set(fields)
     assert all(parameters[name] == fields[name] for name in fields), 'the file and the defaults differ'
+
+
+@pytest.mark.slow
+def test_a_plain_pip_install_outside_ros_finds_its_models_and_the_shipped_checkpoint(repo_root: Path,
+                                                                                     tmp_path: Path) -> None:
+    # Built from a copy, so the checkout gets no build/ folder; --ignore-installed, so pip
+    # leaves this environment's own (editable) install of the package alone.
+    source = tmp_path / 'source'
+    for folder in ('fe_fusion_vpr_ros', 'msg_adapters', 'models', 'config', 'launch', 'resource'):
+        shutil.copytree(repo_root / folder, source / folder, ignore=shutil.ignore_patterns('__pycache__'))
+    for name in ('setup.py', 'setup.cfg', 'package.xml'):
+        shutil.copy2(repo_root / name, source / name)
+    prefix = tmp_path / 'prefix'
+    subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps', '--no-build-isolation',
+                    '--ignore-installed', '--prefix', str(prefix), str(source)],
+                   check=True, env={**os.environ, 'PIP_DISABLE_PIP_VERSION_CHECK': '1'}, timeout=300)
+    site_packages = next(prefix.glob('lib/python*/site-packages'))
+    # No ROS environment: nothing on AMENT_PREFIX_PATH, and not run from a checkout.
+    env = {key: value for key, value in os.environ.items() if key not in ('AMENT_PREFIX_PATH', 'PYTHONPATH')}
+    env['PYTHONPATH'] = str(site_packages)
+    where = subprocess.run([sys.executable, '-c', 'import fe_fusion_vpr_ros.resources as r; '
+                            'print(r.__file__); print(r.share_dir())'],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert where.returncode == 0, where.stderr
+    module, share = where.stdout.split()
+    assert Path(module).is_relative_to(site_packages) and Path(share) == prefix / 'share' / 'fe_fusion_vpr_ros'
+    info = subprocess.run([str(prefix / 'bin' / 'fe-fusion-vpr'), 'model-info', '--checkpoint', 'fe_fusion_general'],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert info.returncode == 0, info.stderr
+    from fe_fusion_vpr_ros.network import load_checkpoint
+
+    expected = load_checkpoint(repo_root / 'models' / 'fe_fusion_general.pt').fingerprint
+    assert f'fingerprint: {expected}' in info.stdout
+    assert f'checkpoint: {prefix / "share" / "fe_fusion_vpr_ros" / "models" / "fe_fusion_general.pt"}' in info.stdout
