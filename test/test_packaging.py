@@ -85,8 +85,8 @@ def test_a_plain_pip_install_outside_ros_finds_its_models_and_the_shipped_checkp
     for name in ('setup.py', 'setup.cfg', 'package.xml'):
         shutil.copy2(repo_root / name, source / name)
     prefix = tmp_path / 'prefix'
-    subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps', '--no-build-isolation',
-                    '--ignore-installed', '--prefix', str(prefix), str(source)],
+    subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps', '--ignore-installed',
+                    '--prefix', str(prefix), str(source)],
                    check=True, env={**os.environ, 'PIP_DISABLE_PIP_VERSION_CHECK': '1'}, timeout=300)
     site_packages = next(prefix.glob('lib/python*/site-packages'))
     # No ROS environment: nothing on AMENT_PREFIX_PATH, and not run from a checkout.
