@@ -239,10 +239,9 @@ def _report(args: argparse.Namespace, argv: Sequence[str] | None, runs: Mapping[
         + (f'{args.augment_copies} photometric and event-augmented copies of every training keyframe as extra '
            'queries (`augment_copies`), ' if args.augment_copies else 'no augmentation, ') +
         f'a budget of {args.train_seconds:g} s of epochs per run (on the machine above: {training_device()}), '
-        'best epoch by '
-        'validation Recall@5 (ties: Recall@1). "untrained" is the same run\'s k-means start (epoch 0: random '
-        'weights, NetVLAD '
-        'centroids by k-means on the training frames), so the two rows differ by the training alone.', '',
+        'best epoch by validation Recall@5 (ties: Recall@1). "untrained" is the same run\'s k-means start '
+        '(epoch 0: random weights, NetVLAD centroids by k-means on the training frames), so the two rows '
+        'differ by the training alone.', '',
         'Evaluation: daytime map, one place per 4 m, correct within 10 m, single keyframes (no sequences).',
         f'- world {args.world_seed} sunset / night: held-out drives of the training world: its places and these '
         'conditions were seen in training (on other drives).',

@@ -34,7 +34,7 @@ def share_dir() -> Path:
         return _SOURCE_ROOT
     # <prefix>/lib/pythonX.Y/site-packages/fe_fusion_vpr_ros/resources.py -> <prefix>/share/<package>
     ancestors = Path(__file__).resolve().parents
-    installed = (ancestors[4] if len(ancestors) > 4 else ancestors[-1]) / 'share' / PACKAGE_NAME
+    installed = ancestors[min(4, len(ancestors) - 1)] / 'share' / PACKAGE_NAME
     if (installed / 'package.xml').is_file():
         return installed
     msg = (
